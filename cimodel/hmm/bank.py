@@ -1,0 +1,87 @@
+"""``HMMBank``: many Gaussian HMMs stacked so that N sequences are scored against M models in one call.
+
+This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18):
+the emissions of all (sequence, model) pairs come from one matrix product and each forward step
+is one batched ``[M, N, K] @ [M, K, K]`` product, so there is no Python loop over models.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from . import inference as inf
+from .gaussian import GaussianHMM, _check_compatible, _default_generator, sample_stacked, stack_parameters
+
+__all__ = ["HMMBank"]
+
+
+class HMMBank(nn.Module):
+    """A stack of compatible :class:`GaussianHMM` (same ``n_states``, ``n_features``, covariance type).
+
+    ``bank.log_likelihood(sequences)`` -> ``[N, M]``; ``bank.sample(n, T, generator)`` -> ``[M, n, T, D]``.
+    Scoring is differentiable with respect to every model's parameters.
+    """
+
+    def __init__(self, models: Sequence[GaussianHMM]) -> None:
+        super().__init__()
+        models = list(models)
+        _check_compatible(models)
+        self.models = nn.ModuleList(models)
+
+    def __len__(self) -> int:
+        return len(self.models)
+
+    def __getitem__(self, i: int) -> GaussianHMM:
+        return self.models[i]
+
+    @property
+    def n_states(self) -> int:
+        return self.models[0].n_states
+
+    @property
+    def n_features(self) -> int:
+        return self.models[0].n_features
+
+    def _stacked_log_params(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
+        ms = list(self.models)
+        log_start = torch.stack([m.log_startprob() for m in ms])
+        log_trans = torch.stack([m.log_transmat() for m in ms])
+        means = torch.stack([m.means for m in ms])
+        if ms[0].covariance_type == "diag":
+            cov = torch.stack([m.variances() for m in ms])
+        else:
+            cov = torch.stack([m.scale_tril() for m in ms])
+        if any(m.strict for m in ms):
+            ends = []
+            for m in ms:
+                e = m.log_endprob()
+                ends.append(e if e is not None else torch.zeros(m.n_states, dtype=m.dtype, device=m.device))
+            log_end = torch.stack(ends)
+        else:
+            log_end = None
+        return log_start, log_trans, means, cov, log_end
+
+    def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:
+        """``log P(x_n | lambda_m)`` for every sequence and model -> ``[N, M]`` in one batched pass."""
+        m0 = self.models[0]
+        min_len = max(m.min_length for m in self.models)
+        seqs = inf.validate_sequences(sequences, m0.n_features, dtype=m0.dtype, device=m0.device, min_length=min_len)
+        X, lengths = inf.pad_sequences(seqs)
+        log_start, log_trans, means, cov, log_end = self._stacked_log_params()
+        if m0.covariance_type == "diag":
+            ll = inf.forward_loglik_shared_diag(log_start, log_trans, X, lengths, means, cov, log_end)
+        else:
+            log_b = inf.log_emission_full(X[None], means[:, None], cov[:, None])  # [M, N, T, K]
+            ll = inf.forward_loglik_shared(log_start, log_trans, log_b, lengths, log_end)
+        return ll.T
+
+    forward = log_likelihood
+
+    @torch.no_grad()
+    def sample(self, n: int, T: int, generator: torch.Generator | None = None) -> Tensor:
+        """``n`` sequences of ``T`` frames from every model -> ``[M, n, T, D]`` (reproducible with ``generator``)."""
+        X, _ = sample_stacked(stack_parameters(list(self.models)), n, T, generator or _default_generator(0))
+        return X

@@ -1,0 +1,424 @@
+"""Pure, batched HMM inference on padded sequences (no module state, no Python loop over sequences).
+
+Every function works on arbitrary leading batch dimensions ``...`` so one call can hold
+``[N]`` sequences against one model, ``[B]`` (sequence, model) pairs during fitting, or the
+``[N, M]`` cross product of sequences and models used by recognition and clustering.
+
+Shapes (``K`` states, ``T`` padded length, ``D`` features):
+
+* ``log_startprob``  ``[..., K]``      log pi
+* ``log_transmat``   ``[..., K, K]``   log A, row = from-state
+* ``log_emission``   ``[..., T, K]``   log b_k(x_t)
+* ``lengths``        ``[...]``         true length of each sequence (>= 1)
+
+Recursions are carried out in log space (Rabiner's forward/backward in the log domain): each
+step rescales by the running maximum before a matrix product, so nothing underflows and
+structural zeros of a left-right model (``log A = -inf``) stay exact.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "validate_sequences",
+    "pad_sequences",
+    "log_emission_diag",
+    "cross_log_emission_diag",
+    "log_emission_full",
+    "forward",
+    "forward_loglik",
+    "forward_loglik_shared",
+    "forward_loglik_shared_diag",
+    "backward",
+    "posteriors",
+    "viterbi",
+]
+
+
+def validate_sequences(
+    sequences: Sequence[Tensor] | Tensor,
+    n_features: int | None = None,
+    *,
+    dtype: torch.dtype | None = None,
+    device: torch.device | str | None = None,
+    min_length: int = 1,
+) -> list[Tensor]:
+    """Return ``sequences`` as a list of 2-D float tensors, raising ``ValueError`` naming any problem.
+
+    Accepts one ``[T, D]`` array/tensor, a ``[N, T, D]`` tensor, or a list of ``[T_i, D]`` arrays.
+    Rejects empty input, non-2-D sequences, a wrong feature dimension, NaN/Inf, and sequences
+    shorter than ``min_length``.
+    """
+    if isinstance(sequences, Tensor) or hasattr(sequences, "__array__"):
+        arr = torch.as_tensor(sequences)
+        if arr.dim() == 2:
+            sequences = [arr]
+        elif arr.dim() == 3:
+            sequences = list(arr.unbind(0))
+        else:
+            raise ValueError(f"expected a [T, D] sequence or a list of them, got a tensor of shape {tuple(arr.shape)}")
+    sequences = list(sequences)
+    if len(sequences) == 0:
+        raise ValueError("no sequences given (empty list)")
+    out: list[Tensor] = []
+    for i, s in enumerate(sequences):
+        t = torch.as_tensor(s)
+        if dtype is not None or device is not None:
+            t = t.to(dtype=dtype or (t.dtype if t.is_floating_point() else torch.get_default_dtype()), device=device)
+        if not t.is_floating_point():
+            t = t.to(torch.get_default_dtype())
+        if t.dim() == 1 and n_features == 1:
+            t = t[:, None]
+        if t.dim() != 2:
+            raise ValueError(f"sequence {i} must be 2-D [T, D], got shape {tuple(t.shape)}")
+        if t.shape[0] == 0:
+            raise ValueError(f"sequence {i} is empty (zero frames)")
+        if t.shape[0] < min_length:
+            raise ValueError(
+                f"sequence {i} has {t.shape[0]} frames, shorter than the {min_length} a strict left-right path needs"
+            )
+        if n_features is not None and t.shape[1] != n_features:
+            raise ValueError(f"sequence {i} has feature dimension {t.shape[1]}, expected {n_features}")
+        if not torch.isfinite(t).all():
+            bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
+            raise ValueError(f"sequence {i} contains NaN or Inf (frames {bad}...)")
+        out.append(t)
+    d0 = out[0].shape[1]
+    for i, t in enumerate(out):
+        if t.shape[1] != d0:
+            raise ValueError(f"sequence {i} has feature dimension {t.shape[1]}, but sequence 0 has {d0}")
+    return out
+
+
+def pad_sequences(sequences: Sequence[Tensor], *, pad_value: float = 0.0) -> tuple[Tensor, Tensor]:
+    """Stack variable-length ``[T_i, D]`` tensors into ``X [N, T_max, D]`` and ``lengths [N]``.
+
+    Padding frames repeat ``pad_value``; inference masks them out through ``lengths``.
+    """
+    lengths = torch.tensor([s.shape[0] for s in sequences], dtype=torch.long, device=sequences[0].device)
+    X = torch.nn.utils.rnn.pad_sequence(list(sequences), batch_first=True, padding_value=pad_value)
+    return X, lengths
+
+
+def _check_lengths(log_emission: Tensor, lengths: Tensor) -> Tensor:
+    batch = log_emission.shape[:-2]
+    lengths = torch.as_tensor(lengths, device=log_emission.device).long()
+    try:
+        lengths = lengths.expand(batch) if lengths.dim() <= len(batch) else lengths
+    except RuntimeError as exc:
+        raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the batch {tuple(batch)}") from exc
+    if lengths.shape != batch:
+        raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the batch {tuple(batch)}")
+    T = log_emission.shape[-2]
+    if lengths.numel() and (lengths.min() < 1 or lengths.max() > T):
+        raise ValueError(f"lengths must lie in [1, {T}] (padded length); got min {int(lengths.min())}, max {int(lengths.max())}")
+    return lengths
+
+
+def log_emission_diag(X: Tensor, means: Tensor, variances: Tensor) -> Tensor:
+    """Diagonal-Gaussian log densities.
+
+    ``X [..., T, D]`` against ``means, variances [..., K, D]`` (broadcast over the leading dims)
+    gives ``[..., T, K]`` using the difference form (exact, no cancellation). For the cross
+    product of ``N`` sequences and ``M`` models use :func:`cross_log_emission_diag`.
+    """
+    D = X.shape[-1]
+    diff = X.unsqueeze(-2) - means.unsqueeze(-3)  # [..., T, K, D]
+    maha = (diff * diff / variances.unsqueeze(-3)).sum(-1)
+    log_det = torch.log(variances).sum(-1).unsqueeze(-2)
+    return -0.5 * (D * math.log(2 * math.pi) + log_det + maha)
+
+
+def cross_log_emission_diag(X: Tensor, means: Tensor, variances: Tensor) -> Tensor:
+    """``X [N, T, D]`` against ``M`` models' ``means, variances [M, K, D]`` -> ``[N, M, T, K]``.
+
+    The Mahalanobis term is expanded as ``x^2/var - 2 x mu/var + mu^2/var`` so the whole cross
+    product is one ``[N*T, 2D] @ [2D, M*K]`` matrix product (the hot path of recognition).
+    """
+    N, T, D = X.shape
+    M, K, _ = means.shape
+    prec = (1.0 / variances).reshape(M * K, D)
+    mu_prec = (means / variances).reshape(M * K, D)
+    mu2 = (means * means / variances).sum(-1).reshape(M * K)
+    log_det = torch.log(variances).sum(-1).reshape(M * K)
+    flat = X.reshape(N * T, D)
+    lhs = torch.cat([flat * flat, flat], dim=1)
+    rhs = torch.cat([prec, -2.0 * mu_prec], dim=1)
+    maha = torch.addmm(mu2, lhs, rhs.T).clamp_min(0.0)
+    out = -0.5 * (maha + (log_det + D * math.log(2 * math.pi)))
+    return out.reshape(N, T, M, K).permute(0, 2, 1, 3)
+
+
+def log_emission_full(X: Tensor, means: Tensor, scale_tril: Tensor) -> Tensor:
+    """Full-covariance Gaussian log densities.
+
+    ``X [..., T, D]`` against ``means [..., K, D]`` and Cholesky factors ``scale_tril [..., K, D, D]``
+    gives ``[..., T, K]``. Uses the difference form ``|L^-1 (x - mu)|^2`` (no cancellation).
+    """
+    D = X.shape[-1]
+    diff = X.unsqueeze(-2) - means.unsqueeze(-3)  # [..., T, K, D]
+    L = scale_tril.unsqueeze(-4)  # [..., 1, K, D, D]
+    z = torch.linalg.solve_triangular(L, diff.unsqueeze(-1), upper=False).squeeze(-1)
+    maha = (z * z).sum(-1)
+    log_det = 2.0 * torch.log(torch.diagonal(scale_tril, dim1=-2, dim2=-1)).sum(-1).unsqueeze(-2)
+    return -0.5 * (D * math.log(2 * math.pi) + log_det + maha)
+
+
+def _log_matvec(log_v: Tensor, A: Tensor, *, transpose: bool = False, rows: bool = False) -> Tensor:
+    """``log( exp(log_v) @ A )`` (or ``@ A^T``) computed stably; ``log_v [..., K]``, ``A [..., K, K]``.
+
+    With ``rows=True`` ``log_v`` is ``[..., R, K]`` and every row shares the batch's ``A`` (one bmm).
+    """
+    m = log_v.max(dim=-1, keepdim=True).values
+    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    At = A.transpose(-1, -2) if transpose else A
+    if rows:
+        out = torch.exp(log_v - m) @ At
+    else:
+        out = (torch.exp(log_v - m).unsqueeze(-2) @ At).squeeze(-2)
+    tiny = torch.finfo(out.dtype).tiny
+    return torch.log(out.clamp_min(tiny)) + m
+
+
+def _time_major(log_emission: Tensor) -> Tensor:
+    return log_emission.movedim(-2, 0).contiguous()
+
+
+def _end_term(la: Tensor, log_endprob: Tensor | None) -> Tensor:
+    return la if log_endprob is None else la + log_endprob
+
+
+def forward(
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Forward algorithm in log space.
+
+    Returns ``log_alpha [..., T, K]`` (frames at or past a sequence's length hold its last valid
+    value) and the sequence log-likelihoods ``log P(x | lambda)`` of shape ``[...]``.
+    ``log_endprob [..., K]`` (optional) constrains the final state (``0`` allowed, ``-inf`` not),
+    as a strict left-right model that must end in its last state. Differentiable.
+    """
+    lengths = _check_lengths(log_emission, lengths)
+    le = _time_major(log_emission)
+    A = torch.exp(log_transmat)
+    la = log_startprob + le[0]
+    alphas = [la]
+    for t in range(1, le.shape[0]):
+        nxt = _log_matvec(la, A) + le[t]
+        la = torch.where((t < lengths).unsqueeze(-1), nxt, la)
+        alphas.append(la)
+    log_alpha = torch.stack(alphas, dim=-2)
+    return log_alpha, torch.logsumexp(_end_term(la, log_endprob), dim=-1)
+
+
+def forward_loglik(
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+) -> Tensor:
+    """Only the log-likelihoods of :func:`forward` (does not keep the alpha lattice)."""
+    lengths = _check_lengths(log_emission, lengths)
+    le = _time_major(log_emission)
+    A = torch.exp(log_transmat)
+    la = log_startprob + le[0]
+    for t in range(1, le.shape[0]):
+        nxt = _log_matvec(la, A) + le[t]
+        la = torch.where((t < lengths).unsqueeze(-1), nxt, la)
+    return torch.logsumexp(_end_term(la, log_endprob), dim=-1)
+
+
+def forward_loglik_shared(
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+) -> Tensor:
+    """Log-likelihoods of ``N`` sequences under each of ``M`` models: the bank's hot path.
+
+    ``log_startprob [M, K]``, ``log_transmat [M, K, K]``, ``log_emission [M, N, T, K]``,
+    ``lengths [N]`` -> ``[M, N]``. Each step is one ``[M, N, K] @ [M, K, K]`` batched product.
+    """
+    M, N, T, K = log_emission.shape
+    lengths = torch.as_tensor(lengths, device=log_emission.device).long()
+    if lengths.shape != (N,):
+        raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
+    le = _time_major(log_emission)  # [T, M, N, K]
+    A = torch.exp(log_transmat)
+    la = log_startprob.unsqueeze(1) + le[0]
+    for t in range(1, T):
+        nxt = _log_matvec(la, A, rows=True) + le[t]
+        la = torch.where((t < lengths).unsqueeze(-1), nxt, la)
+    end = None if log_endprob is None else log_endprob.unsqueeze(1)
+    return torch.logsumexp(_end_term(la, end), dim=-1)
+
+
+def forward_loglik_shared_diag(
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    X: Tensor,
+    lengths: Tensor,
+    means: Tensor,
+    variances: Tensor,
+    log_endprob: Tensor | None = None,
+) -> Tensor:
+    """Fused diagonal-Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models.
+
+    The recognition / clustering hot path; equal to :func:`forward_loglik_shared` on
+    :func:`cross_log_emission_diag` but much faster: each frame's emissions for all pairs are one
+    ``[M*K, 2D] @ [2D, N]`` product inside the time loop (nothing of size ``N*M*T*K`` is built),
+    states sit on the middle axis (``[M, K, N]``) so reductions over states vectorise over
+    sequences, and alpha is carried as ``alpha_hat * exp(log_scale)`` with ``alpha_hat`` rescaled
+    to a maximum of 1 at every frame (Rabiner's scaling), so only ``[M, N]`` logarithms are taken
+    per frame. Pairs whose scaled alpha would underflow (all reachable states more than ~700 nats
+    (float64) / ~85 nats (float32) below the best state in one frame) are detected and recomputed
+    exactly in log space. Returns ``[M, N]``.
+    """
+    N, T, D = X.shape
+    M, K, _ = means.shape
+    lengths = torch.as_tensor(lengths, device=X.device).long()
+    if lengths.shape != (N,):
+        raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
+    prec = 1.0 / variances  # [M, K, D]
+    # log b = -0.5 x^2.prec + x.(mu prec) - 0.5 (mu^2.prec + log|var| + D log 2 pi)
+    rhs = torch.cat([-0.5 * prec, means * prec], dim=-1).reshape(M * K, 2 * D)
+    const = -0.5 * ((means * means * prec).sum(-1) + torch.log(variances).sum(-1) + D * math.log(2 * math.pi))
+    const = const.reshape(M * K, 1)
+    lhs = torch.cat([X * X, X], dim=-1).permute(1, 2, 0).contiguous()  # [T, 2D, N]
+    AT = torch.exp(log_transmat).transpose(-1, -2).contiguous()  # [M, K_to, K_from]
+    tiny = torch.finfo(X.dtype).tiny
+    min_len = int(lengths.min())
+
+    def emission(t: int) -> Tensor:
+        return torch.addmm(const, rhs, lhs[t]).view(M, K, N)
+
+    la0 = log_startprob.unsqueeze(-1) + emission(0)
+    log_scale = la0.amax(1, keepdim=True)  # [M, 1, N]
+    alpha = torch.exp(la0 - log_scale)
+    underflow = torch.zeros(M, 1, N, dtype=torch.bool, device=X.device)
+    for t in range(1, T):
+        e = emission(t)
+        s = e.amax(1, keepdim=True)
+        nxt = torch.bmm(AT, alpha) * torch.exp(e - s)
+        r = nxt.amax(1, keepdim=True)
+        bad = r < tiny * 1e10
+        r = r.clamp_min(tiny)
+        nxt = nxt / r
+        nscale = log_scale + s + torch.log(r)
+        if t >= min_len:
+            active = (t < lengths).view(1, 1, N)
+            nxt = torch.where(active, nxt, alpha)
+            nscale = torch.where(active, nscale, log_scale)
+            bad = bad & active
+        underflow = underflow | bad
+        alpha, log_scale = nxt, nscale
+    if log_endprob is not None:
+        alpha = alpha * torch.exp(log_endprob).unsqueeze(-1)
+    ll = (log_scale + torch.log(alpha.sum(1, keepdim=True).clamp_min(tiny))).squeeze(1)  # [M, N]
+    underflow = underflow.squeeze(1)
+    if bool(underflow.any()):
+        mi, ni = underflow.nonzero(as_tuple=True)
+        Xs = X[ni]
+        log_b = log_emission_diag(Xs, means[mi], variances[mi])
+        end = None if log_endprob is None else log_endprob[mi]
+        exact = forward_loglik(log_startprob[mi], log_transmat[mi], log_b, lengths[ni], end)
+        ll = ll.index_put((mi, ni), exact)
+    return ll
+
+
+def backward(
+    log_transmat: Tensor, log_emission: Tensor, lengths: Tensor, log_endprob: Tensor | None = None
+) -> Tensor:
+    """Backward algorithm in log space: ``log_beta [..., T, K]`` with ``beta_{T_i - 1}`` = the end
+    probabilities (1 without ``log_endprob``); padding frames hold that same end value."""
+    lengths = _check_lengths(log_emission, lengths)
+    le = _time_major(log_emission)
+    T = le.shape[0]
+    A = torch.exp(log_transmat)
+    end = torch.zeros_like(le[0]) if log_endprob is None else torch.zeros_like(le[0]) + log_endprob
+    lb = end
+    betas = [lb]
+    for t in range(T - 2, -1, -1):
+        nxt = _log_matvec(lb + le[t + 1], A, transpose=True)
+        lb = torch.where((t < lengths - 1).unsqueeze(-1), nxt, end)
+        betas.append(lb)
+    return torch.stack(betas[::-1], dim=-2)
+
+
+def posteriors(
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """State posteriors ``gamma [..., T, K]`` (zero on padding), summed transition posteriors
+    ``xi_sum [..., K, K]`` (expected transition counts), and log-likelihoods ``[...]``."""
+    lengths = _check_lengths(log_emission, lengths)
+    log_alpha, loglik = forward(log_startprob, log_transmat, log_emission, lengths, log_endprob)
+    log_beta = backward(log_transmat, log_emission, lengths, log_endprob)
+    T = log_emission.shape[-2]
+    t_idx = torch.arange(T, device=log_emission.device)
+    valid = t_idx < lengths.unsqueeze(-1)  # [..., T]
+    log_gamma = log_alpha + log_beta - loglik.unsqueeze(-1).unsqueeze(-1)
+    gamma = torch.exp(log_gamma) * valid.unsqueeze(-1)
+    if T > 1:
+        # xi_t(i, j) = alpha_t(i) A_ij b_j(x_{t+1}) beta_{t+1}(j) / P, summed over valid t.
+        la = log_alpha[..., :-1, :]
+        lr = log_emission[..., 1:, :] + log_beta[..., 1:, :]
+        ma = la.max(-1, keepdim=True).values
+        mr = lr.max(-1, keepdim=True).values
+        ma = torch.where(torch.isfinite(ma), ma, torch.zeros_like(ma))
+        mr = torch.where(torch.isfinite(mr), mr, torch.zeros_like(mr))
+        scale = torch.exp((ma + mr).squeeze(-1) - loglik.unsqueeze(-1)) * valid[..., 1:]
+        a = torch.exp(la - ma) * scale.unsqueeze(-1)
+        r = torch.exp(lr - mr)
+        xi_sum = (a.transpose(-1, -2) @ r) * torch.exp(log_transmat)
+    else:
+        xi_sum = torch.zeros_like(log_transmat.expand(*log_emission.shape[:-2], *log_transmat.shape[-2:]))
+    return gamma, xi_sum, loglik
+
+
+def viterbi(
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Most likely state paths ``[..., T]`` (``-1`` on padding) and their log-probabilities ``[...]``."""
+    lengths = _check_lengths(log_emission, lengths)
+    le = _time_major(log_emission)
+    T = le.shape[0]
+    delta = log_startprob + le[0]
+    backptrs = []
+    for t in range(1, T):
+        cand = delta.unsqueeze(-1) + log_transmat  # [..., K_from, K_to]
+        best, arg = cand.max(dim=-2)
+        nxt = best + le[t]
+        active = (t < lengths).unsqueeze(-1)
+        delta = torch.where(active, nxt, delta)
+        backptrs.append(arg)
+    score, last = _end_term(delta, log_endprob).max(dim=-1)
+    path = torch.full((*log_emission.shape[:-2], T), -1, dtype=torch.long, device=log_emission.device)
+    state = last
+    for t in range(T - 1, -1, -1):
+        at_end = t == lengths - 1
+        inside = t < lengths - 1
+        if t < T - 1:
+            prev = torch.gather(backptrs[t], -1, state.unsqueeze(-1)).squeeze(-1)
+            state = torch.where(inside, prev, state)
+        state = torch.where(at_end, last, state)
+        path[..., t] = torch.where(t < lengths, state, torch.full_like(state, -1))
+    return path, score

@@ -1,0 +1,350 @@
+"""Correctness of cimodel.hmm: brute force, hmmlearn as the reference, EM, gradients, bad input."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+from hmmlearn import hmm as hl
+
+from cimodel.hmm import CheckpointError, GaussianHMM, HMMBank, fit_models, inference as inf
+
+
+def random_model(K, D, cov="diag", topology="ergodic", seed=0, dtype=torch.float64, max_jump=1):
+    rng = np.random.default_rng(seed)
+    m = GaussianHMM(K, D, covariance_type=cov, topology=topology, max_jump=max_jump, dtype=dtype)
+    if topology == "ergodic":
+        m.startprob_ = rng.dirichlet(np.ones(K))
+        m.transmat_ = rng.dirichlet(np.ones(K), size=K)
+    else:
+        A = np.zeros((K, K))
+        for i in range(K):
+            j = np.arange(i, min(K, i + max_jump + 1))
+            A[i, j] = rng.dirichlet(np.ones(len(j)))
+        m.transmat_ = A
+    m.means_ = rng.normal(size=(K, D)) * 2
+    if cov == "diag":
+        m.covars_ = rng.uniform(0.5, 2.0, size=(K, D))
+    else:
+        B = rng.normal(size=(K, D, D))
+        m.covars_ = B @ B.transpose(0, 2, 1) + 0.5 * np.eye(D)
+    return m
+
+
+def brute_force(m: GaussianHMM, x: torch.Tensor):
+    """log P(x) and the best path by enumerating all K^T state paths."""
+    K, T = m.n_states, x.shape[0]
+    ls, lt = m.log_startprob().detach(), m.log_transmat().detach()
+    lb = m.log_emission(x[None]).detach()[0]  # [T, K]
+    scores, paths = [], []
+    for path in itertools.product(range(K), repeat=T):
+        s = ls[path[0]] + lb[0, path[0]]
+        for t in range(1, T):
+            s = s + lt[path[t - 1], path[t]] + lb[t, path[t]]
+        scores.append(float(s))
+        paths.append(path)
+    scores = np.array(scores)
+    finite = scores[np.isfinite(scores)]
+    ll = np.log(np.exp(finite - finite.max()).sum()) + finite.max()
+    best = int(np.argmax(scores))
+    return ll, paths[best], scores[best]
+
+
+@pytest.mark.parametrize("cov", ["diag", "full"])
+@pytest.mark.parametrize("topology", ["ergodic", "left-right"])
+def test_forward_and_viterbi_equal_brute_force(cov, topology):
+    m = random_model(3, 2, cov, topology, seed=1)
+    x = torch.randn(5, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    ll, path, score = brute_force(m, x)
+    assert m.score(x) == pytest.approx(ll, abs=1e-10)
+    vpath, vscore = m.decode(x)
+    assert vscore == pytest.approx(score, abs=1e-10)
+    assert tuple(vpath.tolist()) == path
+    # posteriors sum to one per frame and xi sums to T-1
+    X, L = inf.pad_sequences([x])
+    gamma, xi, _ = inf.posteriors(m.log_startprob(), m.log_transmat(), m.log_emission(X), L)
+    assert torch.allclose(gamma.sum(-1), torch.ones(1, 5, dtype=torch.float64))
+    assert float(xi.detach().sum()) == pytest.approx(4.0)
+
+
+@pytest.mark.parametrize("cov", ["diag", "full"])
+def test_loglik_equals_hmmlearn_variable_lengths(cov):
+    rng = np.random.default_rng(7)
+    models = [random_model(4, 3, cov, seed=s) for s in range(3)]
+    seqs = [torch.tensor(rng.normal(size=(T, 3)) * 2) for T in (1, 2, 9, 33, 60)]
+    bank = HMMBank(models)
+    with torch.no_grad():
+        ll_bank = bank.log_likelihood(seqs).numpy()
+    for j, m in enumerate(models):
+        ref = m.to_hmmlearn()
+        want = np.array([ref.score(s.numpy()) for s in seqs])
+        with torch.no_grad():
+            got = m.log_likelihood(seqs).numpy()
+        np.testing.assert_allclose(got, want, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(ll_bank[:, j], want, atol=1e-6, rtol=0)
+        # one call on the concatenation with lengths, as hmmlearn users do
+        total = ref.score(np.concatenate([s.numpy() for s in seqs]), [len(s) for s in seqs])
+        assert float(got.sum()) == pytest.approx(total, abs=1e-6)
+
+
+def test_bank_left_right_and_underflow_fallback_match_reference():
+    # Tight left-right states and far-away data force the scaled path to underflow; the bank must
+    # detect it and still return the exact log-space value.
+    m = random_model(5, 2, "diag", "left-right", seed=2)
+    m.covars_ = np.full((5, 2), 1e-3)
+    far = torch.full((12, 2), 40.0, dtype=torch.float64)
+    near = torch.tensor(np.random.default_rng(0).normal(size=(12, 2)), dtype=torch.float64)
+    with torch.no_grad():
+        got = HMMBank([m, random_model(5, 2, "diag", "left-right", seed=3)]).log_likelihood([far, near])
+        want = torch.stack([m.log_likelihood([far, near])])[0]
+    assert torch.isfinite(got).all()
+    np.testing.assert_allclose(got[:, 0].numpy(), want.numpy(), rtol=1e-10)
+
+
+@pytest.mark.parametrize("cov", ["diag", "full"])
+def test_em_follows_hmmlearn(cov):
+    K, D = 3, 2
+    gen = random_model(K, D, "diag", seed=5)
+    seqs = [gen.sample(T, torch.Generator().manual_seed(i))[0] for i, T in enumerate((45, 60, 51, 70))]
+    init = random_model(K, D, cov, seed=9)
+    init.means_ = gen.means_ + 0.7  # a poor but not degenerate start
+    ref = init.to_hmmlearn()
+    ref.set_params(n_iter=12, tol=-np.inf, covars_prior=0.0, init_params="", params="stmc")
+    ref.fit(np.concatenate([s.numpy() for s in seqs]), [len(s) for s in seqs])
+    ours = init.clone()
+    ours.min_covar = 1e-9  # hmmlearn's M-step has no floor; keep ours out of the way
+    ours.fit(seqs, n_iter=12, tol=-np.inf, init=False)
+    np.testing.assert_allclose(ours.monitor_, ref.monitor_.history, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ours.means_, ref.means_, atol=1e-6)
+    assert ours.monitor_[-1] > ours.monitor_[0] + 1.0  # EM actually moved
+
+
+@pytest.mark.parametrize("cov", ["diag", "full"])
+@pytest.mark.parametrize("topology", ["ergodic", "left-right"])
+def test_training_loglik_never_decreases(cov, topology):
+    gen = random_model(4, 2, "diag", "left-right", seed=3)
+    seqs = [gen.sample(T, torch.Generator().manual_seed(T))[0] for T in (30, 45, 60, 50)]
+    m = GaussianHMM(4, 2, covariance_type=cov, topology=topology, n_iter=25, tol=-1.0)
+    m.fit(seqs)
+    h = np.array(m.monitor_)
+    assert len(h) == 25
+    assert np.all(np.diff(h) >= -1e-8 * np.abs(h[1:])), h
+
+
+def test_left_right_keeps_structural_zeros():
+    gen = random_model(6, 2, "diag", "left-right", seed=4, max_jump=2)
+    seqs = [gen.sample(50, torch.Generator().manual_seed(i))[0] for i in range(4)]
+    m = GaussianHMM(6, 2, topology="left-right", max_jump=2).fit(seqs)
+    A = m.transmat_
+    i, j = np.indices(A.shape)
+    assert np.all(A[(j < i) | (j > i + 2)] == 0.0)
+    assert np.all(m.startprob_[1:] == 0.0)
+    np.testing.assert_allclose(A.sum(1), 1.0)
+
+
+def test_one_frame_sequences_score_and_fit():
+    m = GaussianHMM(4, 3).fit([torch.zeros(1, 3), torch.ones(1, 3), torch.randn(5, 3)])
+    assert math.isfinite(m.score(torch.zeros(1, 3)))
+    ref = m.to_hmmlearn()
+    assert m.score(torch.ones(1, 3)) == pytest.approx(ref.score(np.ones((1, 3))), abs=1e-8)
+
+
+def test_gradient_descent_improves_nll():
+    gen = random_model(3, 2, "diag", "left-right", seed=8)
+    seqs = [gen.sample(40, torch.Generator().manual_seed(i))[0] for i in range(5)]
+    for cov in ("diag", "full"):
+        m = GaussianHMM(3, 2, covariance_type=cov)
+        opt = torch.optim.Adam(m.parameters(), lr=0.1)
+        first = None
+        for _ in range(25):
+            opt.zero_grad()
+            nll = -m.log_likelihood(seqs).sum()
+            nll.backward()
+            assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)
+            opt.step()
+            first = float(nll.detach()) if first is None else first
+        assert float(-m.log_likelihood(seqs).sum().detach()) < first - 50
+        # the bank is differentiable too
+        bank = HMMBank([m, m.clone()])
+        bank.log_likelihood(seqs).sum().backward()
+        assert m.means.grad is not None
+
+
+def test_fit_models_equals_separate_fits():
+    gens = [random_model(4, 2, "diag", "left-right", seed=s) for s in range(3)]
+    groups = [[g.sample(T, torch.Generator().manual_seed(T + 7 * s))[0] for T in (20, 35, 28)] for s, g in enumerate(gens)]
+    batched = fit_models([GaussianHMM(4, 2) for _ in range(3)], groups, n_iter=10)
+    for m, g in zip(batched, groups):
+        single = GaussianHMM(4, 2).fit(g, n_iter=10)
+        np.testing.assert_allclose(m.monitor_, single.monitor_, rtol=1e-9)
+        np.testing.assert_allclose(m.means_, single.means_, atol=1e-8)
+
+
+def test_weighted_fit_equals_repeated_sequences():
+    gen = random_model(3, 2, "diag", "left-right", seed=12)
+    a, b = (gen.sample(30, torch.Generator().manual_seed(i))[0] for i in (1, 2))
+    w = GaussianHMM(3, 2).fit([a, b], weights=[2.0, 1.0], n_iter=5)
+    r = GaussianHMM(3, 2).fit([a, a, b], n_iter=5)
+    np.testing.assert_allclose(w.means_, r.means_, atol=1e-8)
+    np.testing.assert_allclose(w.transmat_, r.transmat_, atol=1e-8)
+
+
+def test_absorb_overweights_from_statistics_without_sequences():
+    gen = random_model(4, 2, "diag", "left-right", seed=13)
+    seqs = [gen.sample(40, torch.Generator().manual_seed(i))[0] for i in range(3)]
+    m = GaussianHMM(4, 2).fit(seqs)
+    assert m.n_sequences_ == pytest.approx(3.0)
+    stats_before = m.statistics_
+    x = gen.sample(40, torch.Generator().manual_seed(99))[0] + 0.5
+    expected = m.clone().from_summaries(stats_before + m.summarize([x]))
+    before = m.score(x)
+    m.absorb(x)
+    assert m.n_sequences_ == pytest.approx(4.0)
+    np.testing.assert_allclose(m.means_, expected.means_, atol=1e-12)
+    assert m.score(x) > before
+    # the retrain alternative (Baum-Welch on all stored sequences) lands close to it
+    retrained = GaussianHMM(4, 2).fit(seqs + [x])
+    assert abs(retrained.score(x) - m.score(x)) < 0.1 * abs(before)
+    merged = GaussianHMM.merged(m, retrained)
+    assert merged.n_sequences_ == pytest.approx(8.0)
+
+
+def test_sampling_and_generalized_trajectory_reproducible():
+    m = random_model(5, 2, "diag", "left-right", seed=14)
+    a = m.sample(30, torch.Generator().manual_seed(5))
+    b = m.sample(30, torch.Generator().manual_seed(5))
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert torch.all(torch.diff(a[1]) >= 0)  # left-right paths never go back
+    g1, g2 = m.generalized_trajectory(50), m.generalized_trajectory(50)
+    assert g1.shape == (50, 2) and torch.equal(g1, g2)
+    assert torch.allclose(g1[0], m.means[0].detach())
+    assert torch.allclose(g1[-1], m.means[-1].detach())
+    bank = HMMBank([m, random_model(5, 2, "diag", "left-right", seed=15)])
+    s1 = bank.sample(3, 20, torch.Generator().manual_seed(1))
+    s2 = bank.sample(3, 20, torch.Generator().manual_seed(1))
+    assert s1.shape == (2, 3, 20, 2) and torch.equal(s1, s2)
+
+
+def test_sample_statistics_match_model():
+    m = random_model(2, 1, "diag", "ergodic", seed=16)
+    X = HMMBank([m]).sample(400, 50, torch.Generator().manual_seed(0))[0]
+    # stationary mean of the chain
+    A = torch.tensor(m.transmat_)
+    evals, evecs = torch.linalg.eig(A.T)
+    pi = evecs[:, torch.argmin((evals - 1).abs())].real
+    pi = pi / pi.sum()
+    stationary_mean = float(pi @ torch.tensor(m.means_[:, 0]))
+    assert float(X[:, 10:].mean()) == pytest.approx(stationary_mean, abs=0.1)
+
+
+@pytest.mark.parametrize("cov", ["diag", "full"])
+def test_save_load_round_trip_and_corrupt_files(tmp_path, cov):
+    gen = random_model(3, 2, "diag", "left-right", seed=17)
+    m = GaussianHMM(3, 2, covariance_type=cov).fit([gen.sample(30, torch.Generator().manual_seed(1))[0]])
+    p = tmp_path / "m.pt"
+    m.save(p)
+    r = GaussianHMM.load(p)
+    x = torch.randn(12, 2, dtype=torch.float64)
+    assert r.score(x) == pytest.approx(m.score(x), abs=1e-10)
+    r.absorb(x)  # statistics survived
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="not a readable"):
+        GaussianHMM.load(tmp_path / "junk.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a cimodel.GaussianHMM"):
+        GaussianHMM.load(tmp_path / "other.pt")
+    torch.save(np.random.default_rng(0), tmp_path / "pickle.pt")  # arbitrary object: refused
+    with pytest.raises(CheckpointError):
+        GaussianHMM.load(tmp_path / "pickle.pt")
+    data = p.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError):
+        GaussianHMM.load(tmp_path / "trunc.pt")
+
+
+def test_float32_end_to_end():
+    gen = random_model(3, 2, "diag", "left-right", seed=18)
+    seqs = [gen.sample(30, torch.Generator().manual_seed(i))[0].float() for i in range(3)]
+    m = GaussianHMM(3, 2, dtype=torch.float32).fit(seqs)
+    ll = m.log_likelihood(seqs)
+    assert ll.dtype == torch.float32
+    ref = GaussianHMM(3, 2).fit([s.double() for s in seqs])
+    np.testing.assert_allclose(ll.detach().numpy(), ref.log_likelihood(seqs).detach().numpy(), rtol=1e-3)
+    assert HMMBank([m]).log_likelihood(seqs).dtype == torch.float32
+
+
+# ------------------------------------------------------------------ bad input
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ([torch.tensor([[0.0, float("nan")], [1.0, 1.0]])], "NaN or Inf"),
+        ([torch.tensor([[0.0, float("inf")]])], "NaN or Inf"),
+        ([torch.zeros(0, 2)], "empty"),
+        ([], "no sequences"),
+        ([torch.zeros(5, 3)], "feature dimension 3, expected 2"),
+        ([torch.zeros(5)], "2-D"),
+    ],
+)
+def test_bad_sequences_raise_value_error(bad, match):
+    m = GaussianHMM(3, 2)
+    with pytest.raises(ValueError, match=match):
+        m.log_likelihood(bad)
+    with pytest.raises(ValueError, match=match):
+        m.fit(bad)
+    with pytest.raises(ValueError, match=match):
+        HMMBank([m]).log_likelihood(bad)
+
+
+def test_lengths_must_match_batch_and_strict_paths():
+    m = GaussianHMM(3, 2)
+    X = torch.zeros(2, 5, 2, dtype=torch.float64)
+    with pytest.raises(ValueError, match="lengths"):
+        inf.forward(m.log_startprob(), m.log_transmat(), m.log_emission(X), torch.tensor([5, 5, 5]))
+    with pytest.raises(ValueError, match="lengths"):
+        inf.forward(m.log_startprob(), m.log_transmat(), m.log_emission(X), torch.tensor([5, 9]))
+    strict = GaussianHMM(5, 2, strict=True)
+    with pytest.raises(ValueError, match="strict left-right"):
+        strict.log_likelihood([torch.zeros(4, 2)])
+    assert math.isfinite(strict.fit([torch.randn(8, 2)]).score(torch.randn(5, 2)))
+
+
+def test_constant_sequence_fits_thanks_to_floor():
+    m = GaussianHMM(4, 2, min_covar=1e-3).fit([torch.ones(30, 2), torch.ones(20, 2)])
+    assert np.all(m.covars_ >= 1e-3 - 1e-15)
+    assert math.isfinite(m.score(torch.ones(10, 2)))
+    full = GaussianHMM(3, 2, covariance_type="full").fit([torch.ones(30, 2)])
+    assert np.all(np.linalg.eigvalsh(full.covars_) >= 1e-3 - 1e-12)
+
+
+def test_bad_parameters_through_views_are_rejected():
+    m = GaussianHMM(3, 2, topology="ergodic")
+    with pytest.raises(ValueError, match="sum to 1"):
+        m.transmat_ = np.full((3, 3), 0.5)
+    with pytest.raises(ValueError, match="sum to 1"):
+        m.startprob_ = np.array([0.5, 0.2, 0.2])
+    with pytest.raises(ValueError, match="negative"):
+        m.startprob_ = np.array([1.2, -0.2, 0.0])
+    with pytest.raises(ValueError, match="shape"):
+        m.means_ = np.zeros((2, 2))
+    with pytest.raises(ValueError, match="positive"):
+        m.covars_ = np.zeros((3, 2))
+    f = GaussianHMM(2, 2, covariance_type="full")
+    with pytest.raises(ValueError, match="positive definite"):
+        f.covars_ = np.array([[[1.0, 2.0], [2.0, 1.0]]] * 2)
+    with pytest.raises(ValueError, match="symmetric"):
+        f.covars_ = np.array([[[1.0, 0.5], [0.0, 1.0]]] * 2)
+    lr = GaussianHMM(3, 2)
+    with pytest.raises(ValueError, match="structural zeros"):
+        lr.transmat_ = np.full((3, 3), 1 / 3)
+    with pytest.raises(ValueError, match="cannot start"):
+        lr.startprob_ = np.array([0.5, 0.5, 0.0])
+
+
+def test_hmmlearn_round_trip_preserves_topology():
+    m = random_model(4, 2, "full", "left-right", seed=19, max_jump=2)
+    back = GaussianHMM.from_hmmlearn(m.to_hmmlearn())
+    assert back.topology == "left-right" and back.max_jump == 2
+    np.testing.assert_allclose(back.covars_, m.covars_, atol=1e-12)
