@@ -107,7 +107,11 @@ def e_step(
     log_start = torch.log(params.startprob[owner])
     log_trans = torch.log(params.transmat[owner])
     log_b = params.log_emission(X, owner)
-    gamma, xi_sum, ll = inf.posteriors(log_start, log_trans, log_b, lengths, params.log_endprob(owner))
+    log_end = params.log_endprob(owner)
+    out = None if log_end is not None else inf.posteriors_scaled(log_start, log_trans, log_b, lengths)
+    if out is None:  # strict end state, or scaling underflowed: exact log-space recursion
+        out = inf.posteriors(log_start, log_trans, log_b, lengths, log_end)
+    gamma, xi_sum, ll = out
     w = weights.to(X.dtype)
     wg = gamma * w[:, None, None]
     M = n_models

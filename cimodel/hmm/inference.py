@@ -36,6 +36,7 @@ __all__ = [
     "forward_loglik_shared_diag",
     "backward",
     "posteriors",
+    "posteriors_scaled",
     "viterbi",
 ]
 
@@ -387,6 +388,59 @@ def posteriors(
         xi_sum = (a.transpose(-1, -2) @ r) * torch.exp(log_transmat)
     else:
         xi_sum = torch.zeros_like(log_transmat.expand(*log_emission.shape[:-2], *log_transmat.shape[-2:]))
+    return gamma, xi_sum, loglik
+
+
+def posteriors_scaled(
+    log_startprob: Tensor, log_transmat: Tensor, log_emission: Tensor, lengths: Tensor
+) -> tuple[Tensor, Tensor, Tensor] | None:
+    """:func:`posteriors` by Rabiner's scaled forward-backward (probabilities renormalised every frame).
+
+    About three times fewer tensor operations per frame than the log-space recursion, which is
+    what makes Baum-Welch on small models fast. Padding frames get emission 1 so they leave the
+    scaled quantities untouched. Returns ``None`` when scaling underflows (every reachable state
+    ~700 nats (float64) below the frame's best state); callers then use the exact log-space
+    :func:`posteriors`.
+    """
+    lengths = _check_lengths(log_emission, lengths)
+    B, T, K = log_emission.shape[-3:] if log_emission.dim() == 3 else (None, *log_emission.shape[-2:])
+    if log_emission.dim() != 3:
+        return None
+    t_idx = torch.arange(T, device=log_emission.device)
+    valid = (t_idx < lengths.unsqueeze(-1)).unsqueeze(-1)  # [B, T, 1]
+    mx = log_emission.amax(-1, keepdim=True)
+    b = torch.where(valid, torch.exp(log_emission - mx), torch.ones_like(log_emission))
+    mx = mx * valid
+    A = torch.exp(log_transmat)
+    A = A.expand(B, K, K) if A.dim() == 2 else A
+    a = torch.exp(log_startprob).expand(B, K) * b[:, 0]
+    c0 = a.sum(-1, keepdim=True)
+    alphas = [a / c0]
+    cs = [c0]
+    for t in range(1, T):
+        a = torch.bmm(alphas[-1].unsqueeze(1), A).squeeze(1) * b[:, t]
+        c = a.sum(-1, keepdim=True)
+        cs.append(c)
+        alphas.append(a / c)
+    c = torch.stack(cs, 1)  # [B, T, 1]
+    if not bool((c > 0).all()) or not bool(torch.isfinite(c).all()):
+        return None
+    alpha = torch.stack(alphas, 1)
+    loglik = (torch.log(c) + mx).sum((1, 2))
+    bc = b / c  # b_{t} / c_{t}
+    beta = torch.ones(B, K, dtype=b.dtype, device=b.device)
+    betas = [beta]
+    At = A.transpose(-1, -2)
+    for t in range(T - 2, -1, -1):
+        beta = torch.bmm((bc[:, t + 1] * beta).unsqueeze(1), At).squeeze(1)
+        betas.append(beta)
+    beta = torch.stack(betas[::-1], 1)
+    gamma = alpha * beta * valid
+    if T > 1:
+        r = (bc[:, 1:] * beta[:, 1:]) * valid[:, 1:]
+        xi_sum = (alpha[:, :-1].transpose(1, 2) @ r) * A
+    else:
+        xi_sum = torch.zeros_like(A)
     return gamma, xi_sum, loglik
 
 
