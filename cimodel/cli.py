@@ -34,6 +34,41 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    """The paper's scenarios end to end; writes DIR/report.md, DIR/metrics.json and DIR/figures/*.png."""
+    from pathlib import Path
+
+    from cimodel.experiments.dollar1 import default_dollar1_folder
+    from cimodel.experiments.reproduce import ReproduceConfig, reproduce
+
+    torch.set_num_threads(args.threads)
+    fsdd = _folder(args.fsdd, "FSDD")
+    if args.dollar1 == "auto":
+        dollar1 = default_dollar1_folder()
+    elif args.dollar1 in (None, "none"):
+        dollar1 = None
+    else:
+        dollar1 = _folder(args.dollar1, "$1 unistroke")
+    cfg = ReproduceConfig(out=Path(args.out), fsdd=fsdd, dollar1=dollar1, k=args.folds, seed=args.seed,
+                          compare_without_cp=not args.no_compare, baselines=not args.no_baselines,
+                          finetune=not args.no_finetune)
+    rep = reproduce(cfg, progress=not args.quiet)
+    print(f"report: {Path(args.out) / 'report.md'}  metrics: {Path(args.out) / 'metrics.json'}  "
+          f"figures: {len(rep.figures)} PNG files in {Path(args.out) / 'figures'}")
+    return 0
+
+
+def _folder(value: str | None, what: str):
+    from pathlib import Path
+
+    if value is None:
+        return None
+    p = Path(value)
+    if not p.is_dir():
+        raise SystemExit(f"cimodel: the {what} folder {value!r} does not exist")
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cimodel", description="Conceptual imitation learning toolkit")
     sub = p.add_subparsers(dest="command", required=True)
@@ -41,6 +76,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--states", type=int, default=10)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
+    r = sub.add_parser("reproduce", help="run the paper's scenarios and write the report (figures, tables, metrics.json)")
+    r.add_argument("--out", required=True, help="report folder to write")
+    r.add_argument("--fsdd", default=None, help="FSDD-format folder of spoken digits ({digit}_{speaker}_{index}.wav): adds the auditory modality")
+    r.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder; 'auto' (default) uses ../shared/data/dollar1_unistroke if present, 'none' skips")
+    r.add_argument("--folds", type=int, default=5, help="cross-validation folds (paper: 5)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadier for these small HMMs)")
+    r.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
+    r.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
+    r.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(func=_reproduce)
     return p
 
 

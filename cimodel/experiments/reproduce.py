@@ -1,0 +1,220 @@
+"""``cimodel reproduce``: the paper's scenarios end to end on bundled (generated) data, plus real data if present.
+
+Scenario 1 (Sec. V): 210 generated sign demonstrations; visual {dx, dy} and motor (robot IK) learners, 5-fold
+cross-validation with and without conceptual prototypes, recognition by HMM type, batch baselines, and
+multimodal fusion. With an FSDD folder the auditory modality joins (spoken digits paired with the gestures of
+their concept). Scenario 2 (Sec. VI): EBCIL on 120 generated kinesthetic actions whose effects are rendered
+faces (Eigenfaces) and a touch caress. With the $1 logs: the relational experiment on real stylus trajectories,
+writers mixed across folds and writers left out.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .data import Dataset
+from .protocol import ExperimentResult, FusionResult, features_for, run_experiment, run_fusion, settings_for
+
+__all__ = ["ReproduceConfig", "Reproduction", "reproduce", "build_effect_recognizer", "dollar1_dataset"]
+
+
+@dataclass
+class ReproduceConfig:
+    out: Path
+    fsdd: Path | None = None
+    dollar1: Path | None = None
+    k: int = 5
+    seed: int = 0
+    dollar1_reps: int = 2
+    dollar1_speeds: tuple[str, ...] = ("medium",)
+    compare_without_cp: bool = True
+    baselines: bool = True
+    finetune: bool = True
+
+
+@dataclass
+class Reproduction:
+    experiments: dict[str, ExperimentResult] = field(default_factory=dict)
+    fusion: FusionResult | None = None
+    dollar1: dict[str, ExperimentResult] = field(default_factory=dict)
+    finetune: list[dict[str, Any]] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    figures: list[str] = field(default_factory=list)
+
+
+def build_effect_recognizer(seed: int = 0, n_per_class: int = 20):
+    """The robot's prior knowledge of effects (Sec. VI): Eigenfaces on faces it saw before (rendered with other
+    seeds than the experiment's) and the touch-sensor caress recogniser."""
+    from modalities.effects import FacialOrTouchEffect
+    from modalities.emotion import EigenfacesClassifier, render_face
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xFACE]))
+    images, labels = [], []
+    for expr in ("angry", "unhappy", "happy", "neutral"):
+        for _ in range(n_per_class):
+            images.append(render_face(expr, rng))
+            labels.append(expr)
+    clf = EigenfacesClassifier().fit(images, labels)
+    return FacialOrTouchEffect(clf)
+
+
+def dollar1_dataset(folder: Path, reps: int, speeds: tuple[str, ...], seed: int = 0) -> Dataset:
+    """The $1 logs as relational concepts, ``reps`` repetitions per gesture, writer and speed (seeded pick)."""
+    from .dollar1 import load_dollar1
+
+    demos = load_dollar1(folder, speeds=speeds)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xD011]))
+    groups: dict[tuple, list] = {}
+    for d in demos:
+        groups.setdefault((d.variant, d.subject, d.meta.get("speed")), []).append(d)
+    picked = []
+    for key in sorted(groups):
+        g = groups[key]
+        picked.extend(g[i] for i in sorted(rng.choice(len(g), size=min(reps, len(g)), replace=False)))
+    return Dataset(picked, "dollar1")
+
+
+def _progress_factory(enabled: bool) -> tuple[Callable[[str, int, int], None] | None, Callable[[], None]]:
+    if not enabled:
+        return None, lambda: None
+    from tqdm.auto import tqdm
+
+    state: dict[str, Any] = {"bar": None, "desc": None}
+
+    def cb(desc: str, done: int, total: int) -> None:
+        if state["desc"] != desc:
+            if state["bar"] is not None:
+                state["bar"].close()
+            state["bar"] = tqdm(total=total, desc=desc, unit="demo", leave=False, disable=None, mininterval=1.0)
+            state["desc"] = desc
+        bar = state["bar"]
+        bar.update(done - bar.n)
+
+    def close() -> None:
+        if state["bar"] is not None:
+            state["bar"].close()
+            state["bar"] = None
+            state["desc"] = None
+
+    return cb, close
+
+
+def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str], None] = print) -> Reproduction:
+    """Run everything, write figures, ``report.md`` and ``metrics.json`` into ``cfg.out``."""
+    from .fsdd import load_fsdd, pair_with_gestures, select_paper_counts
+    from .report import write_report
+    from .scenario2 import generate_scenario2
+    from .signs import generate_signs
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rep = Reproduction()
+    cb, close = _progress_factory(progress)
+    t_all = time.perf_counter()
+
+    # ---------------------------------------------------------------- Scenario 1 data
+    t = time.perf_counter()
+    signs = generate_signs(seed=cfg.seed, with_motor=True)
+    modalities_used = ["visual", "motor"]
+    if cfg.fsdd is not None:
+        audio = select_paper_counts(load_fsdd(cfg.fsdd), seed=cfg.seed)
+        ds1 = Dataset(pair_with_gestures(audio, signs, seed=cfg.seed), "scenario1+fsdd")
+        modalities_used.append("auditory")
+        log(f"auditory modality: {len(audio)} FSDD recordings from {cfg.fsdd}, paired with the generated gestures")
+    else:
+        ds1 = Dataset(signs, "scenario1")
+        rep.notes.append("No FSDD folder given (--fsdd): Scenario 1 ran without the auditory modality.")
+        log("no FSDD folder given: Scenario 1 runs without the auditory modality (use --fsdd FOLDER)")
+    feats = {m: features_for(ds1, m) for m in modalities_used}
+    motor_programs = [torch.as_tensor(d.motor) for d in ds1]  # Alg. 1 line 22: m* with Perform(m*) = x (robot IK)
+    rep.timings["scenario1_data"] = time.perf_counter() - t
+
+    # ---------------------------------------------------------------- Scenario 1 learners
+    for m in modalities_used:
+        t = time.perf_counter()
+        log(f"Scenario 1, {m}: {cfg.k}-fold RBCIL" + (" with and without conceptual prototypes" if cfg.compare_without_cp else ""))
+        rep.experiments[m] = run_experiment(
+            f"{m}", ds1, m, k=cfg.k, seed=cfg.seed, features=feats[m], motor_programs=motor_programs,
+            compare_without_cp=cfg.compare_without_cp, baselines=cfg.baselines, progress=cb,
+        )
+        close()
+        rep.timings[f"scenario1_{m}"] = time.perf_counter() - t
+        s = rep.experiments[m].summary()
+        log(f"  {m}: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}; "
+            f"perceptual prototypes per fold {s['perceptual_prototypes_total_per_fold']}")
+    t = time.perf_counter()
+    rep.fusion = run_fusion(rep.experiments)
+    rep.timings["scenario1_fusion"] = time.perf_counter() - t
+
+    # ---------------------------------------------------------------- discriminative fine-tuning (Lightning)
+    if cfg.finetune:
+        t = time.perf_counter()
+        try:
+            from .lightning import finetune_and_compare
+        except ImportError as exc:  # pragma: no cover - reported, not hidden
+            rep.notes.append(f"Discriminative fine-tuning skipped: {exc}")
+        else:
+            exp = rep.experiments["visual"]
+            for fr in exp.folds:
+                train = [(exp.features[i], fr.learner.history[s].concept) for s, i in enumerate(fr.train_index)]
+                test = [(exp.features[i], y) for i, y in zip(fr.test_index, fr.test_true)]
+                res = finetune_and_compare(fr.learner, train, test, founders=fr.founders)
+                rep.finetune.append({"fold": fr.fold, **{k: v for k, v in res.items() if isinstance(v, (int, float, str))}})
+        rep.timings["finetune_visual"] = time.perf_counter() - t
+
+    # ---------------------------------------------------------------- Scenario 2 (EBCIL)
+    t = time.perf_counter()
+    log(f"Scenario 2: {cfg.k}-fold EBCIL on kinesthetic actions, effects recognised from faces and touch")
+    ds2 = Dataset(generate_scenario2(seed=cfg.seed), "scenario2")
+    recognizer = build_effect_recognizer(cfg.seed)
+    truth = [d.meta["effect_label"] for d in ds2]
+    effect_acc = float(np.mean([recognizer(d.effect) == y for d, y in zip(ds2, truth)]))
+    rep.notes.append(f"Scenario 2 effect recogniser (Eigenfaces + touch) accuracy on the 120 effects: {effect_acc:.3f}")
+    rep.experiments["scenario2"] = run_experiment(
+        "scenario2", ds2, "motor", k=cfg.k, seed=cfg.seed, effect_recognizer=recognizer, baselines=cfg.baselines,
+        progress=cb,
+    )
+    close()
+    rep.timings["scenario2"] = time.perf_counter() - t
+    s = rep.experiments["scenario2"].summary()
+    log(f"  scenario2: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}")
+
+    # ---------------------------------------------------------------- $1 unistroke logs (real data)
+    if cfg.dollar1 is not None:
+        t = time.perf_counter()
+        ds3 = dollar1_dataset(cfg.dollar1, cfg.dollar1_reps, cfg.dollar1_speeds, cfg.seed)
+        log(f"$1 unistroke logs: {len(ds3)} real stylus gestures of {len(ds3.subjects)} writers as "
+            f"{len(ds3.concept_names)} relational concepts")
+        f3 = features_for(ds3, "visual")
+        rep.dollar1["writers_mixed"] = run_experiment(
+            "dollar1 writers mixed", ds3, "visual", k=cfg.k, seed=cfg.seed, features=f3,
+            compare_without_cp=False, baselines=cfg.baselines, progress=cb)
+        close()
+        n_groups = min(cfg.k, len(ds3.subjects))
+        rep.dollar1["writers_left_out"] = run_experiment(
+            "dollar1 writers left out", ds3, "visual", k=n_groups, seed=cfg.seed, features=f3,
+            compare_without_cp=False, baselines=cfg.baselines, progress=cb,
+            splits=ds3.split_by_subject(n_groups=n_groups, seed=cfg.seed))
+        close()
+        rep.timings["dollar1"] = time.perf_counter() - t
+        for k_, e in rep.dollar1.items():
+            s = e.summary()
+            log(f"  dollar1 {k_}: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}")
+    else:
+        rep.notes.append("No $1 unistroke folder found: the real-trajectory experiment did not run (--dollar1 FOLDER).")
+
+    rep.timings["total_before_report"] = time.perf_counter() - t_all
+    t = time.perf_counter()
+    write_report(rep, out, cfg)
+    rep.timings["report"] = time.perf_counter() - t
+    (out / "timings.json").write_text(json.dumps({k: round(v, 2) for k, v in rep.timings.items()}, indent=2))
+    return rep

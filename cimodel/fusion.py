@@ -1,0 +1,160 @@
+"""Multimodal concept recognition (Sec. V-C, eqs. 24-26).
+
+A multimodal concept is a set of prototypes from several modalities. Here each modality has its own
+learner (its own memory of exemplars and prototypes); ``concept_keys`` align the modalities' concept
+ids to shared concept keys (by default each concept's ``label``: the effect label in EBCIL, or the
+label a simulated teacher founded it with).
+
+Eq. 24: ``log P(x_1..x_L | q_y) = sum_l max_{lambda in q_y, modality l} log P(x_l | lambda) / T_l``;
+eq. 25: ``y* = argmax_y``; eq. 26: the confidence, the mean over test items of
+``(1/L) (log P(.. | q_true) - max_{y != true} log P(.. | q_y))``.
+
+Choice where the paper is silent: a modality in which a concept has no prototype is skipped for that
+concept (its term is omitted from the sum, not counted as -inf), so that concepts learned from fewer
+modalities stay recognisable; a concept none of the perceived modalities knows is not a candidate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from cimodel.recall import RecallMode, recognize_batch
+
+__all__ = ["FusedRecognition", "MultimodalRecognizer", "fuse_scores", "recognition_confidence"]
+
+
+@dataclass
+class FusedRecognition:
+    """Eq. 25 result: the concept key, the fused eq. 24 score of every candidate concept, and the
+    per-modality per-frame terms (``per_modality[name][key]``)."""
+
+    concept: Hashable | None
+    scores: dict[Hashable, float]
+    per_modality: dict[str, dict[Hashable, float]]
+
+
+def fuse_scores(per_modality: Mapping[str, Mapping[Hashable, float]]) -> dict[Hashable, float]:
+    """Eq. 24 from per-modality, per-concept length-normalised log-likelihoods (missing terms skipped)."""
+    fused: dict[Hashable, float] = {}
+    for terms in per_modality.values():
+        for key, v in terms.items():
+            fused[key] = fused.get(key, 0.0) + float(v)
+    return fused
+
+
+class MultimodalRecognizer:
+    """Recognise simultaneous perceptions of several modalities with eqs. 24-25.
+
+    Args:
+        learners: modality name -> a trained learner (``RBCIL``/``EBCIL``) of that modality.
+        concept_keys: modality name -> {learner concept id -> shared concept key}. Missing modalities
+            use each concept's ``label`` (an error if a concept has none).
+        using: which of each memory's HMMs recognise (``"prototypes"``, the paper's default).
+    """
+
+    def __init__(
+        self,
+        learners: Mapping[str, object],
+        concept_keys: Mapping[str, Mapping[int, Hashable]] | None = None,
+        using: RecallMode = "prototypes",
+    ) -> None:
+        if not learners:
+            raise ValueError("MultimodalRecognizer needs at least one modality's learner")
+        self.learners = dict(learners)
+        self.using = using
+        self.concept_keys: dict[str, dict[int, Hashable]] = {}
+        for name, learner in self.learners.items():
+            given = None if concept_keys is None else concept_keys.get(name)
+            if given is not None:
+                self.concept_keys[name] = dict(given)
+                continue
+            keys = {}
+            for cid, concept in learner.memory.concepts.items():
+                if concept.label is None:
+                    raise ValueError(
+                        f"modality {name!r}: concept {cid} has no label; pass concept_keys to align the modalities"
+                    )
+                keys[cid] = concept.label
+            self.concept_keys[name] = keys
+
+    @property
+    def modalities(self) -> list[str]:
+        return list(self.learners)
+
+    def modality_terms(self, name: str, sequences: Sequence[torch.Tensor]) -> list[dict[Hashable, float]]:
+        """Per-item ``{key: max_lambda log P(x|lambda) / T}`` for one modality (one batched bank call)."""
+        if name not in self.learners:
+            raise ValueError(f"unknown modality {name!r}; this recogniser has {self.modalities}")
+        learner = self.learners[name]
+        try:
+            seqs = [learner._validate(s) for s in sequences]
+        except ValueError as exc:
+            raise ValueError(f"modality {name!r}: {exc}") from None
+        recs = recognize_batch(learner.memory, seqs, using=self.using)
+        keys = self.concept_keys[name]
+        out = []
+        for seq, rec in zip(seqs, recs):
+            T = int(seq.shape[0])
+            terms: dict[Hashable, float] = {}
+            for cid, ll in rec.scores.items():
+                if not np.isfinite(ll):
+                    continue  # the concept has no model in this modality: skipped
+                if cid not in keys:
+                    raise ValueError(f"modality {name!r}: concept {cid} is missing from concept_keys")
+                key = keys[cid]
+                terms[key] = max(terms.get(key, -np.inf), ll / T)
+            out.append(terms)
+        return out
+
+    def recognize_batch(self, perceptions: Sequence[Mapping[str, torch.Tensor]]) -> list[FusedRecognition]:
+        """Eqs. 24-25 for many items; each item maps modality names to its ``[T_l, D_l]`` sequence.
+
+        All items must perceive the same modalities (batched per modality)."""
+        perceptions = list(perceptions)
+        if not perceptions:
+            return []
+        names = list(perceptions[0])
+        if not names:
+            raise ValueError("an item perceives no modality")
+        for i, p in enumerate(perceptions):
+            if list(p) != names:
+                raise ValueError(f"item {i} perceives modalities {list(p)}, item 0 perceives {names}")
+        unknown = [n for n in names if n not in self.learners]
+        if unknown:
+            raise ValueError(f"unknown modalities {unknown}; this recogniser has {self.modalities}")
+        terms = {n: self.modality_terms(n, [p[n] for p in perceptions]) for n in names}
+        out = []
+        for i in range(len(perceptions)):
+            per = {n: terms[n][i] for n in names}
+            fused = fuse_scores(per)
+            best = max(fused, key=fused.get) if fused else None
+            out.append(FusedRecognition(best, fused, per))
+        return out
+
+    def recognize(self, perception: Mapping[str, torch.Tensor]) -> FusedRecognition:
+        return self.recognize_batch([perception])[0]
+
+
+def recognition_confidence(results: Sequence[FusedRecognition], true_keys: Sequence[Hashable]) -> float:
+    """Eq. 26: mean over items of ``(1/L)(score(true) - max_{y != true} score(y))``.
+
+    ``L`` is the number of modalities perceived by the item. Items whose true concept is not among
+    the candidates count with the true score at -inf (so a missing concept shows up, rather than
+    being silently dropped) — the result is then -inf.
+    """
+    if len(results) != len(true_keys) or not results:
+        raise ValueError(f"need one true concept per result; got {len(results)} results, {len(true_keys)} keys")
+    vals = []
+    for r, y in zip(results, true_keys):
+        L = max(1, len(r.per_modality))
+        true = r.scores.get(y, -np.inf)
+        others = [v for k, v in r.scores.items() if k != y]
+        rival = max(others) if others else -np.inf
+        if not np.isfinite(rival):
+            rival = true if np.isfinite(true) else 0.0  # a single candidate: margin 0
+        vals.append((true - rival) / L)
+    return float(np.mean(vals))

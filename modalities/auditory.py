@@ -1,0 +1,152 @@
+"""Auditory modality (paper Sec. V-B): speech -> the first MFCCs per frame.
+
+The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and keeps the first four.  Here:
+
+* :func:`read_wav` reads a WAV file with ``scipy.io.wavfile`` (not ``torchaudio.load``, which needs
+  torchcodec/ffmpeg) into a mono float waveform in [-1, 1] at its own sample rate;
+* :func:`trim_silence` removes leading and trailing silence by frame energy: frames (``frame_ms`` long, every
+  ``hop_ms``) whose RMS level is more than ``top_db`` dB below the loudest frame's are silent; the waveform is
+  cut to the span from the first to the last non-silent frame (pauses inside the utterance are kept);
+* :func:`mfcc` computes ``torchaudio.transforms.MFCC`` with frames of ``frame_ms`` every ``hop_ms`` at any
+  sample rate: window and hop in samples follow from the rate; ``n_fft`` equals the window, so the FFT bins
+  are ``1000 / frame_ms`` Hz apart at every rate; no centring or padding, so ``T = 1 + (N - win) // hop``;
+  a periodic Hann window scaled to unit sum (so a sinusoid's power, hence the coefficients, do not depend on
+  the sample rate); ``n_mels`` HTK mel filters up to ``f_max`` (Nyquist by default); dB log-mel energies
+  (``top_db=80``); an orthonormal DCT-II; coefficients c0..c(keep-1) are kept.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ._checks import as_float_array
+
+__all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract"]
+
+
+def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
+    """WAV file -> ``(waveform [N] float64 in [-1, 1], sample_rate)``; multi-channel audio is averaged to mono."""
+    from scipy.io import wavfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"WAV file not found: {path}")
+    try:
+        sr, data = wavfile.read(str(path))
+    except (ValueError, OSError, EOFError) as exc:
+        raise ValueError(f"cannot read WAV file {path}: {exc}") from None
+    if data.dtype == np.uint8:
+        x = (data.astype(np.float64) - 128.0) / 128.0
+    elif np.issubdtype(data.dtype, np.integer):
+        x = data.astype(np.float64) / float(-np.iinfo(data.dtype).min)
+    else:
+        x = data.astype(np.float64)
+    if x.ndim == 2:
+        x = x.mean(axis=1)
+    if x.size == 0:
+        raise ValueError(f"WAV file {path} has no samples")
+    if not np.isfinite(x).all():
+        raise ValueError(f"WAV file {path} contains NaN or Inf samples")
+    return x, int(sr)
+
+
+def _check_waveform(waveform: Any, sample_rate: Any) -> tuple[np.ndarray, int]:
+    x = as_float_array(waveform, "waveform")
+    if x.ndim == 2 and 1 in x.shape:
+        x = x.reshape(-1)
+    if x.ndim != 1:
+        raise ValueError(f"waveform: expected a mono 1-D signal, got shape {x.shape}")
+    if isinstance(sample_rate, bool) or not np.isfinite(sample_rate) or int(sample_rate) != sample_rate \
+            or sample_rate <= 0:
+        raise ValueError(f"sample_rate must be a positive integer, got {sample_rate!r}")
+    return x, int(sample_rate)
+
+
+def _frame_params(sample_rate: int, frame_ms: float, hop_ms: float) -> tuple[int, int]:
+    if not (frame_ms > 0 and hop_ms > 0):
+        raise ValueError(f"frame_ms and hop_ms must be positive, got {frame_ms}, {hop_ms}")
+    win = int(round(sample_rate * frame_ms / 1000.0))
+    hop = int(round(sample_rate * hop_ms / 1000.0))
+    if win < 2 or hop < 1:
+        raise ValueError(f"frame of {frame_ms} ms / hop of {hop_ms} ms is too short at {sample_rate} Hz")
+    return win, hop
+
+
+def frame_signal_db(x: np.ndarray, win: int, hop: int) -> np.ndarray:
+    """RMS level (dB) of frames of ``win`` samples every ``hop`` samples (no padding)."""
+    n = 1 + (x.size - win) // hop
+    idx = np.arange(win)[None, :] + hop * np.arange(n)[:, None]
+    rms = np.sqrt(np.mean(x[idx] ** 2, axis=1))
+    return 20.0 * np.log10(np.maximum(rms, 1e-12))
+
+
+def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame_ms: float = 25.0,
+                 hop_ms: float = 10.0) -> np.ndarray:
+    """Cut leading/trailing silence: keep from the first to the last frame within ``top_db`` dB of the loudest.
+
+    Raises ValueError for a silent (all-zero) or shorter-than-one-frame signal.
+    """
+    x, sr = _check_waveform(waveform, sample_rate)
+    win, hop = _frame_params(sr, frame_ms, hop_ms)
+    if x.size < win:
+        raise ValueError(f"waveform of {x.size} samples is shorter than one {frame_ms} ms frame ({win} samples)")
+    if not np.any(x != 0):
+        raise ValueError("waveform is silent (all samples are zero)")
+    db = frame_signal_db(x, win, hop)
+    loud = np.flatnonzero(db >= db.max() - top_db)
+    return x[loud[0] * hop: loud[-1] * hop + win]
+
+
+def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = 4, frame_ms: float = 25.0,
+         hop_ms: float = 10.0, trim_silence: bool = True, *, n_mels: int = 26, f_min: float = 0.0,
+         f_max: float | None = None, top_db: float = 35.0) -> torch.Tensor:
+    """MFCC perception sequence ``[T, keep]`` (float64) of a mono waveform at any sample rate (Sec. V-B).
+
+    ``trim_silence`` applies :func:`trim_silence` (``top_db`` below the loudest frame) first.  Fewer than two
+    frames after trimming raise ValueError.
+    """
+    import torchaudio  # lazy: only the auditory path needs it
+
+    x, sr = _check_waveform(waveform, sample_rate)
+    if not (1 <= keep <= n_mfcc <= n_mels):
+        raise ValueError(f"need 1 <= keep <= n_mfcc <= n_mels, got keep={keep}, n_mfcc={n_mfcc}, n_mels={n_mels}")
+    win, hop = _frame_params(sr, frame_ms, hop_ms)
+    if trim_silence:
+        x = globals()["trim_silence"](x, sr, top_db=top_db, frame_ms=frame_ms, hop_ms=hop_ms)
+    if x.size < win + hop:
+        raise ValueError(f"waveform gives fewer than 2 frames of {frame_ms} ms every {hop_ms} ms "
+                         f"({x.size} samples at {sr} Hz)")
+    f_max = sr / 2.0 if f_max is None else float(f_max)
+    if not (0 <= f_min < f_max <= sr / 2.0):
+        raise ValueError(f"need 0 <= f_min < f_max <= sample_rate/2, got f_min={f_min}, f_max={f_max}, sr={sr}")
+    n_fft = win
+    transform = torchaudio.transforms.MFCC(
+        sample_rate=sr, n_mfcc=n_mfcc, dct_type=2, norm="ortho", log_mels=False,
+        melkwargs=dict(n_fft=n_fft, win_length=win, hop_length=hop, f_min=f_min, f_max=f_max, n_mels=n_mels,
+                       center=False, normalized=False, window_fn=_unit_sum_hann, power=2.0,
+                       mel_scale="htk", norm=None),
+    ).to(torch.float64)
+    feats = transform(torch.from_numpy(x))  # [n_mfcc, T]
+    return feats[:keep].T.contiguous()
+
+
+def _unit_sum_hann(n: int, **kwargs: Any) -> torch.Tensor:
+    w = torch.hann_window(n, **kwargs)
+    return w / w.sum()
+
+
+def extract(raw: Any, *, keep: int = 4, **kwargs: Any) -> torch.Tensor:
+    """Auditory perception sequence ``[T, keep]`` from a WAV path or a ``(waveform, sample_rate)`` tuple."""
+    if isinstance(raw, (str, os.PathLike)):
+        x, sr = read_wav(raw)
+    elif isinstance(raw, tuple) and len(raw) == 2:
+        x, sr = raw
+    else:
+        raise ValueError("auditory input: expected a WAV path or a (waveform, sample_rate) tuple, "
+                         f"got {type(raw).__name__}")
+    return mfcc(x, sr, keep=keep, **kwargs)
