@@ -1,0 +1,96 @@
+"""Multimodal fusion (eqs. 24-26) on a constructed case where each modality alone confuses a different pair."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cimodel import RBCIL, MultimodalRecognizer, SimulatedTeacher, recognition_confidence
+from cimodel.fusion import fuse_scores
+
+# modality "a" cannot tell A from B; modality "b" cannot tell B from C.
+DIRECTIONS = {
+    "a": {"A": (1.0, 0.0), "B": (1.0, 0.0), "C": (0.0, 1.0)},
+    "b": {"A": (-1.0, 1.0), "B": (1.0, 1.0), "C": (1.0, 1.0)},
+}
+
+
+def demo(modality: str, concept: str, rng: np.random.Generator, T: int = 16) -> torch.Tensor:
+    d = np.array(DIRECTIONS[modality][concept])
+    t = np.linspace(0, 1, T)[:, None]
+    return torch.tensor(t * d * 3 + rng.normal(scale=0.15, size=(T, 2)))
+
+
+@pytest.fixture(scope="module")
+def trained():
+    rng = np.random.default_rng(0)
+    stream = [c for _ in range(8) for c in "ABC"]
+    learners = {}
+    keys = {}
+    for m in ("a", "b"):
+        learner = RBCIL(2, n_states=3, seed=1)
+        teacher = SimulatedTeacher()
+        for c in stream:
+            learner.observe(demo(m, c, rng), teacher.judging(c))
+        learners[m] = learner
+        keys[m] = dict(teacher.founders)
+    test = [(c, {m: demo(m, c, rng) for m in ("a", "b")}) for _ in range(10) for c in "ABC"]
+    return learners, keys, test
+
+
+def test_fusion_beats_each_modality_alone(trained):
+    learners, keys, test = trained
+    truth = [c for c, _ in test]
+    accs = {}
+    for combo in (("a",), ("b",), ("a", "b")):
+        rec = MultimodalRecognizer({m: learners[m] for m in combo}, concept_keys={m: keys[m] for m in combo})
+        out = rec.recognize_batch([{m: p[m] for m in combo} for _, p in test])
+        accs[combo] = np.mean([o.concept == y for o, y in zip(out, truth)])
+    assert accs[("a", "b")] >= 0.95
+    assert accs[("a", "b")] > accs[("a",)] + 0.15
+    assert accs[("a", "b")] > accs[("b",)] + 0.15
+    # each modality alone gets the concept it can separate right
+    rec_a = MultimodalRecognizer({"a": learners["a"]}, concept_keys={"a": keys["a"]})
+    assert all(r.concept == "C" for r in rec_a.recognize_batch([{"a": p["a"]} for c, p in test if c == "C"]))
+
+
+def test_fused_score_is_sum_of_per_frame_terms_and_confidence(trained):
+    learners, keys, test = trained
+    rec = MultimodalRecognizer(learners, concept_keys=keys)
+    c, item = test[0]
+    out = rec.recognize(item)
+    # eq. 24 by hand: per modality, max over the concept's prototypes of log P / T
+    for key, score in out.scores.items():
+        manual = 0.0
+        for m in ("a", "b"):
+            seq = item[m]
+            r = learners[m].recognize(seq)
+            cid = {v: k for k, v in keys[m].items()}[key]
+            manual += r.scores[cid] / seq.shape[0]
+        assert score == pytest.approx(manual, rel=1e-9)
+    assert out.concept == max(out.scores, key=out.scores.get)  # eq. 25
+    results = rec.recognize_batch([p for _, p in test])
+    conf_fused = recognition_confidence(results, [c for c, _ in test])
+    single = MultimodalRecognizer({"a": learners["a"]}, concept_keys={"a": keys["a"]})
+    conf_a = recognition_confidence(single.recognize_batch([{"a": p["a"]} for _, p in test]), [c for c, _ in test])
+    assert conf_fused > conf_a  # eq. 26: fusion raises the confidence as well
+
+
+def test_skipped_modality_and_errors(trained):
+    learners, keys, test = trained
+    rec = MultimodalRecognizer(learners, concept_keys=keys)
+    # a concept without prototypes in a modality is skipped, not -inf
+    assert fuse_scores({"a": {"A": -1.0, "B": -2.0}, "b": {"A": -0.5}}) == {"A": -1.5, "B": -2.0}
+    with pytest.raises(ValueError, match="unknown modalities"):
+        rec.recognize({"a": test[0][1]["a"], "sound": test[0][1]["b"]})
+    with pytest.raises(ValueError, match="feature dimension|dimension"):
+        rec.recognize({"a": torch.zeros(10, 3, dtype=torch.float64), "b": test[0][1]["b"]})
+    with pytest.raises(ValueError, match="perceives modalities"):
+        rec.recognize_batch([{"a": test[0][1]["a"]}, {"b": test[0][1]["b"]}])
+    with pytest.raises(ValueError, match="NaN"):
+        bad = test[0][1]["a"].clone()
+        bad[3, 0] = float("nan")
+        rec.recognize({"a": bad, "b": test[0][1]["b"]})
+    with pytest.raises(ValueError, match="no label"):
+        MultimodalRecognizer(learners)  # RBCIL concepts carry no label: keys must be given
