@@ -35,12 +35,19 @@ def best_of(fn, repeat: int) -> float:
     return min(times)
 
 
-def random_models(M: int, K: int, D: int, rng: np.random.Generator, dtype=torch.float64) -> list[GaussianHMM]:
+def random_models(M: int, K: int, D: int, rng: np.random.Generator, dtype=torch.float64,
+                  topology: str = "ergodic") -> list[GaussianHMM]:
     out = []
     for _ in range(M):
-        m = GaussianHMM(K, D, topology="ergodic", dtype=dtype)
-        m.startprob_ = rng.dirichlet(np.ones(K))
-        m.transmat_ = rng.dirichlet(np.ones(K), size=K)
+        m = GaussianHMM(K, D, topology=topology, dtype=dtype)
+        if topology == "ergodic":
+            m.startprob_ = rng.dirichlet(np.ones(K))
+            m.transmat_ = rng.dirichlet(np.ones(K), size=K)
+        else:
+            stay = rng.uniform(0.7, 0.95, size=K)
+            A = np.diag(stay) + np.diag(1 - stay[:-1], 1)
+            A[-1, -1] = 1.0
+            m.transmat_ = A
         m.means_ = rng.normal(size=(K, D))
         m.covars_ = rng.uniform(0.5, 2.0, size=(K, D))
         out.append(m)
@@ -57,16 +64,16 @@ def cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def bench_scoring(repeat: int) -> None:
+def bench_scoring(repeat: int, topology: str) -> None:
     from hmmlearn import hmm as hl  # noqa: F401
 
     rng = np.random.default_rng(0)
     K, D, M, N, T = 10, 4, 50, 200, 100
-    models = random_models(M, K, D, rng)
+    models = random_models(M, K, D, rng, topology=topology)
     seqs = [torch.tensor(rng.normal(size=(T, D))) for _ in range(N)]
     X = np.concatenate([s.numpy() for s in seqs])
     lengths = [T] * N
-    print(f"(a) score N={N} sequences (T={T}, D={D}) against M={M} diag {K}-state HMMs")
+    print(f"(a) score N={N} sequences (T={T}, D={D}) against M={M} diag {K}-state {topology} HMMs")
     res = {}
     for dt in (torch.float64, torch.float32):
         bank = HMMBank([m.clone().to(dt) for m in models])
@@ -149,7 +156,8 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=5)
     args = p.parse_args()
     print(f"machine: {cpu_name()}, {torch.get_num_threads()} torch thread(s), torch {torch.__version__}")
-    bench_scoring(args.repeat)
+    bench_scoring(args.repeat, "left-right")
+    bench_scoring(args.repeat, "ergodic")
     bench_fit(args.repeat)
     bench_many(args.repeat)
 

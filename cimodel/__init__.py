@@ -6,18 +6,21 @@ the HMM pseudo-distance and clustering (eqs. 18-20), multimodal fusion (eqs. 24-
 experiments (:mod:`cimodel.experiments`).
 """
 
+from .baselines import BatchBoth, BatchConceptual, BatchPerceptual
 from .fusion import FusedRecognition, MultimodalRecognizer, recognition_confidence
 from .hmm import GaussianHMM, HMMBank, fit_models
-from .learners import EBCIL, RBCIL, InteractiveTeacher, ScriptedTeacher, SimulatedTeacher
-from .memory import Concept, ConceptMemory, Exemplar, LongTermMemory, Prototype, WorkingMemory
+from .learners import (EBCIL, RBCIL, InteractiveTeacher, MemoryFileError, ScriptedTeacher, SimulatedTeacher,
+                       StepRecord, TeacherError)
+from .memory import Concept, ConceptMemory, Exemplar, LongTermMemory, ModelRef, Prototype, WorkingMemory
 from .recall import Recognition, Regeneration
 
 __version__ = "0.1.0"
 
 __all__ = [
     "GaussianHMM", "HMMBank", "fit_models",
-    "RBCIL", "EBCIL", "SimulatedTeacher", "InteractiveTeacher", "ScriptedTeacher",
-    "ConceptMemory", "WorkingMemory", "LongTermMemory", "Exemplar", "Prototype", "Concept",
-    "Recognition", "Regeneration",
+    "RBCIL", "EBCIL", "SimulatedTeacher", "InteractiveTeacher", "ScriptedTeacher", "TeacherError",
+    "MemoryFileError", "StepRecord",
+    "ConceptMemory", "WorkingMemory", "LongTermMemory", "Exemplar", "Prototype", "Concept", "ModelRef",
+    "Recognition", "Regeneration", "BatchConceptual", "BatchPerceptual", "BatchBoth",
     "MultimodalRecognizer", "FusedRecognition", "recognition_confidence",
 ]

@@ -90,18 +90,49 @@ def test_loglik_equals_hmmlearn_variable_lengths(cov):
         assert float(got.sum()) == pytest.approx(total, abs=1e-6)
 
 
-def test_bank_left_right_and_underflow_fallback_match_reference():
-    # Tight left-right states and far-away data force the scaled path to underflow; the bank must
-    # detect it and still return the exact log-space value.
-    m = random_model(5, 2, "diag", "left-right", seed=2)
+@pytest.mark.parametrize("cov", ["diag", "full"])
+def test_badly_fitting_sequences_match_exact_reference(cov):
+    # A left-right model trained on reversed arcs scoring forward arcs: the mass must be tracked along
+    # states far below the best one (scaling-only recursions lose it); compare with hmmlearn's log-space
+    # forward, single model and bank, diag and full.
+    g = torch.Generator().manual_seed(0)
+
+    def arc(T, d):
+        t = torch.linspace(0, 1, T, dtype=torch.float64)
+        return torch.stack([torch.cos(math.pi * t), torch.sin(math.pi * t)], 1) * d + 0.05 * torch.randn(
+            T, 2, generator=g, dtype=torch.float64)
+
+    groups = [[arc(40, 1.0) for _ in range(3)], [arc(40, -1.0) for _ in range(3)]]
+    fwd, rev = fit_models([GaussianHMM(5, 2, covariance_type=cov, seed=i) for i in range(2)], groups)
+    tests = [arc(40, 1.0), arc(25, 1.0), arc(40, -1.0)]
+    ref = rev.to_hmmlearn()
+    ref.implementation = "log"
+    want = np.array([ref.score(x.numpy()) for x in tests])
+    assert want[0] < -1000  # really a bad fit
+    with torch.no_grad():
+        np.testing.assert_allclose(rev.log_likelihood(tests).numpy(), want, rtol=1e-9)
+        bank = HMMBank([fwd, rev]).log_likelihood(tests).numpy()
+    np.testing.assert_allclose(bank[:, 1], want, rtol=1e-9)
+    ref_f = fwd.to_hmmlearn()
+    ref_f.implementation = "log"
+    np.testing.assert_allclose(bank[:, 0], [ref_f.score(x.numpy()) for x in tests], rtol=1e-9)
+    # Viterbi on the bad fit agrees with hmmlearn's too
+    path, score = rev.decode(tests[0])
+    ref_score, ref_path = ref.decode(tests[0].numpy(), algorithm="viterbi")
+    assert score == pytest.approx(ref_score, rel=1e-9)
+
+
+def test_ergodic_bank_far_data_is_finite_and_exact():
+    m = random_model(5, 2, "diag", "ergodic", seed=2)
     m.covars_ = np.full((5, 2), 1e-3)
     far = torch.full((12, 2), 40.0, dtype=torch.float64)
     near = torch.tensor(np.random.default_rng(0).normal(size=(12, 2)), dtype=torch.float64)
     with torch.no_grad():
-        got = HMMBank([m, random_model(5, 2, "diag", "left-right", seed=3)]).log_likelihood([far, near])
-        want = torch.stack([m.log_likelihood([far, near])])[0]
+        got = HMMBank([m, random_model(5, 2, "diag", "ergodic", seed=3)]).log_likelihood([far, near])
+    ref = m.to_hmmlearn()
+    ref.implementation = "log"
     assert torch.isfinite(got).all()
-    np.testing.assert_allclose(got[:, 0].numpy(), want.numpy(), rtol=1e-10)
+    np.testing.assert_allclose(got[:, 0].numpy(), [ref.score(far.numpy()), ref.score(near.numpy())], rtol=1e-9)
 
 
 @pytest.mark.parametrize("cov", ["diag", "full"])

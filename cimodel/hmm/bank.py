@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from . import inference as inf
-from .gaussian import GaussianHMM, _check_compatible, _default_generator, sample_stacked, stack_parameters
+from .gaussian import GaussianHMM, _check_compatible, _default_generator, common_band, sample_stacked, stack_parameters
 
 __all__ = ["HMMBank"]
 
@@ -71,11 +71,12 @@ class HMMBank(nn.Module):
         seqs = inf.validate_sequences(sequences, m0.n_features, dtype=m0.dtype, device=m0.device, min_length=min_len)
         X, lengths = inf.pad_sequences(seqs)
         log_start, log_trans, means, cov, log_end = self._stacked_log_params()
+        band = common_band(list(self.models))
         if m0.covariance_type == "diag":
-            ll = inf.forward_loglik_shared_diag(log_start, log_trans, X, lengths, means, cov, log_end)
+            ll = inf.forward_loglik_shared_diag(log_start, log_trans, X, lengths, means, cov, log_end, band)
         else:
             log_b = inf.log_emission_full(X[None], means[:, None], cov[:, None])  # [M, N, T, K]
-            ll = inf.forward_loglik_shared(log_start, log_trans, log_b, lengths, log_end)
+            ll = inf.forward_loglik_shared(log_start, log_trans, log_b, lengths, log_end, band)
         return ll.T
 
     forward = log_likelihood

@@ -28,6 +28,7 @@ class StackedParams:
     covars: Tensor  # [M, K, D] (diag) | [M, K, D, D] (full)
     covariance_type: str
     endprob: Tensor | None = None  # [M, K] 0/1 mask of allowed final states, None = any
+    band: int | None = None  # max forward jump when all models are left-right (exact banded recursions)
 
     def log_emission(self, X: Tensor, owner: Tensor) -> Tensor:
         """``X [B, T, D]`` scored by the model each sequence belongs to -> ``[B, T, K]``."""
@@ -108,9 +109,12 @@ def e_step(
     log_trans = torch.log(params.transmat[owner])
     log_b = params.log_emission(X, owner)
     log_end = params.log_endprob(owner)
-    out = None if log_end is not None else inf.posteriors_scaled(log_start, log_trans, log_b, lengths)
-    if out is None:  # strict end state, or scaling underflowed: exact log-space recursion
-        out = inf.posteriors(log_start, log_trans, log_b, lengths, log_end)
+    out = None
+    if params.band is None and log_end is None:
+        # dense (ergodic) models: Rabiner's scaled recursion, log space if scaling underflows
+        out = inf.posteriors_scaled(log_start, log_trans, log_b, lengths)
+    if out is None:  # left-right: exact banded log-space recursion
+        out = inf.posteriors(log_start, log_trans, log_b, lengths, log_end, params.band)
     gamma, xi_sum, ll = out
     w = weights.to(X.dtype)
     wg = gamma * w[:, None, None]
@@ -184,4 +188,4 @@ def m_step(
         ) / denom.unsqueeze(-1)
         covars = torch.where(seen[..., None, None], cov, previous.covars)
     covars = floor_covariances(covars, previous.covariance_type, min_covar)
-    return StackedParams(startprob, transmat, means, covars, previous.covariance_type, previous.endprob)
+    return StackedParams(startprob, transmat, means, covars, previous.covariance_type, previous.endprob, previous.band)

@@ -26,7 +26,7 @@ from .em import StackedParams, SufficientStatistics, e_step, floor_covariances, 
 CovarianceType = Literal["diag", "full"]
 Topology = Literal["left-right", "ergodic"]
 
-__all__ = ["GaussianHMM", "fit_models", "stack_parameters"]
+__all__ = ["GaussianHMM", "fit_models", "stack_parameters", "common_band"]
 
 
 def _bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, Tensor]:
@@ -130,6 +130,11 @@ class GaussianHMM(nn.Module):
             return 1
         return math.ceil((self.n_states - 1) / self.max_jump) + 1
 
+    @property
+    def band(self) -> int | None:
+        """Maximum forward jump of a left-right model (selects the exact banded recursions), else None."""
+        return self.max_jump if self.topology == "left-right" else None
+
     def log_startprob(self) -> Tensor:
         return self.start_logits.masked_fill(~self.start_mask, float("-inf")).log_softmax(-1)
 
@@ -185,6 +190,7 @@ class GaussianHMM(nn.Module):
                 cov.detach().clone()[None],
                 self.covariance_type,
                 end,
+                self.band,
             )
 
     @torch.no_grad()
@@ -216,7 +222,7 @@ class GaussianHMM(nn.Module):
         seqs = self.validate(sequences)
         X, lengths = inf.pad_sequences(seqs)
         return inf.forward_loglik(
-            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob()
+            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
         )
 
     def forward(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:  # nn.Module entry point
@@ -237,7 +243,7 @@ class GaussianHMM(nn.Module):
         (seq,) = self.validate([torch.as_tensor(x)])
         X, lengths = inf.pad_sequences([seq])
         path, score = inf.viterbi(
-            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob()
+            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
         )
         return path[0], float(score[0])
 
@@ -247,7 +253,7 @@ class GaussianHMM(nn.Module):
         (seq,) = self.validate([torch.as_tensor(x)])
         X, lengths = inf.pad_sequences([seq])
         gamma, _, _ = inf.posteriors(
-            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob()
+            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
         )
         return gamma[0]
 
@@ -595,7 +601,14 @@ def stack_parameters(models: Sequence[GaussianHMM]) -> StackedParams:
         torch.cat([p.covars for p in parts]),
         models[0].covariance_type,
         end,
+        common_band(models),
     )
+
+
+def common_band(models: Sequence[GaussianHMM]) -> int | None:
+    """One band for a batch of models: the largest jump if all are left-right (exact for all), else None."""
+    bands = [m.band for m in models]
+    return None if any(b is None for b in bands) else max(bands)
 
 
 def sample_stacked(
@@ -718,7 +731,7 @@ def _initialise(models: Sequence[GaussianHMM], X: Tensor, lengths: Tensor, owner
     transmat = trans / trans.sum(-1, keepdim=True)
     sm = start_mask.to(dt)
     startprob = sm / sm.sum(-1, keepdim=True)
-    return StackedParams(startprob, transmat, means, covars, cov_type, params.endprob)
+    return StackedParams(startprob, transmat, means, covars, cov_type, params.endprob, params.band)
 
 
 def fit_models(
@@ -797,7 +810,7 @@ def _where_models(mask: Tensor, a: StackedParams, b: StackedParams) -> StackedPa
 
     return StackedParams(
         pick(a.startprob, b.startprob), pick(a.transmat, b.transmat), pick(a.means, b.means),
-        pick(a.covars, b.covars), a.covariance_type, a.endprob,
+        pick(a.covars, b.covars), a.covariance_type, a.endprob, a.band,
     )
 
 

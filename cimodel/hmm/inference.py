@@ -182,8 +182,14 @@ def _log_matvec(log_v: Tensor, A: Tensor, *, transpose: bool = False, rows: bool
         out = torch.exp(log_v - m) @ At
     else:
         out = (torch.exp(log_v - m).unsqueeze(-2) @ At).squeeze(-2)
-    tiny = torch.finfo(out.dtype).tiny
-    return torch.log(out.clamp_min(tiny)) + m
+    return _safe_log(out) + m
+
+
+def _safe_log(x: Tensor) -> Tensor:
+    """``log x`` with exact zeros mapped to ``-inf`` (structurally unreachable states stay unreachable) and
+    a zero gradient there instead of NaN."""
+    pos = x > 0
+    return torch.where(pos, torch.log(torch.where(pos, x, torch.ones_like(x))), torch.full_like(x, float("-inf")))
 
 
 def _time_major(log_emission: Tensor) -> Tensor:
@@ -194,27 +200,110 @@ def _end_term(la: Tensor, log_endprob: Tensor | None) -> Tensor:
     return la if log_endprob is None else la + log_endprob
 
 
+# ---------------------------------------------------------------------- banded (left-right) recursions
+# A left-right (Bakis) model only moves 0..band states forward, so the exact log-space recursion needs
+# band + 1 terms per state: alpha_t(j) = logsumexp_d alpha_{t-1}(j - d) + log a_{j-d, j}. This is exact
+# however badly a sequence fits (no state is ever lost to underflow) and cheaper than a K x K product.
+# Outside the chain (j - d < 0) and for structural zeros the recursion uses NEG instead of -inf, which keeps
+# gradients finite; exp(NEG) is exactly 0 in float32 and float64.
+NEG = -1e30
+
+
+def _no_inf(x: Tensor) -> Tensor:
+    return x.clamp_min(NEG)
+
+
+def _band_dest(log_transmat: Tensor, band: int) -> list[Tensor]:
+    """``out[d][..., j] = log a_{j-d, j}`` (NEG for ``j < d``): transitions INTO each state."""
+    K = log_transmat.shape[-1]
+    out = []
+    for d in range(min(band, K - 1) + 1):
+        diag = torch.diagonal(log_transmat, offset=d, dim1=-2, dim2=-1)  # [..., K - d]: a_{i, i+d}
+        pad = diag.new_full((*diag.shape[:-1], d), NEG)
+        out.append(_no_inf(torch.cat([pad, diag], -1)) if d else _no_inf(diag))
+    return out
+
+
+def _band_src(log_transmat: Tensor, band: int) -> list[Tensor]:
+    """``out[d][..., i] = log a_{i, i+d}`` (NEG for ``i + d >= K``): transitions OUT of each state."""
+    out = []
+    K = log_transmat.shape[-1]
+    for d in range(min(band, K - 1) + 1):
+        diag = torch.diagonal(log_transmat, offset=d, dim1=-2, dim2=-1)
+        pad = diag.new_full((*diag.shape[:-1], d), NEG)
+        out.append(_no_inf(torch.cat([diag, pad], -1)) if d else _no_inf(diag))
+    return out
+
+
+def _shift(x: Tensor, d: int, axis: int, down: bool) -> Tensor:
+    """``down``: out[j] = x[j - d]; else out[i] = x[i + d]; NEG where undefined (along ``axis``)."""
+    K = x.shape[axis]
+    pad_shape = list(x.shape)
+    pad_shape[axis] = d
+    pad = x.new_full(pad_shape, NEG)
+    if down:
+        return torch.cat([pad, x.narrow(axis, 0, K - d)], axis)
+    return torch.cat([x.narrow(axis, d, K - d), pad], axis)
+
+
+def _band_forward_step(la: Tensor, dest: list[Tensor], axis: int = -1) -> Tensor:
+    out = la + dest[0]
+    for d in range(1, len(dest)):
+        out = torch.logaddexp(out, _shift(la, d, axis, True) + dest[d])
+    return out
+
+
+def _band_backward_step(v: Tensor, src: list[Tensor], axis: int = -1) -> Tensor:
+    out = v + src[0]
+    for d in range(1, len(src)):
+        out = torch.logaddexp(out, _shift(v, d, axis, False) + src[d])
+    return out
+
+
+def _forward_stepper(log_transmat: Tensor, band: int | None):
+    if band is None:
+        A = torch.exp(log_transmat)
+        return lambda la: _log_matvec(la, A)
+    dest = _band_dest(log_transmat, band)
+    return lambda la: _band_forward_step(la, dest)
+
+
+def _backward_stepper(log_transmat: Tensor, band: int | None):
+    if band is None:
+        A = torch.exp(log_transmat)
+        return lambda v: _log_matvec(v, A, transpose=True)
+    src = _band_src(log_transmat, band)
+    return lambda v: _band_backward_step(v, src)
+
+
+def _start(log_startprob: Tensor, band: int | None) -> Tensor:
+    return log_startprob if band is None else _no_inf(log_startprob)
+
+
 def forward(
     log_startprob: Tensor,
     log_transmat: Tensor,
     log_emission: Tensor,
     lengths: Tensor,
     log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Forward algorithm in log space.
 
     Returns ``log_alpha [..., T, K]`` (frames at or past a sequence's length hold its last valid
     value) and the sequence log-likelihoods ``log P(x | lambda)`` of shape ``[...]``.
     ``log_endprob [..., K]`` (optional) constrains the final state (``0`` allowed, ``-inf`` not),
-    as a strict left-right model that must end in its last state. Differentiable.
+    as a strict left-right model that must end in its last state. ``band`` (the maximum jump of a
+    left-right model) selects the exact banded recursion; ``None`` the dense one, where each step is
+    ``log(exp(alpha - max) @ A) + max``. Differentiable.
     """
     lengths = _check_lengths(log_emission, lengths)
     le = _time_major(log_emission)
-    A = torch.exp(log_transmat)
-    la = log_startprob + le[0]
+    step = _forward_stepper(log_transmat, band)
+    la = _start(log_startprob, band) + le[0]
     alphas = [la]
     for t in range(1, le.shape[0]):
-        nxt = _log_matvec(la, A) + le[t]
+        nxt = step(la) + le[t]
         la = torch.where((t < lengths).unsqueeze(-1), nxt, la)
         alphas.append(la)
     log_alpha = torch.stack(alphas, dim=-2)
@@ -227,15 +316,17 @@ def forward_loglik(
     log_emission: Tensor,
     lengths: Tensor,
     log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> Tensor:
     """Only the log-likelihoods of :func:`forward` (does not keep the alpha lattice)."""
     lengths = _check_lengths(log_emission, lengths)
     le = _time_major(log_emission)
-    A = torch.exp(log_transmat)
-    la = log_startprob + le[0]
+    step = _forward_stepper(log_transmat, band)
+    la = _start(log_startprob, band) + le[0]
+    min_len = int(lengths.min()) if lengths.numel() else 0
     for t in range(1, le.shape[0]):
-        nxt = _log_matvec(la, A) + le[t]
-        la = torch.where((t < lengths).unsqueeze(-1), nxt, la)
+        nxt = step(la) + le[t]
+        la = torch.where((t < lengths).unsqueeze(-1), nxt, la) if t >= min_len else nxt
     return torch.logsumexp(_end_term(la, log_endprob), dim=-1)
 
 
@@ -245,21 +336,27 @@ def forward_loglik_shared(
     log_emission: Tensor,
     lengths: Tensor,
     log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> Tensor:
-    """Log-likelihoods of ``N`` sequences under each of ``M`` models: the bank's hot path.
+    """Log-likelihoods of ``N`` sequences under each of ``M`` models.
 
     ``log_startprob [M, K]``, ``log_transmat [M, K, K]``, ``log_emission [M, N, T, K]``,
-    ``lengths [N]`` -> ``[M, N]``. Each step is one ``[M, N, K] @ [M, K, K]`` batched product.
+    ``lengths [N]`` -> ``[M, N]``. Dense steps are one ``[M, N, K] @ [M, K, K]`` batched product.
     """
     M, N, T, K = log_emission.shape
     lengths = torch.as_tensor(lengths, device=log_emission.device).long()
     if lengths.shape != (N,):
         raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
     le = _time_major(log_emission)  # [T, M, N, K]
-    A = torch.exp(log_transmat)
-    la = log_startprob.unsqueeze(1) + le[0]
+    if band is None:
+        A = torch.exp(log_transmat)
+        step = lambda la: _log_matvec(la, A, rows=True)  # noqa: E731
+    else:
+        dest = [d.unsqueeze(1) for d in _band_dest(log_transmat, band)]  # [M, 1, K]
+        step = lambda la: _band_forward_step(la, dest)  # noqa: E731
+    la = _start(log_startprob, band).unsqueeze(1) + le[0]
     for t in range(1, T):
-        nxt = _log_matvec(la, A, rows=True) + le[t]
+        nxt = step(la) + le[t]
         la = torch.where((t < lengths).unsqueeze(-1), nxt, la)
     end = None if log_endprob is None else log_endprob.unsqueeze(1)
     return torch.logsumexp(_end_term(la, end), dim=-1)
@@ -273,6 +370,7 @@ def forward_loglik_shared_diag(
     means: Tensor,
     variances: Tensor,
     log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> Tensor:
     """Fused diagonal-Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models.
 
@@ -282,9 +380,10 @@ def forward_loglik_shared_diag(
     states sit on the middle axis (``[M, K, N]``) so reductions over states vectorise over
     sequences, and alpha is carried as ``alpha_hat * exp(log_scale)`` with ``alpha_hat`` rescaled
     to a maximum of 1 at every frame (Rabiner's scaling), so only ``[M, N]`` logarithms are taken
-    per frame. Pairs whose scaled alpha would underflow (all reachable states more than ~700 nats
-    (float64) / ~85 nats (float32) below the best state in one frame) are detected and recomputed
-    exactly in log space. Returns ``[M, N]``.
+    per frame. Pairs where scaling loses information are detected and recomputed exactly in log space
+    (:func:`forward_loglik`): all states underflowing in one frame, or (left-right models, ``band``)
+    any reachable state's scaled alpha hitting exactly 0 — a path far below the best one that could
+    win later. Returns ``[M, N]``.
     """
     N, T, D = X.shape
     M, K, _ = means.shape
@@ -304,54 +403,80 @@ def forward_loglik_shared_diag(
     def emission(t: int) -> Tensor:
         return torch.addmm(const, rhs, lhs[t]).view(M, K, N)
 
-    la0 = log_startprob.unsqueeze(-1) + emission(0)
-    log_scale = la0.amax(1, keepdim=True)  # [M, 1, N]
-    alpha = torch.exp(la0 - log_scale)
-    underflow = torch.zeros(M, 1, N, dtype=torch.bool, device=X.device)
+    la0 = _start(log_startprob, band).unsqueeze(-1) + emission(0)
+    s0 = la0.amax(1, keepdim=True)  # [M, 1, N]
+    alpha = torch.exp(la0 - s0)
+    shifts = [s0]
+    scales = []
+    lost = None
+    # in-place arithmetic saves allocations on the no-grad hot path; autograd needs the plain ops
+    grad = torch.is_grad_enabled() and any(
+        t.requires_grad for t in (log_startprob, log_transmat, means, variances, X))
     for t in range(1, T):
         e = emission(t)
         s = e.amax(1, keepdim=True)
-        nxt = torch.bmm(AT, alpha) * torch.exp(e - s)
-        r = nxt.amax(1, keepdim=True)
-        bad = r < tiny * 1e10
-        r = r.clamp_min(tiny)
-        nxt = nxt / r
-        nscale = log_scale + s + torch.log(r)
+        if grad:
+            nxt = torch.bmm(AT, alpha) * torch.exp(e - s)
+            r = nxt.amax(1, keepdim=True).clamp_min(tiny)
+            nxt = nxt / r
+        else:
+            nxt = torch.bmm(AT, alpha).mul_(torch.exp(e.sub_(s)))
+            r = nxt.amax(1, keepdim=True).clamp_min_(tiny)
+            nxt = nxt.div_(r)
         if t >= min_len:
             active = (t < lengths).view(1, 1, N)
             nxt = torch.where(active, nxt, alpha)
-            nscale = torch.where(active, nscale, log_scale)
-            bad = bad & active
-        underflow = underflow | bad
-        alpha, log_scale = nxt, nscale
+            s = torch.where(active, s, torch.zeros_like(s))
+            r = torch.where(active, r, torch.ones_like(r))
+        if band is not None:
+            # a reachable state whose scaled alpha hit exactly 0 lost a path that log space keeps
+            z = nxt[:, : min(K, t * band + 1)].amin(1, keepdim=True)
+            lost = z if lost is None else torch.minimum(lost, z)
+        shifts.append(s)
+        scales.append(r)
+        alpha = nxt
     if log_endprob is not None:
         alpha = alpha * torch.exp(log_endprob).unsqueeze(-1)
+    log_scale = torch.stack(shifts).sum(0)
+    if scales:
+        r_all = torch.stack(scales)
+        log_scale = log_scale + torch.log(r_all).sum(0)
+        underflow = (r_all <= tiny).any(0)
+    else:
+        underflow = torch.zeros_like(s0, dtype=torch.bool)
     ll = (log_scale + torch.log(alpha.sum(1, keepdim=True).clamp_min(tiny))).squeeze(1)  # [M, N]
     underflow = underflow.squeeze(1)
+    if lost is not None:
+        underflow = underflow | (lost.squeeze(1) <= 0)
     if bool(underflow.any()):
         mi, ni = underflow.nonzero(as_tuple=True)
-        Xs = X[ni]
-        log_b = log_emission_diag(Xs, means[mi], variances[mi])
+        log_b = log_emission_diag(X[ni], means[mi], variances[mi])
         end = None if log_endprob is None else log_endprob[mi]
-        exact = forward_loglik(log_startprob[mi], log_transmat[mi], log_b, lengths[ni], end)
+        exact = forward_loglik(log_startprob[mi], log_transmat[mi], log_b, lengths[ni], end, band)
         ll = ll.index_put((mi, ni), exact)
     return ll
 
 
 def backward(
-    log_transmat: Tensor, log_emission: Tensor, lengths: Tensor, log_endprob: Tensor | None = None
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> Tensor:
     """Backward algorithm in log space: ``log_beta [..., T, K]`` with ``beta_{T_i - 1}`` = the end
     probabilities (1 without ``log_endprob``); padding frames hold that same end value."""
     lengths = _check_lengths(log_emission, lengths)
     le = _time_major(log_emission)
     T = le.shape[0]
-    A = torch.exp(log_transmat)
+    step = _backward_stepper(log_transmat, band)
     end = torch.zeros_like(le[0]) if log_endprob is None else torch.zeros_like(le[0]) + log_endprob
+    if band is not None:
+        end = _no_inf(end)
     lb = end
     betas = [lb]
     for t in range(T - 2, -1, -1):
-        nxt = _log_matvec(lb + le[t + 1], A, transpose=True)
+        nxt = step(lb + le[t + 1])
         lb = torch.where((t < lengths - 1).unsqueeze(-1), nxt, end)
         betas.append(lb)
     return torch.stack(betas[::-1], dim=-2)
@@ -363,31 +488,46 @@ def posteriors(
     log_emission: Tensor,
     lengths: Tensor,
     log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """State posteriors ``gamma [..., T, K]`` (zero on padding), summed transition posteriors
     ``xi_sum [..., K, K]`` (expected transition counts), and log-likelihoods ``[...]``."""
     lengths = _check_lengths(log_emission, lengths)
-    log_alpha, loglik = forward(log_startprob, log_transmat, log_emission, lengths, log_endprob)
-    log_beta = backward(log_transmat, log_emission, lengths, log_endprob)
-    T = log_emission.shape[-2]
+    log_alpha, loglik = forward(log_startprob, log_transmat, log_emission, lengths, log_endprob, band)
+    log_beta = backward(log_transmat, log_emission, lengths, log_endprob, band)
+    T, K = log_emission.shape[-2:]
     t_idx = torch.arange(T, device=log_emission.device)
     valid = t_idx < lengths.unsqueeze(-1)  # [..., T]
-    log_gamma = log_alpha + log_beta - loglik.unsqueeze(-1).unsqueeze(-1)
-    gamma = torch.exp(log_gamma) * valid.unsqueeze(-1)
-    if T > 1:
-        # xi_t(i, j) = alpha_t(i) A_ij b_j(x_{t+1}) beta_{t+1}(j) / P, summed over valid t.
-        la = log_alpha[..., :-1, :]
-        lr = log_emission[..., 1:, :] + log_beta[..., 1:, :]
-        ma = la.max(-1, keepdim=True).values
-        mr = lr.max(-1, keepdim=True).values
-        ma = torch.where(torch.isfinite(ma), ma, torch.zeros_like(ma))
-        mr = torch.where(torch.isfinite(mr), mr, torch.zeros_like(mr))
-        scale = torch.exp((ma + mr).squeeze(-1) - loglik.unsqueeze(-1)) * valid[..., 1:]
-        a = torch.exp(la - ma) * scale.unsqueeze(-1)
-        r = torch.exp(lr - mr)
-        xi_sum = (a.transpose(-1, -2) @ r) * torch.exp(log_transmat)
-    else:
-        xi_sum = torch.zeros_like(log_transmat.expand(*log_emission.shape[:-2], *log_transmat.shape[-2:]))
+    ll = loglik.unsqueeze(-1).unsqueeze(-1)
+    gamma = torch.exp(log_alpha + log_beta - ll) * valid.unsqueeze(-1)
+    batch = log_emission.shape[:-2]
+    xi_sum = torch.zeros((*batch, K, K), dtype=log_emission.dtype, device=log_emission.device)
+    if T == 1:
+        return gamma, xi_sum, loglik
+    la = log_alpha[..., :-1, :]
+    lr = log_emission[..., 1:, :] + log_beta[..., 1:, :]
+    vmask = valid[..., 1:].unsqueeze(-1)
+    if band is not None:
+        # xi_t(i, i+d) = alpha_t(i) a_{i,i+d} b_{i+d}(x_{t+1}) beta_{t+1}(i+d) / P, band entries only
+        src = _band_src(log_transmat, band)
+        diags = []
+        for d, lsrc in enumerate(src):
+            shifted = _shift(lr, d, -1, False) if d else lr
+            x = torch.exp(la + lsrc.unsqueeze(-2) + shifted - ll) * vmask
+            diags.append(x.sum(-2))  # [..., K] by source state
+        for d, v in enumerate(diags):
+            idx = torch.arange(K - d, device=xi_sum.device)
+            xi_sum[..., idx, idx + d] = v[..., : K - d]
+        return gamma, xi_sum, loglik
+    # dense: sum_t alpha_t(i) A_ij b_j(x_{t+1}) beta_{t+1}(j) / P via one product over t
+    ma = la.max(-1, keepdim=True).values
+    mr = lr.max(-1, keepdim=True).values
+    ma = torch.where(torch.isfinite(ma), ma, torch.zeros_like(ma))
+    mr = torch.where(torch.isfinite(mr), mr, torch.zeros_like(mr))
+    scale = torch.exp((ma + mr).squeeze(-1) - loglik.unsqueeze(-1)) * valid[..., 1:]
+    a = torch.exp(la - ma) * scale.unsqueeze(-1)
+    r = torch.exp(lr - mr)
+    xi_sum = (a.transpose(-1, -2) @ r) * torch.exp(log_transmat)
     return gamma, xi_sum, loglik
 
 
@@ -450,16 +590,25 @@ def viterbi(
     log_emission: Tensor,
     lengths: Tensor,
     log_endprob: Tensor | None = None,
+    band: int | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Most likely state paths ``[..., T]`` (``-1`` on padding) and their log-probabilities ``[...]``."""
     lengths = _check_lengths(log_emission, lengths)
     le = _time_major(log_emission)
-    T = le.shape[0]
-    delta = log_startprob + le[0]
+    T, K = le.shape[0], le.shape[-1]
+    dest = _band_dest(log_transmat, band) if band is not None else None
+    delta = _start(log_startprob, band) + le[0]
+    states = torch.arange(K, device=le.device)
     backptrs = []
     for t in range(1, T):
-        cand = delta.unsqueeze(-1) + log_transmat  # [..., K_from, K_to]
-        best, arg = cand.max(dim=-2)
+        if dest is None:
+            cand = delta.unsqueeze(-1) + log_transmat  # [..., K_from, K_to]
+            best, arg = cand.max(dim=-2)
+        else:
+            cand = torch.stack([_shift(delta, d, -1, True) + dest[d] if d else delta + dest[0]
+                                for d in range(len(dest))], -2)  # [..., band+1, K_to]
+            best, jump = cand.max(dim=-2)
+            arg = (states - jump).clamp_min(0)
         nxt = best + le[t]
         active = (t < lengths).unsqueeze(-1)
         delta = torch.where(active, nxt, delta)

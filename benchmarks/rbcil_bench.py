@@ -1,0 +1,258 @@
+"""One RBCIL pass over 210 synthetic 2-D sign demonstrations (6 concepts, 10 perceptual variants, T 60-150),
+the paper's settings (10 states, K_cutoff 0.5, Num_th 3), on one CPU thread.
+
+    .venv/bin/python benchmarks/rbcil_bench.py [--variants] [--profile] [--seed 0]
+
+Prints the wall time, where it went (scoring / exemplar & prototype fitting / distance matrix / clustering),
+the final memory and a short learning summary. ``--variants`` also runs the options of the points the paper
+leaves open on the same stream (see benchmarks/README_learners.md).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections import Counter, defaultdict
+
+import torch
+
+# (concept, variant, count) as in Sec. V-A: 43 Heart (22+21), 23 Rectangle, 20 Infinity, 42 Tick, 42 Arc, 40 Eight
+PAPER_COUNTS = [("heart", 0, 22), ("heart", 1, 21), ("rectangle", 0, 23), ("infinity", 0, 20), ("tick", 0, 21),
+                ("tick", 1, 21), ("arc", 0, 21), ("arc", 1, 21), ("eight", 0, 20), ("eight", 1, 20)]
+
+
+def _curve(name: str, s: torch.Tensor) -> torch.Tensor:
+    """Unit-size 2-D path of a sign at parameter s in [0, 1] -> [len(s), 2]."""
+    t = 2 * math.pi * s
+    if name == "heart":
+        x = 16 * torch.sin(t) ** 3
+        y = 13 * torch.cos(t) - 5 * torch.cos(2 * t) - 2 * torch.cos(3 * t) - torch.cos(4 * t)
+    elif name == "rectangle":
+        corners = torch.tensor([[0.0, 0.0], [1.6, 0.0], [1.6, -1.0], [0.0, -1.0], [0.0, 0.0]])
+        u = (s * 4).clamp(max=4 - 1e-9)
+        k = u.floor().long()
+        f = (u - k).unsqueeze(1)
+        p = corners[k] * (1 - f) + corners[k + 1] * f
+        x, y = p[:, 0], p[:, 1]
+    elif name == "infinity":
+        d = 1 + torch.sin(t) ** 2
+        x, y = torch.cos(t) / d, torch.sin(t) * torch.cos(t) / d
+    elif name == "tick":
+        u = s * 3
+        x = torch.where(u < 1, 0.4 * u, 0.4 + 0.6 * (u - 1))
+        y = torch.where(u < 1, -0.5 * u, -0.5 + 0.75 * (u - 1))
+    elif name == "arc":
+        x, y = -torch.cos(math.pi * s), torch.sin(math.pi * s)
+    elif name == "eight":
+        x, y = 0.5 * torch.sin(2 * t), torch.sin(t)
+    else:
+        raise ValueError(name)
+    p = torch.stack([x, y], 1).to(torch.float64)
+    return (p - p.mean(0)) / (p.amax(0) - p.amin(0)).max()
+
+
+def make_demo(name: str, variant: int, T: int, g: torch.Generator, noise: float = 0.1) -> torch.Tensor:
+    """One demonstration as dx/dy features [T, 2]: random size (x0.7-1.3), rotation (+-0.4 rad), time warp, noise.
+    Variant 1 is the sign drawn in the opposite direction (heart, eight) or from right to left (tick, arc:
+    mirrored in x)."""
+    r = lambda: float(torch.rand((), generator=g, dtype=torch.float64))
+    warp = torch.linspace(0, 1, T + 1, dtype=torch.float64)
+    a = 0.3 * (r() - 0.5)
+    s = (warp + a * torch.sin(math.pi * warp)).clamp(0, 1)
+    p = _curve(name, s)
+    if variant == 1:
+        if name in ("tick", "arc"):
+            p = p * torch.tensor([-1.0, 1.0], dtype=torch.float64)
+        else:
+            p = p.flip(0)
+    ang = 0.8 * (r() - 0.5)
+    rot = torch.tensor([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]], dtype=torch.float64)
+    p = p @ rot.T * (0.7 + 0.6 * r())
+    feats = p.diff(dim=0) * (T / 10.0)
+    return feats + noise * torch.randn(T, 2, generator=g, dtype=torch.float64)
+
+
+def make_stream(seed: int = 0, counts=PAPER_COUNTS, t_range=(60, 150)):
+    """Shuffled stream of (x, concept, variant) following the paper's counts."""
+    g = torch.Generator().manual_seed(seed)
+    items = [(c, v) for c, v, n in counts for _ in range(n)]
+    order = torch.randperm(len(items), generator=g).tolist()
+    out = []
+    for i in order:
+        c, v = items[i]
+        T = int(torch.randint(t_range[0], t_range[1] + 1, (1,), generator=g))
+        out.append((make_demo(c, v, T, g), c, v))
+    return out
+
+
+class Timers:
+    """Exclusive wall time of named learner internals (nested calls are charged to the innermost name)."""
+
+    def __init__(self) -> None:
+        self.t: dict[str, float] = defaultdict(float)
+        self.n: Counter = Counter()
+        self._stack: list[list] = []
+
+    def timed(self, name, f):
+        def wrapper(*a, **k):
+            if name == "fit" and any(fr[0] == "Try_Clustering (rest)" for fr in self._stack):
+                label = "fit new/merged prototypes (fit_models)"
+            elif name == "fit" and any(fr[0] == "prototype updates (absorb + ll_min)" for fr in self._stack):
+                label = "prototype updates (absorb + ll_min)"
+            elif name == "fit":
+                label = "New_W exemplar fits (fit_models)"
+            else:
+                label = name
+            frame = [label, 0.0]
+            self._stack.append(frame)
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                dt = time.perf_counter() - t0
+                self._stack.pop()
+                self.t[label] += dt - frame[1]
+                self.n[label] += 1
+                if self._stack:
+                    self._stack[-1][1] += dt
+        return wrapper
+
+
+def run(stream, timers: Timers | None = None, **kw):
+    from cimodel.learners import RBCIL, SimulatedTeacher
+    import cimodel.learners.base as base
+
+    learner = RBCIL(2, **kw)
+    patched = {}
+    if timers is not None:
+        for attr, name in (("_score", "line-1 scoring (HMMBank)"), ("_fit_groups", "fit"),
+                           ("_update", "prototype updates (absorb + ll_min)"),
+                           ("_try_clustering", "Try_Clustering (rest)"),
+                           ("_refresh_ll_min", "prototype updates (absorb + ll_min)")):
+            setattr(learner, attr, timers.timed(name, getattr(learner, attr)))
+        for attr, name in (("symmetric_distance_matrix", "distance matrix eqs. 18-19 (HMMBank)"),
+                           ("plan_clusters", "complete-link + eq. 20 (scipy)")):
+            patched[attr] = getattr(base, attr)
+            setattr(base, attr, timers.timed(name, patched[attr]))
+    teacher = SimulatedTeacher()
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    try:
+        for x, c, _v in stream:
+            learner.observe(x, teacher.judging(c))
+    finally:
+        for attr, f in patched.items():
+            setattr(base, attr, f)
+    learner.cpu_s = time.process_time() - c0
+    return learner, teacher, time.perf_counter() - t0
+
+
+def summary(learner, teacher, stream) -> dict:
+    h = learner.history
+    fr = [r.first_reward for r in h]
+    per_concept = defaultdict(list)
+    for p in learner.memory.ltm.perceptual():
+        per_concept[teacher.founders[p.concept]].append(p.id)
+    key = lambda x: tuple(x[:3].flatten().tolist())
+    variant_of = {key(x): (c, v) for x, c, v in stream}
+    mixed = sum(len({variant_of[key(q)] for q in p.sequences}) > 1 for p in learner.memory.ltm.perceptual())
+    labels_per_concept = defaultdict(set)
+    for r, (_x, c, _v) in zip(h, stream):
+        labels_per_concept[r.concept].add(c)
+    return {
+        "concepts": learner.memory.n_concepts,
+        "impure_concepts": sum(len(s) > 1 for s in labels_per_concept.values()),
+        "perceptual_per_label": {k: len(v) for k, v in sorted(per_concept.items())},
+        "perceptual": learner.memory.n_perceptual, "mixed_variant_prototypes": mixed, "ltm": learner.memory.ltm_size, "wm": learner.memory.wm_size,
+        "mean_first_reward_1_50": sum(fr[:50]) / 50, "mean_first_reward_51_210": sum(fr[50:]) / max(1, len(fr[50:])),
+        "mean_tries": sum(r.n_tries for r in h) / len(h),
+        "first_reward_per_30": [round(sum(fr[i:i + 30]) / len(fr[i:i + 30]), 2) for i in range(0, len(fr), 30)],
+        "ltm_wm_every_30": [(h[i].ltm_size, h[i].wm_size) for i in range(29, len(h), 30)],
+    }
+
+
+def recall_accuracy(learner, teacher, test, using="prototypes") -> float:
+    recs = learner.recognize_batch([x for x, _, _ in test], using=using)
+    return sum(teacher.founders.get(r.concept) == c for r, (_, c, _) in zip(recs, test)) / len(test)
+
+
+def compare(n_seeds: int) -> None:
+    """Average first-reward curve (windows of 30) and LTM/WM sizes over several streams, per option."""
+    options = [("RBCIL (conceptual prototypes)", {}), ("RBCIL, ll_min per frame", dict(ll_min_mode="per_frame")),
+               ("without conceptual prototypes, creation order", dict(conceptual_prototypes=False)),
+               ("without conceptual prototypes, by exemplars", dict(conceptual_prototypes=False, untried_order="exemplars"))]
+    for name, kw in options:
+        curves, first20, percs, mixed = [], [], [], []
+        for seed in range(n_seeds):
+            stream = make_stream(seed)
+            lr, te, _ = run(stream, None, seed=seed, **kw)
+            s = summary(lr, te, stream)
+            curves.append(s["first_reward_per_30"])
+            first20.append(sum(r.first_reward for r in lr.history[:20]) / 20)
+            percs.append(s["perceptual"])
+            mixed.append(s["mixed_variant_prototypes"])
+        mean = [round(sum(c[i] for c in curves) / n_seeds, 2) for i in range(len(curves[0]))]
+        print(f"[{name}] over {n_seeds} streams: first reward per 30 demos {mean}; "
+              f"mean over first 20 {sum(first20) / n_seeds:.2f}; perceptual prototypes {percs} "
+              f"(of which holding two variants {mixed})")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variants", action="store_true", help="also run the vague-point options on the same stream")
+    ap.add_argument("--profile", action="store_true", help="cProfile top functions")
+    ap.add_argument("--compare-seeds", type=int, default=0,
+                    help="Fig. 6(a)-style: first reward per 30 demos with / without conceptual prototypes, "
+                         "averaged over this many streams (seeds 0..N-1), and nothing else")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    if args.compare_seeds:
+        compare(args.compare_seeds)
+        return
+    stream = make_stream(args.seed)
+    test = make_stream(args.seed + 1000, counts=[(c, v, 10) for c, v, _ in PAPER_COUNTS])
+    timers = Timers()
+    if args.profile:
+        import cProfile, pstats
+        prof = cProfile.Profile(); prof.enable()
+    learner, teacher, wall = run(stream, timers, seed=args.seed)
+    if args.profile:
+        prof.disable(); pstats.Stats(prof).sort_stats("cumulative").print_stats(25)
+    print(f"RBCIL pass over {len(stream)} demonstrations (paper settings, 1 thread): wall {wall:.2f} s, "
+          f"CPU {learner.cpu_s:.2f} s")
+    for k, v in sorted(timers.t.items(), key=lambda kv: -kv[1]):
+        print(f"  {k:<45s} {v:7.2f} s  {100 * v / wall:5.1f} %  ({timers.n[k]} calls)")
+    rest = wall - sum(timers.t.values())
+    print(f"  {'rest (ranking, teacher, bookkeeping)':<45s} {rest:7.2f} s  {100 * rest / wall:5.1f} %")
+    print("  summary:", summary(learner, teacher, stream))
+    print(f"  recall accuracy on {len(test)} held-out demos: prototypes {recall_accuracy(learner, teacher, test):.3f}, "
+          f"perceptual {recall_accuracy(learner, teacher, test, 'perceptual'):.3f}, "
+          f"prototypes+exemplars {recall_accuracy(learner, teacher, test, 'prototypes+exemplars'):.3f}")
+    if args.variants:
+        from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
+
+        for cls in (BatchConceptual, BatchPerceptual, BatchBoth):
+            t0 = time.perf_counter()
+            b = cls(2, seed=args.seed).fit([x for x, _, _ in stream], [c for _, c, _ in stream], [v for _, _, v in stream])
+            pred = b.predict([x for x, _, _ in test])
+            acc = sum(p == c for p, (_, c, _) in zip(pred, test)) / len(test)
+            print(f"[batch {cls.__name__}] {len(b.models)} HMMs, fit {time.perf_counter() - t0:.1f} s, recall {acc:.3f}")
+        options = [
+            ("no conceptual prototypes, untried in creation order", dict(conceptual_prototypes=False)),
+            ("no conceptual prototypes, untried by exemplars", dict(conceptual_prototypes=False, untried_order="exemplars")),
+            ("ll_min per frame", dict(ll_min_mode="per_frame")),
+            ("conceptual prototype absorbs all", dict(conceptual_update="all")),
+            ("eq.18 on training sequences", dict(distance_source="training")),
+            ("update_mode retrain", dict(update_mode="retrain")),
+        ]
+        for name, kw in options:
+            lr, te, w = run(stream, None, seed=args.seed, **kw)
+            s = summary(lr, te, stream)
+            print(f"[{name}] wall {w:.1f} s, CPU {lr.cpu_s:.1f} s, recall {recall_accuracy(lr, te, test):.3f} "
+                  f"(perceptual {recall_accuracy(lr, te, test, 'perceptual'):.3f}, "
+                  f"+exemplars {recall_accuracy(lr, te, test, 'prototypes+exemplars'):.3f}):", s)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""Complete-link clustering of a concept's exemplars and perceptual prototypes (Sec. IV-B, Try_Clustering, eq. 20).
+
+Pure functions on a symmetric distance matrix (eq. 19), so they can be tested with hand-made matrices.
+
+* ``D_cutoff = mu_D - K_cutoff * sigma_D`` (eq. 20), with mu_D / sigma_D the mean / (population) standard
+  deviation of the distances over all unordered pairs ``i < j`` of the clustered elements (the concept's
+  exemplars *and* perceptual prototypes, as the paper says "between all the exemplars and perceptual prototypes
+  in the concept").
+* Agglomerative complete-link clustering (``scipy.cluster.hierarchy``) cut so that every cluster's diameter
+  (largest pairwise distance) is strictly below ``D_cutoff``.
+* A cluster makes / changes a perceptual prototype when it holds at least one perceptual prototype and one
+  exemplar, or at least ``min_exemplars`` (3) exemplars (Sec. V-A). Its :attr:`Cluster.action` is then
+  ``"new"`` (exemplars only), ``"update"`` (one prototype + exemplars) or ``"merge"`` (two or more prototypes).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import numpy as np
+import torch
+from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.spatial.distance import squareform
+
+ClusterAction = Literal["new", "update", "merge"]
+
+__all__ = ["Cluster", "ClusterPlan", "d_cutoff", "complete_link_clusters", "plan_clusters"]
+
+
+def _as_matrix(d: torch.Tensor | np.ndarray) -> np.ndarray:
+    a = d.detach().cpu().numpy() if isinstance(d, torch.Tensor) else np.asarray(d)
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"distance matrix must be square [M, M], got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("distance matrix contains NaN/Inf")
+    if not np.allclose(a, a.T, rtol=1e-9, atol=1e-9):
+        raise ValueError("distance matrix must be symmetric (use eq. 19)")
+    a = 0.5 * (a + a.T)
+    np.fill_diagonal(a, 0.0)
+    return a
+
+
+def d_cutoff(distances: torch.Tensor | np.ndarray, k_cutoff: float = 0.5) -> float:
+    """Eq. 20 over the upper-triangle pairs ``i < j`` (population std). Needs at least 2 elements."""
+    a = _as_matrix(distances)
+    if a.shape[0] < 2:
+        raise ValueError("d_cutoff needs at least two elements")
+    pairs = a[np.triu_indices(a.shape[0], k=1)]
+    return float(pairs.mean() - float(k_cutoff) * pairs.std())
+
+
+def complete_link_clusters(distances: torch.Tensor | np.ndarray, cutoff: float) -> list[tuple[int, ...]]:
+    """Complete-link clusters whose diameter is strictly below ``cutoff``; sorted by first member, singletons kept."""
+    a = _as_matrix(distances)
+    m = a.shape[0]
+    if m == 0:
+        return []
+    if m == 1:
+        return [(0,)]
+    condensed = squareform(a, checks=False)
+    # Sampled pseudo-distances can be slightly negative; complete link commutes with a constant shift, so shift
+    # them (and the cutoff) to be non-negative, as scipy requires.
+    shift = min(0.0, float(condensed.min()))
+    z = linkage(condensed - shift, method="complete")
+    # fcluster keeps clusters with cophenetic distance <= t; for complete link that is the diameter, so the
+    # next float below ``cutoff`` gives the strict inequality.
+    labels = fcluster(z, t=np.nextafter(float(cutoff) - shift, -np.inf), criterion="distance")
+    groups: dict[int, list[int]] = {}
+    for i, lab in enumerate(labels):
+        groups.setdefault(int(lab), []).append(i)
+    clusters = [tuple(g) for g in groups.values()]
+    return sorted(clusters, key=lambda c: c[0])
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """One complete-link cluster over element indices; ``prototypes`` / ``exemplars`` split ``members``."""
+
+    members: tuple[int, ...]
+    exemplars: tuple[int, ...]
+    prototypes: tuple[int, ...]
+    diameter: float
+
+    @property
+    def action(self) -> ClusterAction:
+        if not self.prototypes:
+            return "new"
+        return "update" if len(self.prototypes) == 1 else "merge"
+
+
+@dataclass(frozen=True)
+class ClusterPlan:
+    """Result of :func:`plan_clusters`: the cutoff of eq. 20, every cluster, and those that qualify."""
+
+    cutoff: float
+    clusters: tuple[Cluster, ...]
+    qualifying: tuple[Cluster, ...]
+
+
+def plan_clusters(
+    distances: torch.Tensor | np.ndarray,
+    is_prototype: Sequence[bool],
+    k_cutoff: float = 0.5,
+    min_exemplars: int = 3,
+) -> ClusterPlan:
+    """Cluster elements (exemplars and perceptual prototypes of one concept) and pick the qualifying clusters.
+
+    A cluster qualifies iff its diameter < D_cutoff (by construction) and it holds (>= 1 prototype and >= 1
+    exemplar) or (>= ``min_exemplars`` exemplars).
+    """
+    a = _as_matrix(distances)
+    flags = [bool(f) for f in is_prototype]
+    if len(flags) != a.shape[0]:
+        raise ValueError(f"is_prototype has {len(flags)} entries for a {a.shape[0]}x{a.shape[0]} distance matrix")
+    if a.shape[0] < 2:
+        return ClusterPlan(float("nan"), tuple(Cluster((i,), () if flags[i] else (i,), (i,) if flags[i] else (), 0.0)
+                                                 for i in range(a.shape[0])), ())
+    cut = d_cutoff(a, k_cutoff)
+    clusters, qualifying = [], []
+    for members in complete_link_clusters(a, cut):
+        idx = np.array(members)
+        diameter = float(a[np.ix_(idx, idx)].max()) if len(members) > 1 else 0.0
+        protos = tuple(i for i in members if flags[i])
+        exs = tuple(i for i in members if not flags[i])
+        c = Cluster(members, exs, protos, diameter)
+        clusters.append(c)
+        if len(members) > 1 and diameter < cut and ((protos and exs) or len(exs) >= min_exemplars):
+            qualifying.append(c)
+    return ClusterPlan(cut, tuple(clusters), tuple(qualifying))

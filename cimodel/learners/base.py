@@ -1,0 +1,466 @@
+"""Shared machinery of RBCIL and EBCIL (Sec. IV-B/C): New_W, New_L, New_C, the absorb-or-store step
+(Alg. 1 lines 6-17), Try_Clustering, recall, and save/load of the whole memory.
+
+Options for the points the paper leaves open (the first value is the paper's literal reading, the default):
+
+* ``ll_min_mode``: ``"raw"`` log P(x|lambda) compared with the raw minimum over the prototype's sequences, or
+  ``"per_frame"`` (both divided by their length).
+* ``conceptual_update``: ``"new_exemplars"`` (the conceptual prototype absorbs x only on line 11, i.e. when x
+  becomes an exemplar) or ``"all"`` (also when a perceptual prototype absorbed x on line 8).
+* ``distance_source``: ``"generated"`` (eq. 18's x^1 sampled from lambda_1) or ``"training"`` (lambda_1's own
+  training sequences).
+* ``untried_order`` (only with ``conceptual_prototypes=False``): Alg. 1 line 1 can reach only concepts with an
+  LTM prototype, so read literally a prototype-less concept could never be rewarded again and the variant would
+  never learn. ``"creation"`` (default): after the LTM-ranked concepts, the untried prototype-less concepts are
+  tried in creation order (the LTM holds nothing to rank them by); ``"exemplars"``: they are ranked with the
+  LTM ones by their best WM exemplar's likelihood.
+* ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
+  re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
+
+Line 15 without any perceptual prototype of the rewarded concept (i' is Null) follows lines 10-12.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Callable, ClassVar, Hashable, Literal, Sequence
+
+import torch
+
+from cimodel.clustering import plan_clusters
+from cimodel.distance import symmetric_distance_matrix
+from cimodel.learners.records import StepRecord
+from cimodel.memory import Concept, ConceptMemory, Exemplar, ModelRef, Prototype
+from cimodel.recall import RecallMode, Recognition, Regeneration, recognize_batch, regenerate
+
+__all__ = ["LearnerConfig", "ConceptLearner", "MemoryFileError"]
+
+LEARNER_FORMAT = "cimodel.learner"
+LEARNER_VERSION = 1
+
+_DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+class MemoryFileError(ValueError):
+    """A learner memory file cannot be read (corrupt, truncated, wrong format or version)."""
+
+
+@dataclass
+class LearnerConfig:
+    """All knobs of a learner (defaults: Sec. V-A, K_cutoff 0.5, Num_th 3, 10 states)."""
+
+    n_features: int
+    n_states: int = 10
+    k_cutoff: float = 0.5
+    num_th: int = 3
+    min_cluster_exemplars: int = 3
+    covariance_type: Literal["diag", "full"] = "diag"
+    topology: Literal["left-right", "ergodic"] = "left-right"
+    max_jump: int = 1
+    min_covar: float = 1e-3
+    n_iter: int = 20
+    conceptual_prototypes: bool = True
+    update_mode: Literal["overweight", "retrain"] = "overweight"
+    ll_min_mode: Literal["raw", "per_frame"] = "raw"
+    conceptual_update: Literal["new_exemplars", "all"] = "new_exemplars"
+    untried_order: Literal["creation", "exemplars"] = "creation"
+    distance_source: Literal["generated", "training"] = "generated"
+    n_distance_samples: int = 5
+    distance_length: int | None = None
+    seed: int = 0
+    dtype: str = "float64"
+
+    def check(self) -> None:
+        choices = {
+            "covariance_type": ("diag", "full"), "topology": ("left-right", "ergodic"),
+            "update_mode": ("overweight", "retrain"), "ll_min_mode": ("raw", "per_frame"),
+            "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
+            "distance_source": ("generated", "training"), "dtype": tuple(_DTYPES),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {allowed}")
+        for name in ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        if isinstance(self.num_th, bool) or not isinstance(self.num_th, int) or self.num_th < 0:
+            raise ValueError(f"num_th must be an int >= 0, got {self.num_th!r}")
+        if self.distance_length is not None and (not isinstance(self.distance_length, int) or self.distance_length < 2):
+            raise ValueError(f"distance_length must be None or an int >= 2, got {self.distance_length!r}")
+        if not isinstance(self.k_cutoff, (int, float)) or not torch.isfinite(torch.tensor(float(self.k_cutoff))):
+            raise ValueError(f"k_cutoff must be a finite number, got {self.k_cutoff!r}")
+
+
+class ConceptLearner:
+    """Base of :class:`RBCIL` / :class:`EBCIL`: owns :attr:`memory` (WM, LTM, Q, a_y) and :attr:`history`."""
+
+    registry: ClassVar[dict[str, type["ConceptLearner"]]] = {}
+
+    def __init_subclass__(cls, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        ConceptLearner.registry[cls.__name__] = cls
+
+    def __init__(
+        self,
+        n_features: int,
+        n_states: int = 10,
+        k_cutoff: float = 0.5,
+        num_th: int = 3,
+        covariance_type: str = "diag",
+        topology: str = "left-right",
+        conceptual_prototypes: bool = True,
+        update_mode: str = "overweight",
+        ll_min_mode: str = "raw",
+        conceptual_update: str = "new_exemplars",
+        untried_order: str = "creation",
+        distance_source: str = "generated",
+        n_distance_samples: int = 5,
+        distance_length: int | None = None,
+        min_cluster_exemplars: int = 3,
+        max_jump: int = 1,
+        min_covar: float = 1e-3,
+        n_iter: int = 20,
+        motor_inverse: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        seed: int = 0,
+        dtype: torch.dtype | str = torch.float64,
+    ) -> None:
+        dname = dtype if isinstance(dtype, str) else str(dtype).replace("torch.", "")
+        self.config = LearnerConfig(
+            n_features=n_features, n_states=n_states, k_cutoff=k_cutoff, num_th=num_th,
+            min_cluster_exemplars=min_cluster_exemplars, covariance_type=covariance_type, topology=topology,
+            max_jump=max_jump, min_covar=min_covar, n_iter=n_iter, conceptual_prototypes=bool(conceptual_prototypes),
+            update_mode=update_mode, ll_min_mode=ll_min_mode, conceptual_update=conceptual_update,
+            untried_order=untried_order, distance_source=distance_source, n_distance_samples=n_distance_samples,
+            distance_length=distance_length, seed=int(seed), dtype=dname)
+        self.config.check()
+        self.motor_inverse = motor_inverse
+        self.memory = ConceptMemory()
+        self.history: list[StepRecord] = []
+        self._seed_counter = 0
+        self._bank_cache: tuple[int, str, Any] | None = None
+
+    # ------------------------------------------------------------------ small helpers
+    @property
+    def n_features(self) -> int:
+        return self.config.n_features
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return _DTYPES[self.config.dtype]
+
+    def _next_seed(self) -> int:
+        self._seed_counter += 1
+        return (self.config.seed * 1_000_003 + self._seed_counter * 7_919) % (2**31 - 1)
+
+    def _validate(self, x: Any) -> torch.Tensor:
+        from cimodel.hmm import validate_sequences
+
+        if not isinstance(x, torch.Tensor):
+            raise ValueError(f"observation must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
+        if x.dim() != 2:
+            raise ValueError(f"observation must be [T, {self.n_features}], got shape {tuple(x.shape)}")
+        if x.shape[0] < 2:
+            raise ValueError(f"observation has {x.shape[0]} frame(s); a demonstration needs at least 2")
+        seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=2)[0]
+        return seq.clone()
+
+    def _validate_action(self, a: Any, what: str) -> torch.Tensor:
+        if not isinstance(a, torch.Tensor):
+            raise ValueError(f"{what} must be a torch.Tensor, got {type(a).__name__}")
+        if a.numel() == 0:
+            raise ValueError(f"{what} is empty")
+        if a.is_floating_point() and not torch.isfinite(a).all():
+            raise ValueError(f"{what} contains NaN/Inf")
+        return a.detach().clone()
+
+    def _new_hmm(self):
+        from cimodel.hmm import GaussianHMM
+
+        c = self.config
+        return GaussianHMM(n_states=c.n_states, n_features=c.n_features, covariance_type=c.covariance_type,
+                           topology=c.topology, max_jump=c.max_jump, min_covar=c.min_covar, n_iter=c.n_iter,
+                           dtype=self.dtype, seed=self._next_seed())
+
+    def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]]) -> list:
+        """Train one fresh HMM per group of sequences in ONE batched ``fit_models`` call (Baum-Welch)."""
+        if not groups:
+            return []
+        from cimodel.hmm import fit_models
+
+        models = [self._new_hmm() for _ in groups]
+        return list(fit_models(models, [list(g) for g in groups]))
+
+    def _ll_value(self, ll: float, length: int) -> float:
+        return ll / length if self.config.ll_min_mode == "per_frame" else ll
+
+    def _refresh_ll_min(self, protos: Sequence[Prototype]) -> None:
+        """ll_min = min log-likelihood of each prototype's own sequences (one bank call for all of them)."""
+        protos = [p for p in protos if p.kind == "perceptual"]
+        if not protos:
+            return
+        flat, owner = [], []
+        for k, p in enumerate(protos):
+            flat.extend(p.sequences)
+            owner.extend([k] * len(p.sequences))
+        with torch.no_grad():
+            if len(protos) == 1:
+                ll = protos[0].model.log_likelihood(flat).to(torch.float64).unsqueeze(1)
+            else:
+                from cimodel.hmm import HMMBank
+
+                ll = HMMBank([p.model for p in protos]).log_likelihood(flat).to(torch.float64)
+        vals: list[list[float]] = [[] for _ in protos]
+        for r, (k, s) in enumerate(zip(owner, flat)):
+            vals[k].append(self._ll_value(float(ll[r, k]), int(s.shape[0])))
+        for p, v in zip(protos, vals):
+            p.ll_min = min(v)
+
+    def _update(self, protos_and_seqs: Sequence[tuple[Prototype, list[torch.Tensor]]]) -> None:
+        """Update prototypes with new sequences: over-weighting absorb, or batched Baum-Welch retraining."""
+        pending = []
+        for p, seqs in protos_and_seqs:
+            p.sequences.extend(seqs)
+            if self.config.update_mode == "overweight":
+                p.model = p.model.absorb(list(seqs)) or p.model
+            else:
+                pending.append(p)
+        for p, m in zip(pending, self._fit_groups([p.sequences for p in pending])):
+            p.model = m
+        self._refresh_ll_min([p for p, _ in protos_and_seqs])
+        self.memory.touch()
+
+    # ------------------------------------------------------------------ scoring (one bank call)
+    def _scored_refs(self) -> list[tuple[ModelRef, int, Any]]:
+        """Models line 1 ranks concepts by: all LTM prototypes, plus (variant, ``untried_order="exemplars"``)
+        the WM exemplars of concepts without any prototype."""
+        out = [(p.ref, p.concept, p.model) for p in sorted(self.memory.ltm, key=lambda p: p.id)]
+        if not self.config.conceptual_prototypes and self.config.untried_order == "exemplars":
+            with_proto = {p.concept for p in self.memory.ltm}
+            out += [(e.ref, e.concept, e.model) for e in sorted(self.memory.wm, key=lambda e: e.id)
+                    if e.concept not in with_proto]
+        return out
+
+    def _score(self, x: torch.Tensor) -> dict[ModelRef, tuple[int, float]]:
+        """ref -> (concept, log P(x|lambda)) for the line-1 models, in ONE HMMBank call (bank cached)."""
+        refs = self._scored_refs()
+        if not refs:
+            return {}
+        key = (self.memory.version, "line1")
+        if self._bank_cache is not None and self._bank_cache[:2] == key:
+            bank = self._bank_cache[2]
+        else:
+            from cimodel.hmm import HMMBank
+
+            bank = HMMBank([r[2] for r in refs])
+            self._bank_cache = (*key, bank)
+        with torch.no_grad():
+            ll = bank.log_likelihood([x]).to(torch.float64)[0]
+        return {r[0]: (r[1], float(v)) for r, v in zip(refs, ll.tolist())}
+
+    def _ranking(self, scores: dict[ModelRef, tuple[int, float]]) -> list[tuple[int, ModelRef | None, float]]:
+        """Concepts in the order Alg. 1 line 1 (repeated via line 19) tries them: by their best model's
+        log-likelihood (ties: lower concept id); then prototype-less concepts in creation order (variant)."""
+        best: dict[int, tuple[float, ModelRef]] = {}
+        for ref, (y, ll) in scores.items():
+            if y not in best or ll > best[y][0]:
+                best[y] = (ll, ref)
+        order = sorted(best.items(), key=lambda kv: (-kv[1][0], kv[0]))
+        ranking: list[tuple[int, ModelRef | None, float]] = [(y, ref, ll) for y, (ll, ref) in order]
+        for y in sorted(self.memory.concepts):
+            if y not in best:
+                ranking.append((y, None, float("-inf")))
+        return ranking
+
+    # ------------------------------------------------------------------ Algorithm 1 pieces
+    def _new_concept(self, x: torch.Tensor, motor: torch.Tensor, step: int, label: Hashable = None) -> int:
+        """Lines 22-24: New_W(x), New_L(lambda_e) as conceptual prototype, New_C, a_y = m*."""
+        mem = self.memory
+        model = self._fit_groups([[x]])[0]
+        y = mem.new_concept_id()
+        mem.concepts[y] = Concept(y, motor, label, step)
+        mem.wm.add(Exemplar(mem.new_model_id(), y, model, x, step))
+        if self.config.conceptual_prototypes:
+            mem.ltm.add(Prototype(mem.new_model_id(), y, "conceptual", model.clone(), [x], None, step))
+        mem.touch()
+        return y
+
+    def _learn(self, x: torch.Tensor, y: int, winner: ModelRef | None,
+               scores: dict[ModelRef, tuple[int, float]], step: int) -> dict[str, Any]:
+        """Lines 6-17 for the rewarded (RBCIL) or recognised-effect (EBCIL) concept y.
+
+        The candidate is the winner if perceptual (line 6), else (line 15) y's best perceptual prototype.
+        """
+        mem = self.memory
+        cand: Prototype | None = None
+        if winner is not None and winner.kind == "perceptual":
+            cand = mem.ltm[winner.id]
+        else:
+            percs = [(ll, ref) for ref, (c, ll) in scores.items() if c == y and ref.kind == "perceptual"]
+            if percs:
+                cand = mem.ltm[max(percs, key=lambda t: (t[0], -t[1].id))[1].id]
+        conceptual = mem.ltm.conceptual(y) if self.config.conceptual_prototypes else None
+        out = {"branch": "exemplar", "created": 0, "updated": 0, "merged": 0, "consumed": 0, "clustered": False}
+        if cand is not None:
+            ll = scores[cand.ref][1]
+            if cand.ll_min is not None and self._ll_value(ll, int(x.shape[0])) >= cand.ll_min:  # line 7
+                updates = [(cand, [x])]  # line 8
+                if conceptual is not None and self.config.conceptual_update == "all":
+                    updates.append((conceptual, [x]))
+                self._update(updates)
+                out["branch"] = "absorbed"
+                return out
+        # lines 10-12
+        mem.wm.add(Exemplar(mem.new_model_id(), y, self._fit_groups([[x]])[0], x, step))
+        mem.touch()
+        if conceptual is not None:
+            self._update([(conceptual, [x])])
+        out.update(self._try_clustering(y, step))
+        return out
+
+    def _try_clustering(self, y: int, step: int) -> dict[str, Any]:
+        """Try_Clustering(q_y): if y has more than Num_th exemplars, complete-link cluster its exemplars and
+        perceptual prototypes (eqs. 18-20) and make / update / merge perceptual prototypes."""
+        mem, c = self.memory, self.config
+        res = {"created": 0, "updated": 0, "merged": 0, "consumed": 0, "clustered": False}
+        exemplars = sorted(mem.wm.of_concept(y), key=lambda e: e.id)
+        if len(exemplars) <= c.num_th:
+            return res
+        protos = sorted(mem.ltm.perceptual(y), key=lambda p: p.id)
+        elements: list[Exemplar | Prototype] = [*exemplars, *protos]
+        seqs = [el.sequences for el in elements]
+        length = c.distance_length or max(2, int(round(
+            sum(sum(int(s.shape[0]) for s in g) / len(g) for g in seqs) / len(seqs))))
+        gen = torch.Generator().manual_seed(self._next_seed())
+        dist = symmetric_distance_matrix([el.model for el in elements], source=c.distance_source,
+                                         n_samples=c.n_distance_samples, length=length, generator=gen,
+                                         sequences=seqs)
+        plan = plan_clusters(dist, [isinstance(el, Prototype) for el in elements], c.k_cutoff,
+                             c.min_cluster_exemplars)
+        res["clustered"] = True
+        new_groups: list[list[torch.Tensor]] = []
+        updates: list[tuple[Prototype, list[torch.Tensor]]] = []
+        for cl in plan.qualifying:
+            ex_seqs = [elements[i].sequence for i in cl.exemplars]
+            if cl.action == "new":
+                new_groups.append(ex_seqs)
+                res["created"] += 1
+            elif cl.action == "update":
+                updates.append((elements[cl.prototypes[0]], ex_seqs))
+                res["updated"] += 1
+            else:  # merge: New_L over all the cluster's elements, the old prototypes leave LTM
+                merged = [s for i in cl.prototypes for s in elements[i].sequences] + ex_seqs
+                for i in cl.prototypes:
+                    mem.ltm.remove(elements[i].id)
+                new_groups.append(merged)
+                res["merged"] += 1
+            for i in cl.exemplars:
+                mem.wm.remove(elements[i].id)
+                res["consumed"] += 1
+        if self.config.update_mode == "retrain":
+            # every (re)training of this clustering in one batched fit_models call
+            for p, s in updates:
+                p.sequences.extend(s)
+            models = self._fit_groups([p.sequences for p, _ in updates] + new_groups)
+            for (p, _), m in zip(updates, models):
+                p.model = m
+            new_models = models[len(updates):]
+            touched = [p for p, _ in updates]
+        else:
+            if updates:
+                self._update(updates)
+            new_models = self._fit_groups(new_groups)
+            touched = []
+        for g, m in zip(new_groups, new_models):
+            p = Prototype(mem.new_model_id(), y, "perceptual", m, list(g), None, step)
+            mem.ltm.add(p)
+            touched.append(p)
+        self._refresh_ll_min(touched)
+        mem.touch()
+        return res
+
+    def _record(self, step: int, y: int, created: bool, first_reward: int, tried: list[int],
+                winner: ModelRef | None, out: dict[str, Any]) -> StepRecord:
+        mem = self.memory
+        rec = StepRecord(
+            step=step, concept=y, created_concept=created, first_reward=int(first_reward), n_tries=len(tried),
+            branch=out.get("branch", "new_concept"), wm_size=mem.wm_size, ltm_size=mem.ltm_size,
+            n_concepts=mem.n_concepts, n_perceptual=mem.n_perceptual,
+            prototypes_created=out.get("created", 0), prototypes_updated=out.get("updated", 0),
+            prototypes_merged=out.get("merged", 0), exemplars_consumed=out.get("consumed", 0),
+            clustered=out.get("clustered", False),
+            winning_model=None if winner is None else f"{winner.kind}:{winner.id}", tried=list(tried))
+        self.history.append(rec)
+        return rec
+
+    def _motor_program(self, x: torch.Tensor, action: torch.Tensor | None) -> torch.Tensor:
+        """Line 22: m* given, else motor_inverse(x), else x itself."""
+        if action is not None:
+            return action
+        if self.motor_inverse is not None:
+            return self._validate_action(self.motor_inverse(x), "motor_inverse(x)")
+        return x.clone()
+
+    # ------------------------------------------------------------------ recall (Sec. IV-D)
+    def recognize(self, x: torch.Tensor, using: RecallMode = "prototypes") -> Recognition:
+        """Eqs. 2-3 for one [T, D] sequence."""
+        return self.recognize_batch([x], using=using)[0]
+
+    def recognize_batch(self, sequences: Sequence[torch.Tensor], using: RecallMode = "prototypes") -> list[Recognition]:
+        """Eqs. 2-3 for many sequences with ONE batched HMMBank call."""
+        if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
+            raise ValueError("recognize_batch expects a list of [T, D] sequences; use recognize() for one")
+        seqs = [self._validate(s) for s in sequences]
+        if not seqs:
+            return []
+        return recognize_batch(self.memory, seqs, using=using)
+
+    def regenerate(self, target: int | Recognition, length: int | None = None) -> Regeneration:
+        """Sec. IV-D: generalised trajectory of the winning perceptual prototype, else the motor program a_y."""
+        return regenerate(self.memory, target, length)
+
+    # ------------------------------------------------------------------ persistence
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    def save(self, path: str) -> None:
+        """Save config, whole memory, history and RNG counters (tensors + primitives, versioned)."""
+        payload = {
+            "format": LEARNER_FORMAT, "version": LEARNER_VERSION, "class": type(self).__name__,
+            "config": asdict(self.config), "memory": self.memory.to_dict(), "seed_counter": self._seed_counter,
+            "history": [r.to_dict() for r in self.history], "extra": self._extra_state(),
+        }
+        torch.save(payload, path)
+
+    @classmethod
+    def load(cls, path: str, motor_inverse: Callable | None = None, **kwargs: Any) -> "ConceptLearner":
+        """Load a learner saved by :meth:`save` (``torch.load(weights_only=True)``); raises
+        :class:`MemoryFileError` for a corrupt / foreign / newer file."""
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # torch raises many types for corrupt pickles / zip files
+            raise MemoryFileError(f"cannot read learner memory file {path!r}: {type(exc).__name__}: {exc}") from exc
+        if not isinstance(payload, dict) or payload.get("format") != LEARNER_FORMAT:
+            raise MemoryFileError(f"{path!r} is not a {LEARNER_FORMAT} file")
+        if payload.get("version") != LEARNER_VERSION:
+            raise MemoryFileError(f"{path!r}: unsupported {LEARNER_FORMAT} version {payload.get('version')!r}")
+        name = payload.get("class")
+        klass = ConceptLearner.registry.get(name) if isinstance(name, str) else None
+        if klass is None or not issubclass(klass, cls):
+            raise MemoryFileError(f"{path!r} holds a {name!r} learner, not a {cls.__name__}")
+        try:
+            cfg = dict(payload["config"])
+            learner = klass(motor_inverse=motor_inverse, **kwargs, **cfg)
+            learner.memory = ConceptMemory.from_dict(payload["memory"])
+            learner._seed_counter = int(payload["seed_counter"])
+            learner.history = [StepRecord.from_dict(d) for d in payload["history"]]
+            learner._load_extra_state(payload["extra"])
+        except MemoryFileError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MemoryFileError(f"{path!r}: malformed learner payload: {exc}") from exc
+        return learner

@@ -1,0 +1,47 @@
+"""Per-step learning records (what the paper's Figs. 6(a), 6(b), 11(a), 11(b) plot)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+Branch = Literal["absorbed", "exemplar", "new_concept"]
+
+__all__ = ["Branch", "StepRecord"]
+
+
+@dataclass
+class StepRecord:
+    """What one demonstration did to the memory.
+
+    ``branch``: ``"absorbed"`` (Alg. 1 line 8), ``"exemplar"`` (lines 10-12) or ``"new_concept"`` (lines 22-24).
+    ``first_reward``: RBCIL, the teacher's first reinforcement (+1/-1; -1 when nothing could be performed, i.e.
+    an empty memory, with ``n_tries == 0``); EBCIL, the +1/-1 recognition score taken before learning (Sec. VI-A).
+    ``n_tries``: concepts performed before the reward (0 for EBCIL). ``tried``: those concepts in order.
+    ``winning_model``: ``"kind:id"`` of the model whose concept was rewarded (None for a new concept).
+    Sizes are taken after the step.
+    """
+
+    step: int
+    concept: int
+    created_concept: bool
+    first_reward: int
+    n_tries: int
+    branch: Branch
+    wm_size: int
+    ltm_size: int
+    n_concepts: int
+    n_perceptual: int
+    prototypes_created: int = 0
+    prototypes_updated: int = 0
+    prototypes_merged: int = 0
+    exemplars_consumed: int = 0
+    clustered: bool = False
+    winning_model: str | None = None
+    tried: list[int] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "StepRecord":
+        return cls(**d)

@@ -1,0 +1,288 @@
+"""Associative concept memory (Sec. IV-B, eqs. 10-15, Fig. 1).
+
+* Working memory ``WM`` (eq. 10): HMM exemplars, each trained on one demonstration, with ``c^W`` (eq. 13).
+* Long-term memory ``LTM`` (eq. 11): HMM prototypes, ``"conceptual"`` (one per concept, all its variants) or
+  ``"perceptual"`` (one per perceptual variant, carrying ``ll_min``), with ``c^L`` (eq. 14).
+* Concepts ``Q`` (eq. 12): each with its stored motor program ``a_y`` (Alg. 1 line 24) and an optional label
+  (the effect label in EBCIL).
+
+Model ids are unique over WM and LTM and never reused. Serialisation (:meth:`ConceptMemory.to_dict`) uses only
+tensors and primitives so that ``torch.load(weights_only=True)`` can read it back.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Literal
+
+import torch
+
+ModelKind = Literal["exemplar", "conceptual", "perceptual"]
+PrototypeKind = Literal["conceptual", "perceptual"]
+
+__all__ = [
+    "ModelKind", "PrototypeKind", "ModelRef", "Exemplar", "Prototype", "Concept",
+    "WorkingMemory", "LongTermMemory", "ConceptMemory",
+]
+
+
+@dataclass(frozen=True)
+class ModelRef:
+    """Names one HMM of the memory: its kind and its id."""
+
+    kind: ModelKind
+    id: int
+
+
+@dataclass
+class Exemplar:
+    """An HMM exemplar lambda_e of WM: trained on one demonstration ``sequence`` (New_W, eq. 21)."""
+
+    id: int
+    concept: int
+    model: Any  # cimodel.hmm.GaussianHMM
+    sequence: torch.Tensor
+    step: int = 0
+
+    @property
+    def ref(self) -> ModelRef:
+        return ModelRef("exemplar", self.id)
+
+    @property
+    def sequences(self) -> list[torch.Tensor]:
+        return [self.sequence]
+
+
+@dataclass
+class Prototype:
+    """An HMM prototype lambda_p of LTM (New_L, eq. 22) with the sequences encoded in it and ``ll_min``."""
+
+    id: int
+    concept: int
+    kind: PrototypeKind
+    model: Any  # cimodel.hmm.GaussianHMM
+    sequences: list[torch.Tensor] = field(default_factory=list)
+    ll_min: float | None = None
+    step: int = 0
+
+    @property
+    def ref(self) -> ModelRef:
+        return ModelRef(self.kind, self.id)
+
+
+@dataclass
+class Concept:
+    """A concept q_y (New_C, eq. 23) with its motor program a_y and optional label (EBCIL effect)."""
+
+    id: int
+    motor_program: torch.Tensor
+    label: str | int | None = None
+    step: int = 0
+
+
+class WorkingMemory:
+    """WM (eq. 10): exemplars by id; ``c_W`` maps exemplar id -> concept id (eq. 13)."""
+
+    def __init__(self) -> None:
+        self.exemplars: dict[int, Exemplar] = {}
+
+    def __len__(self) -> int:
+        return len(self.exemplars)
+
+    def __iter__(self) -> Iterator[Exemplar]:
+        return iter(self.exemplars.values())
+
+    def __getitem__(self, i: int) -> Exemplar:
+        return self.exemplars[i]
+
+    @property
+    def c_W(self) -> dict[int, int]:
+        return {e.id: e.concept for e in self}
+
+    def of_concept(self, concept: int) -> list[Exemplar]:
+        return [e for e in self if e.concept == concept]
+
+    def add(self, e: Exemplar) -> None:
+        self.exemplars[e.id] = e
+
+    def remove(self, i: int) -> Exemplar:
+        return self.exemplars.pop(i)
+
+
+class LongTermMemory:
+    """LTM (eq. 11): prototypes by id; ``c_L`` maps prototype id -> concept id (eq. 14)."""
+
+    def __init__(self) -> None:
+        self.prototypes: dict[int, Prototype] = {}
+
+    def __len__(self) -> int:
+        return len(self.prototypes)
+
+    def __iter__(self) -> Iterator[Prototype]:
+        return iter(self.prototypes.values())
+
+    def __getitem__(self, i: int) -> Prototype:
+        return self.prototypes[i]
+
+    @property
+    def c_L(self) -> dict[int, int]:
+        return {p.id: p.concept for p in self}
+
+    def perceptual(self, concept: int | None = None) -> list[Prototype]:
+        return [p for p in self if p.kind == "perceptual" and (concept is None or p.concept == concept)]
+
+    def conceptual(self, concept: int) -> Prototype | None:
+        for p in self:
+            if p.kind == "conceptual" and p.concept == concept:
+                return p
+        return None
+
+    def of_concept(self, concept: int) -> list[Prototype]:
+        return [p for p in self if p.concept == concept]
+
+    def add(self, p: Prototype) -> None:
+        self.prototypes[p.id] = p
+
+    def remove(self, i: int) -> Prototype:
+        return self.prototypes.pop(i)
+
+
+class ConceptMemory:
+    """The agent's whole memory: WM, LTM, concepts Q and motor programs a_y (Fig. 1)."""
+
+    FORMAT = "cimodel.concept_memory"
+    VERSION = 1
+
+    def __init__(self) -> None:
+        self.wm = WorkingMemory()
+        self.ltm = LongTermMemory()
+        self.concepts: dict[int, Concept] = {}
+        self._next_model_id = 0
+        self._next_concept_id = 0
+        self.version = 0  # bumped on every change (cache key for scoring banks)
+
+    # ---- ids and bookkeeping -------------------------------------------------------------------------
+    def new_model_id(self) -> int:
+        self._next_model_id += 1
+        return self._next_model_id - 1
+
+    def new_concept_id(self) -> int:
+        self._next_concept_id += 1
+        return self._next_concept_id - 1
+
+    def touch(self) -> None:
+        self.version += 1
+
+    # ---- views ---------------------------------------------------------------------------------------
+    @property
+    def c_W(self) -> dict[int, int]:
+        return self.wm.c_W
+
+    @property
+    def c_L(self) -> dict[int, int]:
+        return self.ltm.c_L
+
+    @property
+    def a_y(self) -> dict[int, torch.Tensor]:
+        return {c.id: c.motor_program for c in self.concepts.values()}
+
+    @property
+    def Q(self) -> dict[int, list[int]]:
+        """Concept id -> ids of its prototypes (eq. 12)."""
+        return {y: [p.id for p in self.ltm.of_concept(y)] for y in self.concepts}
+
+    @property
+    def wm_size(self) -> int:
+        return len(self.wm)
+
+    @property
+    def ltm_size(self) -> int:
+        return len(self.ltm)
+
+    @property
+    def n_concepts(self) -> int:
+        return len(self.concepts)
+
+    @property
+    def n_perceptual(self) -> int:
+        return len(self.ltm.perceptual())
+
+    def model(self, ref: ModelRef):
+        return self.wm[ref.id] if ref.kind == "exemplar" else self.ltm[ref.id]
+
+    def sizes(self) -> dict[str, int]:
+        return {"wm": self.wm_size, "ltm": self.ltm_size, "concepts": self.n_concepts,
+                "perceptual": self.n_perceptual}
+
+    def snapshot(self) -> dict[str, Any]:
+        """A comparable summary of the memory's structure (ids, maps, absorbed counts, ll_min)."""
+        return {
+            "c_W": self.c_W,
+            "c_L": self.c_L,
+            "kinds": {p.id: p.kind for p in self.ltm},
+            "n_seq": {p.id: len(p.sequences) for p in self.ltm},
+            "ll_min": {p.id: p.ll_min for p in self.ltm},
+            "concepts": sorted(self.concepts),
+            "next": (self._next_model_id, self._next_concept_id),
+        }
+
+    # ---- serialisation -------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": self.FORMAT,
+            "version": self.VERSION,
+            "next_model_id": self._next_model_id,
+            "next_concept_id": self._next_concept_id,
+            "exemplars": [
+                {"id": e.id, "concept": e.concept, "model": e.model.to_dict(), "sequence": e.sequence, "step": e.step}
+                for e in self.wm
+            ],
+            "prototypes": [
+                {"id": p.id, "concept": p.concept, "kind": p.kind, "model": p.model.to_dict(),
+                 "sequences": list(p.sequences), "ll_min": p.ll_min, "step": p.step}
+                for p in self.ltm
+            ],
+            "concepts": [
+                {"id": c.id, "motor_program": c.motor_program, "label": c.label, "step": c.step}
+                for c in self.concepts.values()
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ConceptMemory":
+        """Rebuild from :meth:`to_dict`; raises ValueError naming what is malformed."""
+        from cimodel.hmm import GaussianHMM
+
+        if not isinstance(d, dict) or d.get("format") != cls.FORMAT:
+            raise ValueError(f"not a {cls.FORMAT} payload")
+        if d.get("version") != cls.VERSION:
+            raise ValueError(f"unsupported {cls.FORMAT} version {d.get('version')!r} (expected {cls.VERSION})")
+        mem = cls()
+        try:
+            mem._next_model_id = int(d["next_model_id"])
+            mem._next_concept_id = int(d["next_concept_id"])
+            for c in d["concepts"]:
+                if not isinstance(c["motor_program"], torch.Tensor):
+                    raise TypeError("motor_program is not a tensor")
+                mem.concepts[int(c["id"])] = Concept(int(c["id"]), c["motor_program"], c["label"], int(c["step"]))
+            for e in d["exemplars"]:
+                if not isinstance(e["sequence"], torch.Tensor):
+                    raise TypeError("exemplar sequence is not a tensor")
+                mem.wm.add(Exemplar(int(e["id"]), int(e["concept"]), GaussianHMM.from_dict(e["model"]),
+                                    e["sequence"], int(e["step"])))
+            for p in d["prototypes"]:
+                if p["kind"] not in ("conceptual", "perceptual"):
+                    raise ValueError(f"unknown prototype kind {p['kind']!r}")
+                if not all(isinstance(s, torch.Tensor) for s in p["sequences"]):
+                    raise TypeError("prototype sequence is not a tensor")
+                ll_min = None if p["ll_min"] is None else float(p["ll_min"])
+                mem.ltm.add(Prototype(int(p["id"]), int(p["concept"]), p["kind"], GaussianHMM.from_dict(p["model"]),
+                                      list(p["sequences"]), ll_min, int(p["step"])))
+        except (KeyError, TypeError, AttributeError, IndexError) as exc:
+            raise ValueError(f"malformed {cls.FORMAT} payload: {type(exc).__name__}: {exc}") from exc
+        for e in mem.wm:
+            if e.concept not in mem.concepts:
+                raise ValueError(f"malformed {cls.FORMAT} payload: exemplar {e.id} links to unknown concept {e.concept}")
+        for p in mem.ltm:
+            if p.concept not in mem.concepts:
+                raise ValueError(f"malformed {cls.FORMAT} payload: prototype {p.id} links to unknown concept {p.concept}")
+        return mem
