@@ -34,28 +34,55 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _reproduce(args: argparse.Namespace) -> int:
-    """The paper's scenarios end to end; writes DIR/report.md, DIR/metrics.json and DIR/figures/*.png."""
+def _config(args: argparse.Namespace, **parts):
     from pathlib import Path
 
     from cimodel.experiments.dollar1 import default_dollar1_folder
-    from cimodel.experiments.reproduce import ReproduceConfig, reproduce
+    from cimodel.experiments.reproduce import ReproduceConfig
 
     torch.set_num_threads(args.threads)
-    fsdd = _folder(args.fsdd, "FSDD")
-    if args.dollar1 == "auto":
+    dollar1 = getattr(args, "dollar1", "none")
+    if dollar1 == "auto":
         dollar1 = default_dollar1_folder()
-    elif args.dollar1 in (None, "none"):
+    elif dollar1 in (None, "none"):
         dollar1 = None
     else:
-        dollar1 = _folder(args.dollar1, "$1 unistroke")
-    cfg = ReproduceConfig(out=Path(args.out), fsdd=fsdd, dollar1=dollar1, k=args.folds, seed=args.seed,
-                          compare_without_cp=not args.no_compare, baselines=not args.no_baselines,
-                          finetune=not args.no_finetune)
-    rep = reproduce(cfg, progress=not args.quiet)
-    print(f"report: {Path(args.out) / 'report.md'}  metrics: {Path(args.out) / 'metrics.json'}  "
-          f"figures: {len(rep.figures)} PNG files in {Path(args.out) / 'figures'}")
+        dollar1 = _folder(dollar1, "$1 unistroke")
+    return ReproduceConfig(out=Path(args.out), fsdd=_folder(args.fsdd, "FSDD"), dollar1=dollar1, k=args.folds,
+                           seed=args.seed, compare_without_cp=not args.no_compare, baselines=not args.no_baselines,
+                           finetune=not args.no_finetune, faces_dir=_folder(args.faces, "faces"), **parts)
+
+
+def _run_and_report(cfg, quiet: bool) -> int:
+    from cimodel.experiments.reproduce import reproduce
+
+    rep = reproduce(cfg, progress=not quiet)
+    print(f"report: {cfg.out / 'report.md'}  metrics: {cfg.out / 'metrics.json'}  "
+          f"figures: {len(rep.figures)} PNG files in {cfg.out / 'figures'}")
     return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    """The paper's scenarios end to end; writes DIR/report.md, DIR/metrics.json and DIR/figures/*.png."""
+    return _run_and_report(_config(args), args.quiet)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """One scenario (or one modality of Scenario 1, or the $1 experiment) with its own report folder."""
+    if args.what == "scenario1":
+        mods = ("visual", "motor", "auditory") if args.modality == "all" else (args.modality,)
+        cfg = _config(args, scenario1=mods, scenario2=False)
+        cfg.dollar1 = None
+    elif args.what == "scenario2":
+        cfg = _config(args, scenario1=None, scenario2=True)
+        cfg.dollar1 = None
+    else:
+        if args.dollar1 in (None, "none"):
+            raise SystemExit("cimodel run dollar1 needs --dollar1 FOLDER (or 'auto')")
+        cfg = _config(args, scenario1=None, scenario2=False)
+        if cfg.dollar1 is None:
+            raise SystemExit("cimodel: no $1 unistroke folder found; pass --dollar1 FOLDER")
+    return _run_and_report(cfg, args.quiet)
 
 
 def _folder(value: str | None, what: str):
@@ -77,18 +104,32 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios and write the report (figures, tables, metrics.json)")
-    r.add_argument("--out", required=True, help="report folder to write")
-    r.add_argument("--fsdd", default=None, help="FSDD-format folder of spoken digits ({digit}_{speaker}_{index}.wav): adds the auditory modality")
-    r.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder; 'auto' (default) uses ../shared/data/dollar1_unistroke if present, 'none' skips")
-    r.add_argument("--folds", type=int, default=5, help="cross-validation folds (paper: 5)")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadier for these small HMMs)")
-    r.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
-    r.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
-    r.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")
-    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    _common(r)
+    r.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder; 'auto' (default) uses "
+                   "../shared/data/dollar1_unistroke if present, 'none' skips")
     r.set_defaults(func=_reproduce)
+    u = sub.add_parser("run", help="run one scenario, one modality of Scenario 1, or the $1 experiment")
+    u.add_argument("what", choices=["scenario1", "scenario2", "dollar1"])
+    u.add_argument("--modality", default="all", choices=["visual", "motor", "auditory", "all"],
+                   help="Scenario 1 modality (auditory needs --fsdd)")
+    _common(u)
+    u.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder for 'run dollar1' ('auto': ../shared/data)")
+    u.set_defaults(func=_run)
     return p
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="report folder to write")
+    p.add_argument("--fsdd", default=None, help="FSDD-format folder of spoken digits ({digit}_{speaker}_{index}.wav): "
+                   "adds the auditory modality")
+    p.add_argument("--faces", default=None, help="real face images faces/<angry|unhappy|happy|neutral>/*.png for Scenario 2")
+    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (paper: 5)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadier for these small HMMs)")
+    p.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
+    p.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
+    p.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def main(argv: list[str] | None = None) -> int:

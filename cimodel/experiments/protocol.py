@@ -240,7 +240,9 @@ def run_rbcil_fold(
     t0 = time.perf_counter()
     runs = {}
     for cp in ([True, False] if compare_without_cp else [True]):
-        learner = RBCIL(n_features, conceptual_prototypes=cp, seed=seed + fold.index, **settings.learner_kwargs(), **opts)
+        kw = {**settings.learner_kwargs(), **opts}
+        kw["conceptual_prototypes"] = cp and kw.get("conceptual_prototypes", True)
+        learner = RBCIL(n_features, seed=seed + fold.index, **kw)
         teacher = SimulatedTeacher()
         for step, i in enumerate(order):
             action = None if motor_programs is None else motor_programs[i]

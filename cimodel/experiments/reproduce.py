@@ -38,6 +38,9 @@ class ReproduceConfig:
     compare_without_cp: bool = True
     baselines: bool = True
     finetune: bool = True
+    scenario1: tuple[str, ...] | None = ("visual", "motor", "auditory")  # modalities; None skips Scenario 1
+    scenario2: bool = True
+    faces_dir: Path | None = None
 
 
 @dataclass
@@ -51,18 +54,32 @@ class Reproduction:
     figures: list[str] = field(default_factory=list)
 
 
-def build_effect_recognizer(seed: int = 0, n_per_class: int = 20):
-    """The robot's prior knowledge of effects (Sec. VI): Eigenfaces on faces it saw before (rendered with other
-    seeds than the experiment's) and the touch-sensor caress recogniser."""
+def build_effect_recognizer(seed: int = 0, n_per_class: int = 20, faces_dir: Path | None = None):
+    """The robot's prior knowledge of effects (Sec. VI): Eigenfaces on faces it saw before and the touch-sensor
+    caress recogniser. Faces are rendered with other seeds than the experiment's, or, with ``faces_dir``
+    (``faces_dir/<expression>/*.png``), every other real image of each expression is used for training."""
     from modalities.effects import FacialOrTouchEffect
     from modalities.emotion import EigenfacesClassifier, render_face
 
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xFACE]))
     images, labels = [], []
-    for expr in ("angry", "unhappy", "happy", "neutral"):
-        for _ in range(n_per_class):
-            images.append(render_face(expr, rng))
-            labels.append(expr)
+    if faces_dir is not None:
+        import cv2
+
+        for sub in sorted(p for p in Path(faces_dir).iterdir() if p.is_dir()):
+            for f in sorted(sub.glob("*.png"))[::2]:
+                img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+                if img is None:
+                    raise ValueError(f"cannot read face image {f}")
+                images.append(img)
+                labels.append(sub.name)
+        if not images:
+            raise ValueError(f"no <expression>/*.png face images under {faces_dir}")
+    else:
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0xFACE]))
+        for expr in ("angry", "unhappy", "happy", "neutral"):
+            for _ in range(n_per_class):
+                images.append(render_face(expr, rng))
+                labels.append(expr)
     clf = EigenfacesClassifier().fit(images, labels)
     return FacialOrTouchEffect(clf)
 
@@ -108,32 +125,28 @@ def _progress_factory(enabled: bool) -> tuple[Callable[[str, int, int], None] | 
     return cb, close
 
 
-def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str], None] = print) -> Reproduction:
-    """Run everything, write figures, ``report.md`` and ``metrics.json`` into ``cfg.out``."""
+def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
+    """Scenario 1 (Sec. V): the sign concepts from visual, motor and (with FSDD) auditory perceptions."""
     from .fsdd import load_fsdd, pair_with_gestures, select_paper_counts
-    from .report import write_report
-    from .scenario2 import generate_scenario2
     from .signs import generate_signs
-
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rep = Reproduction()
-    cb, close = _progress_factory(progress)
-    t_all = time.perf_counter()
 
     # ---------------------------------------------------------------- Scenario 1 data
     t = time.perf_counter()
     signs = generate_signs(seed=cfg.seed, with_motor=True)
-    modalities_used = ["visual", "motor"]
-    if cfg.fsdd is not None:
+    wanted = list(cfg.scenario1)
+    modalities_used = [m for m in ("visual", "motor") if m in wanted]
+    if "auditory" in wanted and cfg.fsdd is None and wanted == ["auditory"]:
+        raise ValueError("the auditory modality needs an FSDD folder (--fsdd FOLDER)")
+    if cfg.fsdd is not None and "auditory" in wanted:
         audio = select_paper_counts(load_fsdd(cfg.fsdd), seed=cfg.seed)
         ds1 = Dataset(pair_with_gestures(audio, signs, seed=cfg.seed), "scenario1+fsdd")
         modalities_used.append("auditory")
         log(f"auditory modality: {len(audio)} FSDD recordings from {cfg.fsdd}, paired with the generated gestures")
     else:
         ds1 = Dataset(signs, "scenario1")
-        rep.notes.append("No FSDD folder given (--fsdd): Scenario 1 ran without the auditory modality.")
-        log("no FSDD folder given: Scenario 1 runs without the auditory modality (use --fsdd FOLDER)")
+        if "auditory" in wanted:
+            rep.notes.append("No FSDD folder given (--fsdd): Scenario 1 ran without the auditory modality.")
+            log("no FSDD folder given: Scenario 1 runs without the auditory modality (use --fsdd FOLDER)")
     feats = {m: features_for(ds1, m) for m in modalities_used}
     motor_programs = [torch.as_tensor(d.motor) for d in ds1]  # Alg. 1 line 22: m* with Perform(m*) = x (robot IK)
     rep.timings["scenario1_data"] = time.perf_counter() - t
@@ -151,12 +164,13 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
         s = rep.experiments[m].summary()
         log(f"  {m}: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}; "
             f"perceptual prototypes per fold {s['perceptual_prototypes_total_per_fold']}")
-    t = time.perf_counter()
-    rep.fusion = run_fusion(rep.experiments)
-    rep.timings["scenario1_fusion"] = time.perf_counter() - t
+    if len(modalities_used) > 1:
+        t = time.perf_counter()
+        rep.fusion = run_fusion({m: rep.experiments[m] for m in modalities_used})
+        rep.timings["scenario1_fusion"] = time.perf_counter() - t
 
     # ---------------------------------------------------------------- discriminative fine-tuning (Lightning)
-    if cfg.finetune:
+    if cfg.finetune and "visual" in rep.experiments:
         t = time.perf_counter()
         try:
             from .lightning import finetune_and_compare
@@ -165,28 +179,47 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
         else:
             exp = rep.experiments["visual"]
             for fr in exp.folds:
-                train = [(exp.features[i], fr.learner.history[s].concept) for s, i in enumerate(fr.train_index)]
-                test = [(exp.features[i], y) for i, y in zip(fr.test_index, fr.test_true)]
-                res = finetune_and_compare(fr.learner, train, test, founders=fr.founders)
-                rep.finetune.append({"fold": fr.fold, **{k: v for k, v in res.items() if isinstance(v, (int, float, str))}})
+                # training targets: the concept each demonstration ended in (the learner's own records)
+                train = [exp.features[i] for i in fr.train_index]
+                test = ([exp.features[i] for i in fr.test_index], fr.test_true)
+                res = finetune_and_compare(fr.learner, train, test, concept_keys=fr.founders, seed=cfg.seed)
+                keep = ("plain_accuracy", "finetuned_accuracy", "initial_ce", "final_ce", "n_prototypes")
+                rep.finetune.append({"fold": fr.fold, **{k: res[k] for k in keep}})
         rep.timings["finetune_visual"] = time.perf_counter() - t
 
+
+def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str], None] = print) -> Reproduction:
+    """Run everything, write figures, ``report.md`` and ``metrics.json`` into ``cfg.out``."""
+    from .report import write_report
+    from .scenario2 import generate_scenario2
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rep = Reproduction()
+    cb, close = _progress_factory(progress)
+    t_all = time.perf_counter()
+
+    if cfg.scenario1:
+        _scenario1(cfg, rep, cb, close, log)
+
     # ---------------------------------------------------------------- Scenario 2 (EBCIL)
-    t = time.perf_counter()
-    log(f"Scenario 2: {cfg.k}-fold EBCIL on kinesthetic actions, effects recognised from faces and touch")
-    ds2 = Dataset(generate_scenario2(seed=cfg.seed), "scenario2")
-    recognizer = build_effect_recognizer(cfg.seed)
-    truth = [d.meta["effect_label"] for d in ds2]
-    effect_acc = float(np.mean([recognizer(d.effect) == y for d, y in zip(ds2, truth)]))
-    rep.notes.append(f"Scenario 2 effect recogniser (Eigenfaces + touch) accuracy on the 120 effects: {effect_acc:.3f}")
-    rep.experiments["scenario2"] = run_experiment(
-        "scenario2", ds2, "motor", k=cfg.k, seed=cfg.seed, effect_recognizer=recognizer, baselines=cfg.baselines,
-        progress=cb,
-    )
-    close()
-    rep.timings["scenario2"] = time.perf_counter() - t
-    s = rep.experiments["scenario2"].summary()
-    log(f"  scenario2: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}")
+    if cfg.scenario2:
+        t = time.perf_counter()
+        log(f"Scenario 2: {cfg.k}-fold EBCIL on kinesthetic actions, effects recognised from faces and touch")
+        ds2 = Dataset(generate_scenario2(seed=cfg.seed, faces_dir=cfg.faces_dir), "scenario2")
+        recognizer = build_effect_recognizer(cfg.seed, faces_dir=cfg.faces_dir)
+        truth = [d.meta["effect_label"] for d in ds2]
+        effect_acc = float(np.mean([recognizer(d.effect) == y for d, y in zip(ds2, truth)]))
+        rep.notes.append(f"Scenario 2 effect recogniser (Eigenfaces + touch) accuracy on the {len(ds2)} effects: "
+                         f"{effect_acc:.3f}" + (f" (faces from {cfg.faces_dir})" if cfg.faces_dir else " (rendered faces)"))
+        rep.experiments["scenario2"] = run_experiment(
+            "scenario2", ds2, "motor", k=cfg.k, seed=cfg.seed, effect_recognizer=recognizer, baselines=cfg.baselines,
+            progress=cb,
+        )
+        close()
+        rep.timings["scenario2"] = time.perf_counter() - t
+        s = rep.experiments["scenario2"].summary()
+        log(f"  scenario2: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}")
 
     # ---------------------------------------------------------------- $1 unistroke logs (real data)
     if cfg.dollar1 is not None:

@@ -1,0 +1,85 @@
+"""The paper's vague points, measured on the default reproduction data (generated signs, visual {dx, dy}).
+
+    python benchmarks/vague_points.py [--folds 5] [--modality visual]
+
+For every option of the learner that settles a point the paper leaves open, runs the same 5-fold RBCIL
+protocol (same folds, same presentation order, one torch thread) and prints test accuracy, perceptual
+prototypes per fold, prototypes that hold more than one perceptual variant, and the mean first reward over
+the first 30 training demonstrations. The literal reading (the default) is the first row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+import numpy as np
+import torch
+
+torch.set_num_threads(1)
+
+from cimodel.experiments import Dataset, generate_signs  # noqa: E402
+from cimodel.experiments.protocol import features_for, run_rbcil_fold, settings_for  # noqa: E402
+
+OPTIONS = [
+    ("literal defaults (ll_min raw, conceptual update line 11, eq. 18 generated)", {}),
+    ("ll_min per frame", {"ll_min_mode": "per_frame"}),
+    ("conceptual prototype also absorbs line-8 demos", {"conceptual_update": "all"}),
+    ("eq. 18 on the models' own training sequences", {"distance_source": "training"}),
+    ("update_mode retrain (Baum-Welch on stored sequences)", {"update_mode": "retrain"}),
+]
+
+
+def mixed_prototypes(fr, ds, order_features) -> int:
+    """Perceptual prototypes whose sequences come from more than one (concept, variant)."""
+    def sig(x: torch.Tensor) -> tuple:
+        return (int(x.shape[0]), round(float(x.double().sum()), 6), round(float(x.double().abs().sum()), 6))
+
+    key_of = {sig(order_features[i]): ds[i].key for i in range(len(ds))}
+    n = 0
+    for p in fr.learner.memory.ltm.perceptual():
+        keys = Counter(key_of.get(sig(s)) for s in p.sequences)
+        keys.pop(None, None)
+        n += len(keys) > 1
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--modality", default="visual", choices=["visual", "motor"])
+    ap.add_argument("--covariance", default=None, choices=["diag", "full"], help="override the modality default")
+    args = ap.parse_args()
+    ds = Dataset(generate_signs(seed=0, with_motor=args.modality == "motor"))
+    feats = features_for(ds, args.modality)
+    splits = ds.split_kfold(5, 0)[: args.folds]
+    settings = settings_for(args.modality, **({"covariance_type": args.covariance} if args.covariance else {}))
+    print(f"{args.modality}: {len(ds)} generated demonstrations, {args.folds} folds, settings {settings}")
+    print(f"{'option':<74s} {'accuracy':>15s} {'protos/fold':>22s} {'mixed':>6s} {'reward 1-30':>11s} {'s':>6s}")
+    for label, opts in OPTIONS:
+        t = time.perf_counter()
+        rows = [run_rbcil_fold(feats, ds, f, settings, compare_without_cp=False, baselines=False,
+                               learner_options=opts) for f in splits]
+        acc = np.array([r.accuracy["prototypes"] for r in rows])
+        protos = [int(sum(r.prototypes_per_concept.values())) for r in rows]
+        mixed = sum(mixed_prototypes(r, ds, feats) for r in rows)
+        early = np.mean([np.mean(r.first_rewards[:30]) for r in rows])
+        print(f"{label:<74s} {acc.mean():.4f}±{acc.std(ddof=1) if len(acc) > 1 else 0:.4f} {str(protos):>22s} "
+              f"{mixed:>6d} {early:>+11.3f} {time.perf_counter() - t:6.1f}")
+    t = time.perf_counter()
+    for order in ("creation", "exemplars"):
+        rows = [run_rbcil_fold(feats, ds, f, settings, compare_without_cp=False, baselines=False,
+                               learner_options={"conceptual_prototypes": False, "untried_order": order})
+                for f in splits]
+        acc = np.array([r.accuracy["prototypes"] for r in rows])
+        early = np.mean([np.mean(r.first_rewards[:30]) for r in rows])
+        protos = [int(sum(r.prototypes_per_concept.values())) for r in rows]
+        print(f"{'no conceptual prototypes, untried concepts in ' + order + ' order':<74s} "
+              f"{acc.mean():.4f}±{acc.std(ddof=1) if len(acc) > 1 else 0:.4f} {str(protos):>22s} {'':>6s} "
+              f"{early:>+11.3f} {time.perf_counter() - t:6.1f}")
+        t = time.perf_counter()
+
+
+if __name__ == "__main__":
+    main()
