@@ -28,7 +28,6 @@ __all__ = [
     "validate_sequences",
     "pad_sequences",
     "log_emission_diag",
-    "cross_log_emission_diag",
     "log_emission_full",
     "forward",
     "forward_loglik",
@@ -125,34 +124,14 @@ def log_emission_diag(X: Tensor, means: Tensor, variances: Tensor) -> Tensor:
     """Diagonal-Gaussian log densities.
 
     ``X [..., T, D]`` against ``means, variances [..., K, D]`` (broadcast over the leading dims)
-    gives ``[..., T, K]`` using the difference form (exact, no cancellation). For the cross
-    product of ``N`` sequences and ``M`` models use :func:`cross_log_emission_diag`.
+    gives ``[..., T, K]`` using the difference form (exact, no cancellation). The cross product of
+    ``N`` sequences and ``M`` models is fused into :func:`forward_loglik_shared_diag`.
     """
     D = X.shape[-1]
     diff = X.unsqueeze(-2) - means.unsqueeze(-3)  # [..., T, K, D]
     maha = (diff * diff / variances.unsqueeze(-3)).sum(-1)
     log_det = torch.log(variances).sum(-1).unsqueeze(-2)
     return -0.5 * (D * math.log(2 * math.pi) + log_det + maha)
-
-
-def cross_log_emission_diag(X: Tensor, means: Tensor, variances: Tensor) -> Tensor:
-    """``X [N, T, D]`` against ``M`` models' ``means, variances [M, K, D]`` -> ``[N, M, T, K]``.
-
-    The Mahalanobis term is expanded as ``x^2/var - 2 x mu/var + mu^2/var`` so the whole cross
-    product is one ``[N*T, 2D] @ [2D, M*K]`` matrix product (the hot path of recognition).
-    """
-    N, T, D = X.shape
-    M, K, _ = means.shape
-    prec = (1.0 / variances).reshape(M * K, D)
-    mu_prec = (means / variances).reshape(M * K, D)
-    mu2 = (means * means / variances).sum(-1).reshape(M * K)
-    log_det = torch.log(variances).sum(-1).reshape(M * K)
-    flat = X.reshape(N * T, D)
-    lhs = torch.cat([flat * flat, flat], dim=1)
-    rhs = torch.cat([prec, -2.0 * mu_prec], dim=1)
-    maha = torch.addmm(mu2, lhs, rhs.T).clamp_min(0.0)
-    out = -0.5 * (maha + (log_det + D * math.log(2 * math.pi)))
-    return out.reshape(N, T, M, K).permute(0, 2, 1, 3)
 
 
 def log_emission_full(X: Tensor, means: Tensor, scale_tril: Tensor) -> Tensor:
@@ -213,26 +192,29 @@ def _no_inf(x: Tensor) -> Tensor:
     return x.clamp_min(NEG)
 
 
-def _band_dest(log_transmat: Tensor, band: int) -> list[Tensor]:
-    """``out[d][..., j] = log a_{j-d, j}`` (NEG for ``j < d``): transitions INTO each state."""
+def _band_diagonals(log_transmat: Tensor, band: int, into: bool) -> list[Tensor]:
+    """Band entries of log A as ``[..., K]`` vectors, one per jump ``d = 0..band`` (NEG where undefined).
+
+    ``into=True``: ``out[d][j] = log a_{j-d, j}`` (transitions into each state, for the forward pass);
+    ``into=False``: ``out[d][i] = log a_{i, i+d}`` (transitions out of each state, for the backward pass).
+    """
     K = log_transmat.shape[-1]
     out = []
     for d in range(min(band, K - 1) + 1):
         diag = torch.diagonal(log_transmat, offset=d, dim1=-2, dim2=-1)  # [..., K - d]: a_{i, i+d}
-        pad = diag.new_full((*diag.shape[:-1], d), NEG)
-        out.append(_no_inf(torch.cat([pad, diag], -1)) if d else _no_inf(diag))
+        if d:
+            pad = diag.new_full((*diag.shape[:-1], d), NEG)
+            diag = torch.cat([pad, diag] if into else [diag, pad], -1)
+        out.append(_no_inf(diag))
     return out
+
+
+def _band_dest(log_transmat: Tensor, band: int) -> list[Tensor]:
+    return _band_diagonals(log_transmat, band, into=True)
 
 
 def _band_src(log_transmat: Tensor, band: int) -> list[Tensor]:
-    """``out[d][..., i] = log a_{i, i+d}`` (NEG for ``i + d >= K``): transitions OUT of each state."""
-    out = []
-    K = log_transmat.shape[-1]
-    for d in range(min(band, K - 1) + 1):
-        diag = torch.diagonal(log_transmat, offset=d, dim1=-2, dim2=-1)
-        pad = diag.new_full((*diag.shape[:-1], d), NEG)
-        out.append(_no_inf(torch.cat([diag, pad], -1)) if d else _no_inf(diag))
-    return out
+    return _band_diagonals(log_transmat, band, into=False)
 
 
 def _shift(x: Tensor, d: int, axis: int, down: bool) -> Tensor:
@@ -374,8 +356,8 @@ def forward_loglik_shared_diag(
 ) -> Tensor:
     """Fused diagonal-Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models.
 
-    The recognition / clustering hot path; equal to :func:`forward_loglik_shared` on
-    :func:`cross_log_emission_diag` but much faster: each frame's emissions for all pairs are one
+    The recognition / clustering hot path; equal to :func:`forward_loglik_shared` on the cross
+    product of diagonal-Gaussian emissions but much faster: each frame's emissions for all pairs are one
     ``[M*K, 2D] @ [2D, N]`` product inside the time loop (nothing of size ``N*M*T*K`` is built),
     states sit on the middle axis (``[M, K, N]``) so reductions over states vectorise over
     sequences, and alpha is carried as ``alpha_hat * exp(log_scale)`` with ``alpha_hat`` rescaled
