@@ -105,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios and write the report (figures, tables, metrics.json)")
     _common(r)
-    r.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder; 'auto' (default) uses "
-                   "../shared/data/dollar1_unistroke if present, 'none' skips")
+    r.add_argument("--dollar1", default="none", help="$1 unistroke logs folder for the real-trajectory experiment; "
+                   "'auto' uses ../shared/data/dollar1_unistroke; 'none' (default) skips it")
     r.set_defaults(func=_reproduce)
     u = sub.add_parser("run", help="run one scenario, one modality of Scenario 1, or the $1 experiment")
     u.add_argument("what", choices=["scenario1", "scenario2", "dollar1"])

@@ -122,9 +122,8 @@ def plot_regenerated_motor(exp: ExperimentResult, path: str | Path, fold: int = 
     for ax, c in zip(axes[:, 0], concepts):
         reg = learner.regenerate(c)
         traj = reg.trajectory.detach().cpu().numpy()
-        percs = learner.memory.ltm.perceptual(c)
-        for p in percs[:1]:
-            for s in p.sequences[:3]:
+        if reg.model is not None:  # the training samples of the prototype that regenerated the action
+            for s in learner.memory.ltm[reg.model.id].sequences[:3]:
                 for j in range(s.shape[1]):
                     ax.plot(s[:, j].numpy(), "--", color=f"C{j}", lw=0.6, alpha=0.6)
         for j in range(traj.shape[1]):

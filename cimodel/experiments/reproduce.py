@@ -38,9 +38,13 @@ class ReproduceConfig:
     compare_without_cp: bool = True
     baselines: bool = True
     finetune: bool = True
+    finetune_epochs: int = 5  # Lightning fine-tuning epochs per fold (each ~2 s on one core)
     scenario1: tuple[str, ...] | None = ("visual", "motor", "auditory")  # modalities; None skips Scenario 1
     scenario2: bool = True
     faces_dir: Path | None = None
+    sign_counts: dict[tuple[str, str], int] | None = None  # None: the paper's 210 (Sec. V-A)
+    scenario2_per_action: int = 15  # Sec. VI: 15 demonstrations per action
+    overrides: dict[str, Any] = field(default_factory=dict)  # LearnerSettings fields over the paper's values
 
 
 @dataclass
@@ -132,7 +136,7 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
 
     # ---------------------------------------------------------------- Scenario 1 data
     t = time.perf_counter()
-    signs = generate_signs(seed=cfg.seed, with_motor=True)
+    signs = generate_signs(counts=cfg.sign_counts, seed=cfg.seed, with_motor=True)
     wanted = list(cfg.scenario1)
     modalities_used = [m for m in ("visual", "motor") if m in wanted]
     if "auditory" in wanted and cfg.fsdd is None and wanted == ["auditory"]:
@@ -157,6 +161,7 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
         log(f"Scenario 1, {m}: {cfg.k}-fold RBCIL" + (" with and without conceptual prototypes" if cfg.compare_without_cp else ""))
         rep.experiments[m] = run_experiment(
             f"{m}", ds1, m, k=cfg.k, seed=cfg.seed, features=feats[m], motor_programs=motor_programs,
+            settings=settings_for(m, **cfg.overrides),
             compare_without_cp=cfg.compare_without_cp, baselines=cfg.baselines, progress=cb,
         )
         close()
@@ -177,12 +182,20 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
         except ImportError as exc:  # pragma: no cover - reported, not hidden
             rep.notes.append(f"Discriminative fine-tuning skipped: {exc}")
         else:
+            import logging
+            import warnings
+
             exp = rep.experiments["visual"]
+            # Lightning's banner lines (GPU/TPU available, tips) once per fold would drown the run's own log
+            logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+            logging.getLogger("lightning.fabric").setLevel(logging.WARNING)
+            warnings.filterwarnings("ignore", message=".*LeafSpec.*")
             for fr in exp.folds:
                 # training targets: the concept each demonstration ended in (the learner's own records)
                 train = [exp.features[i] for i in fr.train_index]
                 test = ([exp.features[i] for i in fr.test_index], fr.test_true)
-                res = finetune_and_compare(fr.learner, train, test, concept_keys=fr.founders, seed=cfg.seed)
+                res = finetune_and_compare(fr.learner, train, test, concept_keys=fr.founders, seed=cfg.seed,
+                                           epochs=cfg.finetune_epochs)
                 keep = ("plain_accuracy", "finetuned_accuracy", "initial_ce", "final_ce", "n_prototypes")
                 rep.finetune.append({"fold": fr.fold, **{k: res[k] for k in keep}})
         rep.timings["finetune_visual"] = time.perf_counter() - t
@@ -206,7 +219,8 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
     if cfg.scenario2:
         t = time.perf_counter()
         log(f"Scenario 2: {cfg.k}-fold EBCIL on kinesthetic actions, effects recognised from faces and touch")
-        ds2 = Dataset(generate_scenario2(seed=cfg.seed, faces_dir=cfg.faces_dir), "scenario2")
+        ds2 = Dataset(generate_scenario2(n_per_action=cfg.scenario2_per_action, seed=cfg.seed,
+                                         faces_dir=cfg.faces_dir), "scenario2")
         recognizer = build_effect_recognizer(cfg.seed, faces_dir=cfg.faces_dir)
         truth = [d.meta["effect_label"] for d in ds2]
         effect_acc = float(np.mean([recognizer(d.effect) == y for d, y in zip(ds2, truth)]))
@@ -214,6 +228,7 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
                          f"{effect_acc:.3f}" + (f" (faces from {cfg.faces_dir})" if cfg.faces_dir else " (rendered faces)"))
         rep.experiments["scenario2"] = run_experiment(
             "scenario2", ds2, "motor", k=cfg.k, seed=cfg.seed, effect_recognizer=recognizer, baselines=cfg.baselines,
+            settings=settings_for("motor", **cfg.overrides),
             progress=cb,
         )
         close()
@@ -230,11 +245,13 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
         f3 = features_for(ds3, "visual")
         rep.dollar1["writers_mixed"] = run_experiment(
             "dollar1 writers mixed", ds3, "visual", k=cfg.k, seed=cfg.seed, features=f3,
+            settings=settings_for("visual", **cfg.overrides),
             compare_without_cp=False, baselines=cfg.baselines, progress=cb)
         close()
         n_groups = min(cfg.k, len(ds3.subjects))
         rep.dollar1["writers_left_out"] = run_experiment(
             "dollar1 writers left out", ds3, "visual", k=n_groups, seed=cfg.seed, features=f3,
+            settings=settings_for("visual", **cfg.overrides),
             compare_without_cp=False, baselines=cfg.baselines, progress=cb,
             splits=ds3.split_by_subject(n_groups=n_groups, seed=cfg.seed))
         close()
@@ -243,7 +260,7 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
             s = e.summary()
             log(f"  dollar1 {k_}: test accuracy {s['test_accuracy_mean']:.4f} +- {s['test_accuracy_std']:.4f}")
     else:
-        rep.notes.append("No $1 unistroke folder found: the real-trajectory experiment did not run (--dollar1 FOLDER).")
+        rep.notes.append("The $1 unistroke experiment did not run (add --dollar1 auto or --dollar1 FOLDER).")
 
     rep.timings["total_before_report"] = time.perf_counter() - t_all
     t = time.perf_counter()

@@ -72,11 +72,8 @@ class HMMBank(nn.Module):
         X, lengths = inf.pad_sequences(seqs)
         log_start, log_trans, means, cov, log_end = self._stacked_log_params()
         band = common_band(list(self.models))
-        if m0.covariance_type == "diag":
-            ll = inf.forward_loglik_shared_diag(log_start, log_trans, X, lengths, means, cov, log_end, band)
-        else:
-            log_b = inf.log_emission_full(X[None], means[:, None], cov[:, None])  # [M, N, T, K]
-            ll = inf.forward_loglik_shared(log_start, log_trans, log_b, lengths, log_end, band)
+        # cov: variances (diag) or Cholesky factors (full); emissions fused into the time loop
+        ll = inf.forward_loglik_shared_gaussian(log_start, log_trans, X, lengths, means, cov, log_end, band)
         return ll.T
 
     forward = log_likelihood

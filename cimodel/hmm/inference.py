@@ -32,7 +32,7 @@ __all__ = [
     "forward",
     "forward_loglik",
     "forward_loglik_shared",
-    "forward_loglik_shared_diag",
+    "forward_loglik_shared_gaussian",
     "backward",
     "posteriors",
     "posteriors_scaled",
@@ -125,7 +125,7 @@ def log_emission_diag(X: Tensor, means: Tensor, variances: Tensor) -> Tensor:
 
     ``X [..., T, D]`` against ``means, variances [..., K, D]`` (broadcast over the leading dims)
     gives ``[..., T, K]`` using the difference form (exact, no cancellation). The cross product of
-    ``N`` sequences and ``M`` models is fused into :func:`forward_loglik_shared_diag`.
+    ``N`` sequences and ``M`` models is fused into :func:`forward_loglik_shared_gaussian`.
     """
     D = X.shape[-1]
     diff = X.unsqueeze(-2) - means.unsqueeze(-3)  # [..., T, K, D]
@@ -344,21 +344,23 @@ def forward_loglik_shared(
     return torch.logsumexp(_end_term(la, end), dim=-1)
 
 
-def forward_loglik_shared_diag(
+def forward_loglik_shared_gaussian(
     log_startprob: Tensor,
     log_transmat: Tensor,
     X: Tensor,
     lengths: Tensor,
     means: Tensor,
-    variances: Tensor,
+    covars: Tensor,
     log_endprob: Tensor | None = None,
     band: int | None = None,
 ) -> Tensor:
-    """Fused diagonal-Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models.
+    """Fused Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models.
 
-    The recognition / clustering hot path; equal to :func:`forward_loglik_shared` on the cross
-    product of diagonal-Gaussian emissions but much faster: each frame's emissions for all pairs are one
-    ``[M*K, 2D] @ [2D, N]`` product inside the time loop (nothing of size ``N*M*T*K`` is built),
+    ``covars`` are variances ``[M, K, D]`` (diagonal models) or Cholesky factors ``[M, K, D, D]`` of full
+    covariances. The recognition / clustering hot path; equal to :func:`forward_loglik_shared` on the
+    cross product of Gaussian emissions but much faster: the Mahalanobis form is expanded in the
+    features ``x_i x_j`` (i <= j) and ``x_i``, so each frame's emissions for all pairs are one
+    ``[M*K, F] @ [F, N]`` product inside the time loop (nothing of size ``N*M*T*K`` is built);
     states sit on the middle axis (``[M, K, N]``) so reductions over states vectorise over
     sequences, and alpha is carried as ``alpha_hat * exp(log_scale)`` with ``alpha_hat`` rescaled
     to a maximum of 1 at every frame (Rabiner's scaling), so only ``[M, N]`` logarithms are taken
@@ -372,12 +374,30 @@ def forward_loglik_shared_diag(
     lengths = torch.as_tensor(lengths, device=X.device).long()
     if lengths.shape != (N,):
         raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
-    prec = 1.0 / variances  # [M, K, D]
-    # log b = -0.5 x^2.prec + x.(mu prec) - 0.5 (mu^2.prec + log|var| + D log 2 pi)
-    rhs = torch.cat([-0.5 * prec, means * prec], dim=-1).reshape(M * K, 2 * D)
-    const = -0.5 * ((means * means * prec).sum(-1) + torch.log(variances).sum(-1) + D * math.log(2 * math.pi))
-    const = const.reshape(M * K, 1)
-    lhs = torch.cat([X * X, X], dim=-1).permute(1, 2, 0).contiguous()  # [T, 2D, N]
+    full = covars.dim() == 4
+    if full:
+        # Lambda = Sigma^-1 from the Cholesky factor; log b = -0.5 x'Lx + x'L mu - 0.5 (mu'L mu + log|S| + D log 2pi)
+        eye = torch.eye(D, dtype=covars.dtype, device=covars.device).expand_as(covars)
+        Linv = torch.linalg.solve_triangular(covars, eye, upper=False)
+        prec = Linv.transpose(-1, -2) @ Linv  # [M, K, D, D]
+        log_det = 2.0 * torch.log(torch.diagonal(covars, dim1=-2, dim2=-1)).sum(-1)
+        iu, ju = torch.triu_indices(D, D, device=X.device)
+        weight = torch.where(iu == ju, 1.0, 2.0).to(X.dtype)  # x_i x_j appears twice off the diagonal
+        quad_w = -0.5 * prec[..., iu, ju] * weight  # [M, K, D(D+1)/2]
+        lin_w = (prec @ means.unsqueeze(-1)).squeeze(-1)  # [M, K, D]
+        mu_l_mu = (means * lin_w).sum(-1)
+        quad_x = X[..., iu] * X[..., ju]
+    else:
+        prec_d = 1.0 / covars  # [M, K, D]
+        log_det = torch.log(covars).sum(-1)
+        quad_w = -0.5 * prec_d
+        lin_w = means * prec_d
+        mu_l_mu = (means * lin_w).sum(-1)
+        quad_x = X * X
+    F = quad_w.shape[-1] + D
+    rhs = torch.cat([quad_w, lin_w], dim=-1).reshape(M * K, F)
+    const = (-0.5 * (mu_l_mu + log_det + D * math.log(2 * math.pi))).reshape(M * K, 1)
+    lhs = torch.cat([quad_x, X], dim=-1).permute(1, 2, 0).contiguous()  # [T, F, N]
     AT = torch.exp(log_transmat).transpose(-1, -2).contiguous()  # [M, K_to, K_from]
     tiny = torch.finfo(X.dtype).tiny
     min_len = int(lengths.min())
@@ -393,7 +413,7 @@ def forward_loglik_shared_diag(
     lost = None
     # in-place arithmetic saves allocations on the no-grad hot path; autograd needs the plain ops
     grad = torch.is_grad_enabled() and any(
-        t.requires_grad for t in (log_startprob, log_transmat, means, variances, X))
+        t.requires_grad for t in (log_startprob, log_transmat, means, covars, X))
     for t in range(1, T):
         e = emission(t)
         s = e.amax(1, keepdim=True)
@@ -432,7 +452,8 @@ def forward_loglik_shared_diag(
         underflow = underflow | (lost.squeeze(1) <= 0)
     if bool(underflow.any()):
         mi, ni = underflow.nonzero(as_tuple=True)
-        log_b = log_emission_diag(X[ni], means[mi], variances[mi])
+        log_b = (log_emission_full(X[ni], means[mi], covars[mi]) if full
+                 else log_emission_diag(X[ni], means[mi], covars[mi]))
         end = None if log_endprob is None else log_endprob[mi]
         exact = forward_loglik(log_startprob[mi], log_transmat[mi], log_b, lengths[ni], end, band)
         ll = ll.index_put((mi, ni), exact)
