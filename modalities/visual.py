@@ -324,13 +324,36 @@ def trajectory(raw: Any, *, rate_hz: float = DEFAULT_RATE_HZ, **track_kwargs: An
     return resample(a, rate_hz) if a.shape[1] == 3 else a
 
 
-def extract(raw: Any, *, rate_hz: float = DEFAULT_RATE_HZ, **track_kwargs: Any) -> torch.Tensor:
+DEFAULT_SMOOTHING = 7
+"""Savitzky-Golay window (frames) applied to the hand path before differencing (0 or 1: none)."""
+
+
+def smooth_path(xy: np.ndarray, window: int = DEFAULT_SMOOTHING, order: int = 2) -> np.ndarray:
+    """Savitzky-Golay smoothing of a trajectory ``[T, 2]`` along time (window shrunk for short paths).
+
+    Tracker jitter of a few pixels per frame is of the size of the hand's displacement per frame, so
+    differencing a raw track gives {dx, dy} dominated by noise; a short polynomial smoother (as trackers
+    commonly apply) keeps the motion and removes most of the jitter.
+    """
+    from scipy.signal import savgol_filter
+
+    w = min(int(window), xy.shape[0] - (1 - xy.shape[0] % 2))  # odd and <= T
+    if w <= order + 1:
+        return xy
+    return savgol_filter(xy, w, order, axis=0, mode="interp")
+
+
+def extract(raw: Any, *, rate_hz: float = DEFAULT_RATE_HZ, smoothing: int = DEFAULT_SMOOTHING,
+            **track_kwargs: Any) -> torch.Tensor:
     """Visual perception sequence ``{dx, dy}`` ``[T-1, 2]`` (float64) from frames, a video, or a trajectory.
 
-    Needs at least 3 trajectory points so that the sequence has at least 2 frames.
+    The hand path is smoothed over ``smoothing`` frames (Savitzky-Golay, order 2; 0 disables) before the
+    displacements are taken. Needs at least 3 trajectory points so that the sequence has at least 2 frames.
     """
     xy = trajectory(raw, rate_hz=rate_hz, **track_kwargs)
     if xy.shape[0] < 3:
         raise ValueError(f"visual input: trajectory has {xy.shape[0]} point(s); at least 3 are needed "
                          f"(after resampling at {rate_hz} Hz for timestamped input)")
+    if smoothing and smoothing > 1:
+        xy = smooth_path(np.asarray(xy, dtype=np.float64), int(smoothing))
     return torch.from_numpy(displacements(xy))

@@ -164,7 +164,7 @@ def test_tracker_reads_a_video_file(tmp_path):
         writer.write(f)
     writer.release()
     assert visual.read_video(path).shape == frames.shape
-    dxdy = modalities.get("visual").extract(path)
+    dxdy = modalities.get("visual").extract(path, smoothing=0)
     assert dxdy.shape == (23, 2)
     np.testing.assert_allclose(dxdy.numpy(), np.diff(xy, axis=0), atol=2.0)
     with pytest.raises(ValueError, match="not found"):
@@ -177,14 +177,27 @@ def test_tracker_reads_a_video_file(tmp_path):
 def test_visual_extract_forms_agree():
     xy = _heart(20)
     vis = modalities.get("visual")
-    np.testing.assert_allclose(vis.extract(xy).numpy(), np.diff(xy, axis=0))
+    np.testing.assert_allclose(vis.extract(xy, smoothing=0).numpy(), np.diff(xy, axis=0))
     frames = visual.render_trajectory_video(xy, size=(240, 320), radius=9, seed=0)
-    np.testing.assert_allclose(vis.extract(frames).numpy(), np.diff(xy, axis=0), atol=1.5)
+    np.testing.assert_allclose(vis.extract(frames, smoothing=0).numpy(), np.diff(xy, axis=0), atol=1.5)
     np.testing.assert_allclose(vis.extract(list(frames)).numpy(), vis.extract(frames).numpy())
     # [T, 3] with ms timestamps at 50 Hz, resampled at 50 Hz, gives the trajectory back
     xyt = np.column_stack([xy, 1000.0 + 20.0 * np.arange(20)])
-    np.testing.assert_allclose(vis.extract(xyt, rate_hz=50.0).numpy(), np.diff(xy, axis=0), atol=1e-9)
+    np.testing.assert_allclose(vis.extract(xyt, rate_hz=50.0, smoothing=0).numpy(), np.diff(xy, axis=0), atol=1e-9)
     assert vis.extract(xyt, rate_hz=25.0).shape == (9, 2)
+
+
+def test_visual_smoothing_removes_tracker_jitter():
+    t = np.linspace(0, 2 * np.pi, 90)
+    clean = np.column_stack([320 + 80 * np.cos(t), 240 + 60 * np.sin(2 * t)])
+    noisy = clean + np.random.default_rng(0).normal(scale=2.5, size=clean.shape)
+    vis = modalities.get("visual")
+    target = np.diff(clean, axis=0)
+    err_raw = np.abs(vis.extract(noisy, smoothing=0).numpy() - target).mean()
+    err_smooth = np.abs(vis.extract(noisy).numpy() - target).mean()  # default Savitzky-Golay window
+    assert err_smooth < 0.4 * err_raw
+    # the smoother keeps a clean path's motion (order-2 polynomial fits are exact on smooth curves)
+    np.testing.assert_allclose(vis.extract(clean).numpy(), target, atol=0.5)
 
 
 def test_resample_and_displacements():
@@ -227,11 +240,11 @@ def test_real_unistroke_trajectories(unistroke):
         assert 0 <= xyt[:, 0].min() and xyt[:, 0].max() <= 240 and 0 <= xyt[:, 1].min() and xyt[:, 1].max() <= 320
         xy = visual.resample(xyt, 60.0)
         assert xy.shape == (int(np.floor(float(root.get("Millseconds")) * 60 / 1000 + 1e-9)) + 1, 2)
-        dxdy = modalities.get("visual").extract(f)  # the .xml path form, default 60 Hz
+        dxdy = modalities.get("visual").extract(f, smoothing=0)  # the .xml path form, default 60 Hz
         assert dxdy.shape == (xy.shape[0] - 1, 2) and dxdy.dtype == torch.float64
         np.testing.assert_allclose(dxdy.sum(0).numpy(), xy[-1] - xy[0], atol=1e-9)  # telescoping sum
         assert dxdy.abs().max() < 60  # pixels per 1/60 s: plausible stylus speed
-        assert torch.equal(dxdy, modalities.get("visual").extract(xyt))
+        assert torch.equal(dxdy, modalities.get("visual").extract(xyt, smoothing=0))
 
 
 def test_unistroke_corrupt_file(tmp_path):
