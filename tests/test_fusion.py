@@ -70,11 +70,14 @@ def test_fused_score_is_sum_of_per_frame_terms_and_confidence(trained):
             manual += r.scores[cid] / seq.shape[0]
         assert score == pytest.approx(manual, rel=1e-9)
     assert out.concept == max(out.scores, key=out.scores.get)  # eq. 25
-    results = rec.recognize_batch([p for _, p in test])
-    conf_fused = recognition_confidence(results, [c for c, _ in test])
+    # eq. 26 on the items modality "a" confuses (A, B): its margin is about zero or negative, the fused one
+    # is clearly positive
+    confused = [(c, p) for c, p in test if c in "AB"]
+    truth = [c for c, _ in confused]
+    conf_fused = recognition_confidence(rec.recognize_batch([p for _, p in confused]), truth)
     single = MultimodalRecognizer({"a": learners["a"]}, concept_keys={"a": keys["a"]})
-    conf_a = recognition_confidence(single.recognize_batch([{"a": p["a"]} for _, p in test]), [c for c, _ in test])
-    assert conf_fused > conf_a  # eq. 26: fusion raises the confidence as well
+    conf_a = recognition_confidence(single.recognize_batch([{"a": p["a"]} for _, p in confused]), truth)
+    assert conf_a < 0.2 * conf_fused and conf_fused > 0.5
 
 
 def test_skipped_modality_and_errors(trained):

@@ -142,8 +142,9 @@ def log_emission_full(X: Tensor, means: Tensor, scale_tril: Tensor) -> Tensor:
     """
     D = X.shape[-1]
     diff = X.unsqueeze(-2) - means.unsqueeze(-3)  # [..., T, K, D]
-    L = scale_tril.unsqueeze(-4)  # [..., 1, K, D, D]
-    z = torch.linalg.solve_triangular(L, diff.unsqueeze(-1), upper=False).squeeze(-1)
+    eye = torch.eye(D, dtype=scale_tril.dtype, device=scale_tril.device).expand_as(scale_tril)
+    Linv = torch.linalg.solve_triangular(scale_tril, eye, upper=False)  # [..., K, D, D], once per state
+    z = (Linv.unsqueeze(-4) @ diff.unsqueeze(-1)).squeeze(-1)  # L^-1 (x - mu)
     maha = (z * z).sum(-1)
     log_det = 2.0 * torch.log(torch.diagonal(scale_tril, dim1=-2, dim2=-1)).sum(-1).unsqueeze(-2)
     return -0.5 * (D * math.log(2 * math.pi) + log_det + maha)
@@ -219,13 +220,11 @@ def _band_src(log_transmat: Tensor, band: int) -> list[Tensor]:
 
 def _shift(x: Tensor, d: int, axis: int, down: bool) -> Tensor:
     """``down``: out[j] = x[j - d]; else out[i] = x[i + d]; NEG where undefined (along ``axis``)."""
+    axis = axis % x.dim()
     K = x.shape[axis]
-    pad_shape = list(x.shape)
-    pad_shape[axis] = d
-    pad = x.new_full(pad_shape, NEG)
-    if down:
-        return torch.cat([pad, x.narrow(axis, 0, K - d)], axis)
-    return torch.cat([x.narrow(axis, d, K - d), pad], axis)
+    pad = [0, 0] * (x.dim() - 1 - axis) + ([d, 0] if down else [0, d])
+    part = x.narrow(axis, 0, K - d) if down else x.narrow(axis, d, K - d)
+    return torch.nn.functional.pad(part, pad, value=NEG)
 
 
 def _band_forward_step(la: Tensor, dest: list[Tensor], axis: int = -1) -> Tensor:
