@@ -222,7 +222,8 @@ def plot_hmm_types(exps: Sequence[ExperimentResult], path: str | Path) -> str:
     axes[2].set_ylim(0, 1.05)
     axes[2].set_title("(c) against batch training", fontsize=9)
     for ax in axes:
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     return _save(fig, path)
 
 
