@@ -50,9 +50,11 @@ def main() -> None:
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--modality", default="visual", choices=["visual", "motor"])
     ap.add_argument("--covariance", default=None, choices=["diag", "full"], help="override the modality default")
+    ap.add_argument("--smoothing", type=int, default=None, help="visual path smoothing window (0: raw {dx, dy})")
     args = ap.parse_args()
     ds = Dataset(generate_signs(seed=0, with_motor=args.modality == "motor"))
-    feats = features_for(ds, args.modality)
+    extract_kwargs = {} if args.smoothing is None or args.modality != "visual" else {"smoothing": args.smoothing}
+    feats = features_for(ds, args.modality, **extract_kwargs)
     splits = ds.split_kfold(5, 0)[: args.folds]
     settings = settings_for(args.modality, **({"covariance_type": args.covariance} if args.covariance else {}))
     print(f"{args.modality}: {len(ds)} generated demonstrations, {args.folds} folds, settings {settings}")

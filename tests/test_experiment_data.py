@@ -203,7 +203,7 @@ def test_fsdd_counts_mapping_and_audio():
     assert [(d.meta["digit"], d.meta["index"]) for d in few] == [(0, i) for i in range(4)] + [(3, i) for i in range(4)]
     wave, sr = few[0].audio
     assert sr == 8000 and wave.dtype == np.float32 and wave.ndim == 1 and 0.01 < np.abs(wave).max() <= 1.0
-    assert F.default_fsdd_folder() == FSDD_DIR.resolve()
+    assert F.default_fsdd_folder().resolve() == FSDD_DIR.resolve()
     with pytest.raises(ValueError, match="speakers"):
         F.load_fsdd(FSDD_DIR, speakers=["nobody"], load_audio=False)
 
@@ -279,7 +279,7 @@ def test_dollar1_counts_timestamps_and_attributes(dollar):
         head = Path(d.meta["path"]).read_bytes()[:400].decode("utf-8-sig")
         assert int(re.search(r'NumPts="(\d+)"', head)[1]) == len(d.trajectory)
         assert int(re.search(r'Millseconds="(\d+)"', head)[1]) == d.timestamps_ms[-1]
-    assert D1.default_dollar1_folder() == DOLLAR_DIR.resolve()
+    assert D1.default_dollar1_folder().resolve() == DOLLAR_DIR.resolve()
 
 
 @needs_dollar

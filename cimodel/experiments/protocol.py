@@ -77,8 +77,9 @@ def settings_for(modality: str, **overrides: Any) -> LearnerSettings:
     return LearnerSettings(**base)
 
 
-def features_for(demos: Sequence[Demonstration], modality: str) -> list[torch.Tensor]:
-    """Perception sequences of ``demos`` in ``modality`` through the registry's extractors."""
+def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs: Any) -> list[torch.Tensor]:
+    """Perception sequences of ``demos`` in ``modality`` through the registry's extractors (keyword arguments
+    go to the extractor, e.g. ``smoothing=0`` for the visual one)."""
     import modalities
 
     m = modalities.get(modality)
@@ -97,7 +98,7 @@ def features_for(demos: Sequence[Demonstration], modality: str) -> list[torch.Te
             raise ValueError(f"features_for: no raw signal mapping for modality {modality!r}")
         if raw is None:
             raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {modality} signal")
-        out.append(m.extract(raw))
+        out.append(m.extract(raw, **extract_kwargs))
     return out
 
 
