@@ -9,13 +9,6 @@ from cimodel.clustering import complete_link_clusters, d_cutoff, plan_clusters
 from cimodel.distance import pseudo_distance_matrix, symmetric_distance_matrix, symmetrize
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Small HMM workloads are far faster and steadier on one thread; restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 def _line(T, direction, g, noise=0.05):

@@ -12,13 +12,6 @@ from cimodel.learners import (EBCIL, RBCIL, InteractiveTeacher, MemoryFileError,
 N_STATES = 6  # tests use 6 states and short sequences to stay fast; the benchmark uses the paper's 10
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Small HMM workloads are far faster and steadier on one thread; restored afterwards."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 def _path(kind, s):

@@ -14,7 +14,17 @@ from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
-__all__ = ["Demonstration", "Dataset", "Fold"]
+__all__ = ["Demonstration", "Dataset", "Fold", "ar1_noise"]
+
+
+def ar1_noise(rng: np.random.Generator, T: int, std: float, dim: int, phi: float) -> np.ndarray:
+    """``[T, dim]`` stationary AR(1) noise of standard deviation ``std`` (correlated tremor / jitter)."""
+    e = rng.normal(0.0, std * np.sqrt(1 - phi ** 2), size=(T, dim))
+    out = np.empty_like(e)
+    out[0] = rng.normal(0.0, std, size=dim)
+    for i in range(1, T):
+        out[i] = phi * out[i - 1] + e[i]
+    return out
 
 
 @dataclass

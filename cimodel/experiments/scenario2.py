@@ -33,7 +33,7 @@ from typing import Sequence
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from .data import Demonstration
+from .data import Demonstration, ar1_noise
 
 __all__ = [
     "JOINT_NAMES", "JOINT_LIMITS", "MAX_VELOCITY", "CONCEPT_ACTIONS", "ACTIONS", "EFFECT_LABELS", "FACE_EXPRESSIONS", "FPS",
@@ -160,12 +160,7 @@ def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list
 
 
 def _ar1(rng: np.random.Generator, T: int, std: float, phi: float = 0.9) -> np.ndarray:
-    e = rng.normal(0.0, std * np.sqrt(1 - phi ** 2), size=(T, 4))
-    out = np.empty_like(e)
-    out[0] = rng.normal(0.0, std, size=4)
-    for i in range(1, T):
-        out[i] = phi * out[i - 1] + e[i]
-    return out
+    return ar1_noise(rng, T, std, 4, phi)
 
 
 def _one_action(action: str, tempo: float, gain: float, rng: np.random.Generator) -> np.ndarray:

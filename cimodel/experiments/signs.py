@@ -40,7 +40,7 @@ from typing import Callable, Mapping
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from .data import Demonstration
+from .data import Demonstration, ar1_noise
 
 __all__ = [
     "SIGNS", "PAPER_COUNTS", "VARIANT_DESCRIPTIONS", "FRAME_SIZE", "FRAME_CENTER", "HALF_EXTENT", "FPS",
@@ -181,12 +181,7 @@ def subject_styles(n_subjects: int = 5, seed: int = 0) -> list[SubjectStyle]:
 
 def _ar1(rng: np.random.Generator, T: int, std: float, phi: float = 0.85) -> np.ndarray:
     """[T, 2] stationary AR(1) noise (correlated tremor) of standard deviation ``std``."""
-    e = rng.normal(0.0, std * np.sqrt(1 - phi ** 2), size=(T, 2))
-    out = np.empty_like(e)
-    out[0] = rng.normal(0.0, std, size=2)
-    for i in range(1, T):
-        out[i] = phi * out[i - 1] + e[i]
-    return out
+    return ar1_noise(rng, T, std, 2, phi)
 
 
 def _time_sample(path: np.ndarray, T: int, beta: float, rng: np.random.Generator) -> np.ndarray:
