@@ -59,6 +59,7 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset as TorchDataset, IterableDataset
 
 from cimodel.experiments.data import Dataset, Demonstration
+from cimodel.hmm import validate_sequences
 from cimodel.learners.base import ConceptLearner
 from cimodel.learners.ebcil import EBCIL
 from cimodel.learners.rbcil import RBCIL
@@ -82,23 +83,17 @@ def _check_label(label: Any, what: str) -> Label:
 
 
 def _check_features(features: Sequence[Any]) -> list[torch.Tensor]:
-    out: list[torch.Tensor] = []
-    dim = None
+    """Torch floating [T, D] demonstrations of one dimension, at least 2 frames, finite (the HMM engine's checks)."""
+    features = list(features)
     for i, x in enumerate(features):
         if not isinstance(x, torch.Tensor):
             raise ValueError(f"features[{i}] must be a [T, D] torch.Tensor, got {type(x).__name__}")
-        if x.dim() != 2:
-            raise ValueError(f"features[{i}] must be [T, D], got shape {tuple(x.shape)}")
-        if x.shape[0] < 2:
-            raise ValueError(f"features[{i}] has {x.shape[0]} frame(s); a demonstration needs at least 2")
-        if not x.is_floating_point() or not torch.isfinite(x).all():
-            raise ValueError(f"features[{i}] must be finite floating point (NaN/Inf or integer dtype found)")
-        if dim is None:
-            dim = int(x.shape[1])
-        elif int(x.shape[1]) != dim:
-            raise ValueError(f"features[{i}] has {x.shape[1]} features, features[0] has {dim}")
-        out.append(x)
-    return out
+        if not x.is_floating_point():
+            raise ValueError(f"features[{i}] must be finite floating point (integer dtype found)")
+    if not features:
+        return []
+    return validate_sequences(features, name="features[{i}]", min_length=2,
+                              min_length_reason="frames a demonstration needs")
 
 
 class DemonstrationStream(TorchDataset):

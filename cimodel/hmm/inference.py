@@ -47,12 +47,15 @@ def validate_sequences(
     dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
     min_length: int = 1,
+    name: str = "sequence {i}",
+    min_length_reason: str = "a strict left-right path needs",
 ) -> list[Tensor]:
     """Return ``sequences`` as a list of 2-D float tensors, raising ``ValueError`` naming any problem.
 
     Accepts one ``[T, D]`` array/tensor, a ``[N, T, D]`` tensor, or a list of ``[T_i, D]`` arrays.
     Rejects empty input, non-2-D sequences, a wrong feature dimension, NaN/Inf, and sequences
-    shorter than ``min_length``.
+    shorter than ``min_length``. ``name`` (formatted with the index ``i``) and ``min_length_reason`` word
+    the messages for the caller's vocabulary, e.g. ``name="features[{i}]"``.
     """
     if isinstance(sequences, Tensor) or hasattr(sequences, "__array__"):
         arr = torch.as_tensor(sequences)
@@ -75,23 +78,23 @@ def validate_sequences(
         if t.dim() == 1 and n_features == 1:
             t = t[:, None]
         if t.dim() != 2:
-            raise ValueError(f"sequence {i} must be 2-D [T, D], got shape {tuple(t.shape)}")
+            raise ValueError(f"{name.format(i=i)} must be 2-D [T, D], got shape {tuple(t.shape)}")
         if t.shape[0] == 0:
-            raise ValueError(f"sequence {i} is empty (zero frames)")
+            raise ValueError(f"{name.format(i=i)} is empty (zero frames)")
         if t.shape[0] < min_length:
             raise ValueError(
-                f"sequence {i} has {t.shape[0]} frames, shorter than the {min_length} a strict left-right path needs"
+                f"{name.format(i=i)} has {t.shape[0]} frame(s), shorter than the {min_length} {min_length_reason}"
             )
         if n_features is not None and t.shape[1] != n_features:
-            raise ValueError(f"sequence {i} has feature dimension {t.shape[1]}, expected {n_features}")
+            raise ValueError(f"{name.format(i=i)} has feature dimension {t.shape[1]}, expected {n_features}")
         if not torch.isfinite(t).all():
             bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
-            raise ValueError(f"sequence {i} contains NaN or Inf (frames {bad}...)")
+            raise ValueError(f"{name.format(i=i)} contains NaN or Inf (frames {bad}...)")
         out.append(t)
     d0 = out[0].shape[1]
     for i, t in enumerate(out):
         if t.shape[1] != d0:
-            raise ValueError(f"sequence {i} has feature dimension {t.shape[1]}, but sequence 0 has {d0}")
+            raise ValueError(f"{name.format(i=i)} has {t.shape[1]} features, {name.format(i=0)} has {d0}")
     return out
 
 
