@@ -1,8 +1,9 @@
 """``HMMBank``: many Gaussian HMMs stacked so that N sequences are scored against M models in one call.
 
 This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18):
-the emissions of all (sequence, model) pairs come from one matrix product and each forward step
-is one batched ``[M, N, K] @ [M, K, K]`` product, so there is no Python loop over models.
+each frame's emissions of all (sequence, model) pairs come from one matrix product and each forward step
+is one batched ``[M, K, K] @ [M, K, N]`` product, so there is no Python loop over models or sequences
+(:func:`cimodel.hmm.inference.forward_loglik_shared_gaussian`, scaled and exact).
 """
 
 from __future__ import annotations
@@ -13,7 +14,16 @@ import torch
 from torch import Tensor, nn
 
 from . import inference as inf
-from .gaussian import GaussianHMM, _check_compatible, _default_generator, common_band, sample_stacked, stack_parameters
+from .gaussian import (
+    GaussianHMM,
+    _check_compatible,
+    _default_generator,
+    common_band,
+    masked_log_softmax,
+    sample_stacked,
+    scale_tril_from_raw,
+    stack_parameters,
+)
 
 __all__ = ["HMMBank"]
 
@@ -46,14 +56,14 @@ class HMMBank(nn.Module):
         return self.models[0].n_features
 
     def _stacked_log_params(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
+        """Log start/transition probabilities, means and variances (diag) or Cholesky factors (full) of
+        all models, stacked ``[M, ...]``: the raw parameters are stacked first and transformed once."""
         ms = list(self.models)
-        log_start = torch.stack([m.log_startprob() for m in ms])
-        log_trans = torch.stack([m.log_transmat() for m in ms])
+        log_start = masked_log_softmax(torch.stack([m.start_logits for m in ms]), torch.stack([m.start_mask for m in ms]))
+        log_trans = masked_log_softmax(torch.stack([m.trans_logits for m in ms]), torch.stack([m.trans_mask for m in ms]))
         means = torch.stack([m.means for m in ms])
-        if ms[0].covariance_type == "diag":
-            cov = torch.stack([m.variances() for m in ms])
-        else:
-            cov = torch.stack([m.scale_tril() for m in ms])
+        raw = torch.stack([m.cov_raw for m in ms])
+        cov = torch.exp(raw) if ms[0].covariance_type == "diag" else scale_tril_from_raw(raw)
         if any(m.strict for m in ms):
             ends = []
             for m in ms:

@@ -33,9 +33,8 @@ class StackedParams:
     def log_emission(self, X: Tensor, owner: Tensor) -> Tensor:
         """``X [B, T, D]`` scored by the model each sequence belongs to -> ``[B, T, K]``."""
         if self.covariance_type == "diag":
-            return inf.log_emission_diag(X, self.means[owner], self.covars[owner])
-        L = torch.linalg.cholesky(self.covars[owner])
-        return inf.log_emission_full(X, self.means[owner], L)
+            return inf.log_emission_batched(X, self.means[owner], self.covars[owner])
+        return inf.log_emission_batched(X, self.means[owner], torch.linalg.cholesky(self.covars[owner]))
 
     def log_endprob(self, owner: Tensor) -> Tensor | None:
         if self.endprob is None:
@@ -109,34 +108,30 @@ def e_step(
     log_trans = torch.log(params.transmat[owner])
     log_b = params.log_emission(X, owner)
     log_end = params.log_endprob(owner)
-    out = None
-    if params.band is None and log_end is None:
-        # dense (ergodic) models: Rabiner's scaled recursion, log space if scaling underflows
-        out = inf.posteriors_scaled(log_start, log_trans, log_b, lengths)
-    if out is None:  # left-right: exact banded log-space recursion
-        out = inf.posteriors(log_start, log_trans, log_b, lengths, log_end, params.band)
-    gamma, xi_sum, ll = out
+    # Rabiner's scaled recursion; sequences it may get wrong are redone in exact (banded) log space
+    gamma, xi_sum, ll = inf.posteriors_scaled(log_start, log_trans, log_b, lengths, log_end, params.band)
     w = weights.to(X.dtype)
     wg = gamma * w[:, None, None]
     M = n_models
-    K = gamma.shape[-1]
-    D = X.shape[-1]
 
     def scatter(values: Tensor) -> Tensor:
+        if M == 1:
+            return values.sum(0, keepdim=True)
         out = torch.zeros((M, *values.shape[1:]), dtype=values.dtype, device=values.device)
         return out.index_add_(0, owner, values)
 
     start = scatter(wg[:, 0, :])
     trans = scatter(xi_sum * w[:, None, None])
     post = scatter(wg.sum(1))
-    obs = scatter(torch.einsum("btk,btd->bkd", wg, X))
+    D = X.shape[-1]
     if params.covariance_type == "diag":
-        obs2 = scatter(torch.einsum("btk,btd->bkd", wg, X * X))
+        moments = scatter(torch.bmm(wg.transpose(1, 2), torch.cat([X, X * X], -1)))  # [M, K, 2D]
+        obs, obs2 = moments[..., :D].contiguous(), moments[..., D:].contiguous()
     else:
+        obs = scatter(torch.bmm(wg.transpose(1, 2), X))
         obs2 = scatter(torch.einsum("btk,btd,bte->bkde", wg, X, X))
     weight = scatter(w)
     loglik = scatter(w * ll)
-    del K, D
     return SufficientStatistics(start, trans, post, obs, obs2, weight, loglik)
 
 

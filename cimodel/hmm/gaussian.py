@@ -43,6 +43,16 @@ def _bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, T
     return start, trans
 
 
+def masked_log_softmax(logits: Tensor, mask: Tensor) -> Tensor:
+    """Log-probabilities from unconstrained logits ``[..., K]``; ``mask`` False = structural zero (``-inf``)."""
+    return logits.masked_fill(~mask, float("-inf")).log_softmax(-1)
+
+
+def scale_tril_from_raw(raw: Tensor) -> Tensor:
+    """Cholesky factors ``[..., D, D]`` from the full-covariance parameters (strict lower part, log diagonal)."""
+    return torch.tril(raw, -1) + torch.diag_embed(torch.exp(torch.diagonal(raw, dim1=-2, dim2=-1)))
+
+
 class GaussianHMM(nn.Module):
     """Gaussian HMM with ``n_states`` states over ``n_features``-dimensional frames.
 
@@ -136,10 +146,10 @@ class GaussianHMM(nn.Module):
         return self.max_jump if self.topology == "left-right" else None
 
     def log_startprob(self) -> Tensor:
-        return self.start_logits.masked_fill(~self.start_mask, float("-inf")).log_softmax(-1)
+        return masked_log_softmax(self.start_logits, self.start_mask)
 
     def log_transmat(self) -> Tensor:
-        return self.trans_logits.masked_fill(~self.trans_mask, float("-inf")).log_softmax(-1)
+        return masked_log_softmax(self.trans_logits, self.trans_mask)
 
     def log_endprob(self) -> Tensor | None:
         if not self.strict:
@@ -158,8 +168,7 @@ class GaussianHMM(nn.Module):
         """Cholesky factors ``[K, D, D]`` of the state covariances."""
         if self.covariance_type == "diag":
             return torch.diag_embed(torch.exp(0.5 * self.cov_raw))
-        raw = self.cov_raw
-        return torch.tril(raw, -1) + torch.diag_embed(torch.exp(torch.diagonal(raw, dim1=-2, dim2=-1)))
+        return scale_tril_from_raw(self.cov_raw)
 
     def covariance_matrices(self) -> Tensor:
         """Full covariance matrices ``[K, D, D]`` for either covariance type."""
@@ -786,8 +795,11 @@ def fit_models(
             for i in active.nonzero().flatten().tolist():
                 history[i].append(float(stats.loglik[i]))
             new = m_step(stats, params, start_mask, trans_mask, m0.min_covar)
-            params = _where_models(active, new, params)
-            final_stats = stats if final_stats is None else _where_stats(active, stats, final_stats)
+            if bool(active.all()):
+                params, final_stats = new, stats
+            else:
+                params = _where_models(active, new, params)
+                final_stats = stats if final_stats is None else _where_stats(active, stats, final_stats)
             for i in active.nonzero().flatten().tolist():
                 h = history[i]
                 if len(h) >= 2 and h[-1] - h[-2] < tol:

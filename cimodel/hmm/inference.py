@@ -11,9 +11,13 @@ Shapes (``K`` states, ``T`` padded length, ``D`` features):
 * ``log_emission``   ``[..., T, K]``   log b_k(x_t)
 * ``lengths``        ``[...]``         true length of each sequence (>= 1)
 
-Recursions are carried out in log space (Rabiner's forward/backward in the log domain): each
-step rescales by the running maximum before a matrix product, so nothing underflows and
-structural zeros of a left-right model (``log A = -inf``) stay exact.
+The reference recursions (:func:`forward`, :func:`backward`, :func:`posteriors`, :func:`viterbi`) are
+carried out in log space: each step rescales by the running maximum before a matrix product (dense
+models) or adds the band's terms with ``logaddexp`` (left-right models, exact however badly a sequence
+fits), and structural zeros (``log A = -inf``) stay exact. The two hot paths, bank scoring
+(:func:`forward_loglik_shared_gaussian`) and the Baum-Welch E-step (:func:`posteriors_scaled`), run
+Rabiner's scaled recursions in the probability domain, bound what underflow can have lost, and
+recompute exactly (in log space) the sequences where that bound exceeds the dtype's precision.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ __all__ = [
     "pad_sequences",
     "log_emission_diag",
     "log_emission_full",
+    "log_emission_batched",
     "forward",
     "forward_loglik",
     "forward_loglik_shared",
@@ -87,14 +92,18 @@ def validate_sequences(
             )
         if n_features is not None and t.shape[1] != n_features:
             raise ValueError(f"{name.format(i=i)} has feature dimension {t.shape[1]}, expected {n_features}")
-        if not torch.isfinite(t).all():
-            bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
-            raise ValueError(f"{name.format(i=i)} contains NaN or Inf (frames {bad}...)")
         out.append(t)
     d0 = out[0].shape[1]
     for i, t in enumerate(out):
         if t.shape[1] != d0:
             raise ValueError(f"{name.format(i=i)} has {t.shape[1]} features, {name.format(i=0)} has {d0}")
+    # one finiteness check for the whole batch (same dtype/device), then locate the culprit
+    same = all(t.dtype == out[0].dtype and t.device == out[0].device for t in out)
+    if not same or not bool(torch.isfinite(torch.cat(out)).all()):
+        for i, t in enumerate(out):
+            if not torch.isfinite(t).all():
+                bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
+                raise ValueError(f"{name.format(i=i)} contains NaN or Inf (frames {bad}...)")
     return out
 
 
@@ -151,6 +160,38 @@ def log_emission_full(X: Tensor, means: Tensor, scale_tril: Tensor) -> Tensor:
     maha = (z * z).sum(-1)
     log_det = 2.0 * torch.log(torch.diagonal(scale_tril, dim1=-2, dim2=-1)).sum(-1).unsqueeze(-2)
     return -0.5 * (D * math.log(2 * math.pi) + log_det + maha)
+
+
+def log_emission_batched(X: Tensor, means: Tensor, covars: Tensor) -> Tensor:
+    """Gaussian log densities of a batch, one model per sequence: ``X [B, T, D]`` against ``means [B, K, D]``
+    and variances ``[B, K, D]`` (diagonal) or Cholesky factors ``[B, K, D, D]`` (full) -> ``[B, T, K]``.
+
+    The Baum-Welch path: the Mahalanobis form is expanded in the features ``x_i x_j`` and ``x_i`` so the
+    whole batch is one ``[B, T, F] @ [B, F, K]`` product (as hmmlearn does for diagonal models). Data and
+    means are first centred on the model's mean of means, which keeps the expansion's cancellation error
+    at rounding level of the distances themselves, not of the raw coordinates.
+    """
+    D = X.shape[-1]
+    center = means.mean(-2, keepdim=True)  # [B, 1, D]
+    Xc, mc = X - center, means - center
+    if covars.dim() == 4:
+        eye = torch.eye(D, dtype=covars.dtype, device=covars.device).expand_as(covars)
+        Linv = torch.linalg.solve_triangular(covars, eye, upper=False)
+        prec = Linv.transpose(-1, -2) @ Linv  # [B, K, D, D]
+        log_det = 2.0 * torch.log(torch.diagonal(covars, dim1=-2, dim2=-1)).sum(-1)
+        iu, ju = torch.triu_indices(D, D, device=X.device)
+        weight = torch.where(iu == ju, 1.0, 2.0).to(X.dtype)
+        quad_w = prec[..., iu, ju] * weight  # [B, K, D(D+1)/2]
+        lin_w = (prec @ mc.unsqueeze(-1)).squeeze(-1)  # [B, K, D]
+        quad_x = Xc[..., iu] * Xc[..., ju]
+    else:
+        prec_d = 1.0 / covars
+        log_det = torch.log(covars).sum(-1)
+        quad_w, lin_w, quad_x = prec_d, mc * prec_d, Xc * Xc
+    const = (mc * lin_w).sum(-1) + log_det + D * math.log(2 * math.pi)  # [B, K]
+    feats = torch.cat([quad_x, Xc], dim=-1)  # [B, T, F]
+    w = torch.cat([quad_w, -2.0 * lin_w], dim=-1).transpose(-1, -2)  # [B, F, K]
+    return -0.5 * (torch.baddbmm(const.unsqueeze(-2), feats, w))
 
 
 def _log_matvec(log_v: Tensor, A: Tensor, *, transpose: bool = False, rows: bool = False) -> Tensor:
@@ -346,6 +387,24 @@ def forward_loglik_shared(
     return torch.logsumexp(_end_term(la, end), dim=-1)
 
 
+def _renorm_interval(dtype: torch.dtype) -> int:
+    """Frames between rescalings of the scaled recursions: 8 in float64, 2 in narrower types (every factor is
+    at most 1, so the scaled mass only decays in between; float32 underflows after ~87 nats)."""
+    return 8 if dtype == torch.float64 else 2
+
+
+def _loss_limit(dtype: torch.dtype, T: int, K: int) -> float:
+    """Largest decay (nats) of the scaled forward mass after a rescaling frame that keeps the underflow loss
+    of the scaled recursion below ``eps`` relative (see :func:`forward_loglik_shared_gaussian`).
+
+    Every value that underflows is below ``tiny`` times the scale in force; its paths can gain at most the
+    per-frame bound 1 of the scaled emissions later, so T (K + 1) such losses cost at most
+    ``T (K + 1) tiny / (decay after the loss)`` of the likelihood.
+    """
+    fi = torch.finfo(dtype)
+    return -math.log(fi.tiny) + math.log(fi.eps) - math.log(T * (K + 1))
+
+
 def forward_loglik_shared_gaussian(
     log_startprob: Tensor,
     log_transmat: Tensor,
@@ -355,30 +414,55 @@ def forward_loglik_shared_gaussian(
     covars: Tensor,
     log_endprob: Tensor | None = None,
     band: int | None = None,
+    *,
+    shift_emissions: bool = False,
+    renorm_every: int | None = None,
 ) -> Tensor:
-    """Fused Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models.
+    """Fused Gaussian emissions + forward: ``N`` sequences ``X [N, T, D]`` under ``M`` models -> ``[M, N]``.
 
     ``covars`` are variances ``[M, K, D]`` (diagonal models) or Cholesky factors ``[M, K, D, D]`` of full
     covariances. The recognition / clustering hot path; equal to :func:`forward_loglik_shared` on the
-    cross product of Gaussian emissions but much faster: the Mahalanobis form is expanded in the
-    features ``x_i x_j`` (i <= j) and ``x_i``, so each frame's emissions for all pairs are one
-    ``[M*K, F] @ [F, N]`` product inside the time loop (nothing of size ``N*M*T*K`` is built);
-    states sit on the middle axis (``[M, K, N]``) so reductions over states vectorise over
-    sequences, and alpha is carried as ``alpha_hat * exp(log_scale)`` with ``alpha_hat`` rescaled
-    to a maximum of 1 at every frame (Rabiner's scaling), so only ``[M, N]`` logarithms are taken
-    per frame. Pairs where scaling loses information are detected and recomputed exactly in log space
-    (:func:`forward_loglik`): all states underflowing in one frame, or (left-right models, ``band``)
-    any reachable state's scaled alpha hitting exactly 0 — a path far below the best one that could
-    win later. Returns ``[M, N]``.
+    cross product of Gaussian emissions but much faster:
+
+    * the Mahalanobis form is expanded in the features ``x_i x_j`` (i <= j), ``x_i`` and 1, so each frame's
+      emissions for all pairs are one ``[M*K, F] @ [F, N]`` product (nothing of size ``N*M*T*K`` is built);
+    * alpha is carried in the probability domain as ``alpha_hat * exp(log_scale)`` (Rabiner's scaling).
+      Each state's density is split as ``exp(g_k) * exp(-maha_k / 2)`` with ``g_k`` its log normaliser;
+      ``exp(g_k - max g)`` is folded into the transition matrix and ``max g`` added once per frame, so a
+      frame costs one product, one ``exp`` and one multiplication, and ``alpha_hat`` is rescaled to a
+      maximum of 1 only every ``renorm_every`` frames (default 8; every factor is <= 1, so nothing can
+      overflow in between). ``shift_emissions=True`` also divides each frame's densities by its best
+      state's (one more pass per frame; the second stage below);
+    * states sit on the middle axis (``[M, K, N]``) so reductions over states vectorise over sequences;
+      ended sequences are read off at their last frame (no masking inside the loop).
+
+    Exactness. A scaled value that underflows is below ``tiny`` times the scale in force, and the paths
+    through it can gain at most a factor 1 per later frame (the bound of the scaled densities), so all
+    losses together cost at most ``T (K + 1) tiny exp(d)`` of the likelihood, ``d`` the largest fall of the
+    scaled mass after a rescaling frame. A pair with ``d`` above :func:`_loss_limit` (relative loss
+    possibly above the dtype's epsilon) is flagged: flagged models x flagged sequences are rescored
+    with shifted emissions (``d`` then counts the misfit relative to the best state only), and pairs
+    still flagged by the exact log-space :func:`forward_loglik` (banded for left-right models). This
+    catches the case the plain max-rescaled recursion gets wrong: a path far behind the best one that
+    wins later. float32/float16 inputs are scored in float64 and the result cast back (float32's range
+    would flag most badly fitting pairs).
     """
+    if X.dtype != torch.float64:  # narrower types are scored in float64 and cast back (see above)
+        wide = [None if t is None else t.to(torch.float64)
+                for t in (log_startprob, log_transmat, X, means, covars, log_endprob)]
+        return forward_loglik_shared_gaussian(
+            wide[0], wide[1], wide[2], lengths, wide[3], wide[4], wide[5], band,
+            shift_emissions=shift_emissions, renorm_every=renorm_every).to(X.dtype)
     N, T, D = X.shape
     M, K, _ = means.shape
     lengths = torch.as_tensor(lengths, device=X.device).long()
     if lengths.shape != (N,):
         raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
+    if renorm_every is None:
+        renorm_every = 1 if shift_emissions else _renorm_interval(X.dtype)
     full = covars.dim() == 4
     if full:
-        # Lambda = Sigma^-1 from the Cholesky factor; log b = -0.5 x'Lx + x'L mu - 0.5 (mu'L mu + log|S| + D log 2pi)
+        # Lambda = Sigma^-1 from the Cholesky factor; log b = -0.5 x'Lx + x'L mu - 0.5 mu'L mu + g
         eye = torch.eye(D, dtype=covars.dtype, device=covars.device).expand_as(covars)
         Linv = torch.linalg.solve_triangular(covars, eye, upper=False)
         prec = Linv.transpose(-1, -2) @ Linv  # [M, K, D, D]
@@ -396,70 +480,91 @@ def forward_loglik_shared_gaussian(
         lin_w = means * prec_d
         mu_l_mu = (means * lin_w).sum(-1)
         quad_x = X * X
-    F = quad_w.shape[-1] + D
-    rhs = torch.cat([quad_w, lin_w], dim=-1).reshape(M * K, F)
-    const = (-0.5 * (mu_l_mu + log_det + D * math.log(2 * math.pi))).reshape(M * K, 1)
-    lhs = torch.cat([quad_x, X], dim=-1).permute(1, 2, 0).contiguous()  # [T, F, N]
-    AT = torch.exp(log_transmat).transpose(-1, -2).contiguous()  # [M, K_to, K_from]
+    # emission(t) = -maha / 2 = rhs @ lhs[t]: features x_i x_j, x_i and a constant 1 (for -mu'L mu / 2)
+    rhs = torch.cat([quad_w, lin_w, (-0.5 * mu_l_mu).unsqueeze(-1)], dim=-1).reshape(M * K, -1)
+    lhs = torch.cat([quad_x, X, torch.ones_like(X[..., :1])], dim=-1).permute(1, 2, 0).contiguous()  # [T, F, N]
+    g = -0.5 * (log_det + D * math.log(2 * math.pi))  # [M, K] log normalisers
+    g_max = g.amax(-1)  # [M]
+    w = torch.exp(g - g_max.unsqueeze(-1))  # [M, K], <= 1
+    AT = (torch.exp(log_transmat) * w.unsqueeze(-2)).transpose(-1, -2).contiguous()  # [M, K_to, K_from]
+    start = (torch.exp(log_startprob) * w).unsqueeze(-1)  # [M, K, 1]
+    end = None if log_endprob is None else torch.exp(log_endprob).unsqueeze(-1)
     tiny = torch.finfo(X.dtype).tiny
-    min_len = int(lengths.min())
-
-    def emission(t: int) -> Tensor:
-        return torch.addmm(const, rhs, lhs[t]).view(M, K, N)
-
-    la0 = _start(log_startprob, band).unsqueeze(-1) + emission(0)
-    s0 = la0.amax(1, keepdim=True)  # [M, 1, N]
-    alpha = torch.exp(la0 - s0)
-    shifts = [s0]
-    scales = []
-    lost = None
-    # in-place arithmetic saves allocations on the no-grad hot path; autograd needs the plain ops
+    # in-place arithmetic and reused buffers save allocations on the no-grad hot path; autograd needs plain ops
     grad = torch.is_grad_enabled() and any(
         t.requires_grad for t in (log_startprob, log_transmat, means, covars, X))
-    for t in range(1, T):
-        e = emission(t)
-        s = e.amax(1, keepdim=True)
+    ebuf = None if grad else torch.empty(M * K, N, dtype=X.dtype, device=X.device)
+
+    def emission(t: int) -> Tensor:
+        """Scaled densities ``[M, K, N]`` of frame ``t`` (``exp(-maha/2)``, or over the best state's)."""
+        e = torch.mm(rhs, lhs[t]) if grad else torch.mm(rhs, lhs[t], out=ebuf)
+        e = e.view(M, K, N)
+        s = e.amax(1, keepdim=True) if shift_emissions else None
         if grad:
-            nxt = torch.bmm(AT, alpha) * torch.exp(e - s)
-            r = nxt.amax(1, keepdim=True).clamp_min(tiny)
-            nxt = nxt / r
+            return (torch.exp(e - s) if s is not None else torch.exp(e)), s
+        return (e.sub_(s) if s is not None else e).exp_(), s
+
+    ll = torch.zeros(M, N, dtype=X.dtype, device=X.device)
+    flagged = torch.zeros(M, N, dtype=torch.bool, device=X.device)
+    log_scale = lengths.to(X.dtype) * g_max.unsqueeze(-1)  # [M, N]: the folded max g of every frame (+ shifts)
+    acc = torch.zeros(M, N, dtype=X.dtype, device=X.device)  # sum of log rescaling factors so far
+    peak = torch.zeros_like(acc)  # its running maximum over the rescaling frames
+    limit = _loss_limit(X.dtype, T, K)
+    ends: dict[int, Tensor] = {}
+    for L in torch.unique(lengths).tolist():
+        ends[int(L) - 1] = (lengths == L).nonzero().flatten()
+
+    def read_off(a: Tensor, cols: Tensor) -> None:
+        nonlocal ll, flagged
+        if cols.numel() == N:  # every sequence ends here (all of one length)
+            cols = torch.arange(N, device=X.device)
         else:
-            nxt = torch.bmm(AT, alpha).mul_(torch.exp(e.sub_(s)))
-            r = nxt.amax(1, keepdim=True).clamp_min_(tiny)
-            nxt = nxt.div_(r)
-        if t >= min_len:
-            active = (t < lengths).view(1, 1, N)
-            nxt = torch.where(active, nxt, alpha)
-            s = torch.where(active, s, torch.zeros_like(s))
-            r = torch.where(active, r, torch.ones_like(r))
-        if band is not None:
-            # a reachable state whose scaled alpha hit exactly 0 lost a path that log space keeps
-            z = nxt[:, : min(K, t * band + 1)].amin(1, keepdim=True)
-            lost = z if lost is None else torch.minimum(lost, z)
-        shifts.append(s)
-        scales.append(r)
-        alpha = nxt
-    if log_endprob is not None:
-        alpha = alpha * torch.exp(log_endprob).unsqueeze(-1)
-    log_scale = torch.stack(shifts).sum(0)
-    if scales:
-        r_all = torch.stack(scales)
-        log_scale = log_scale + torch.log(r_all).sum(0)
-        underflow = (r_all <= tiny).any(0)
-    else:
-        underflow = torch.zeros_like(s0, dtype=torch.bool)
-    ll = (log_scale + torch.log(alpha.sum(1, keepdim=True).clamp_min(tiny))).squeeze(1)  # [M, N]
-    underflow = underflow.squeeze(1)
-    if lost is not None:
-        underflow = underflow | (lost.squeeze(1) <= 0)
-    if bool(underflow.any()):
-        mi, ni = underflow.nonzero(as_tuple=True)
-        log_b = (log_emission_full(X[ni], means[mi], covars[mi]) if full
-                 else log_emission_diag(X[ni], means[mi], covars[mi]))
-        end = None if log_endprob is None else log_endprob[mi]
-        exact = forward_loglik(log_startprob[mi], log_transmat[mi], log_b, lengths[ni], end, band)
-        ll = ll.index_put((mi, ni), exact)
-    return ll
+            a = a[:, :, cols]
+        log_tot = torch.log((a if end is None else a * end).sum(1).clamp_min(tiny))  # [M, n]
+        last = acc[:, cols] + log_tot
+        ll = ll.index_copy(1, cols, log_scale[:, cols] + last)
+        flagged = flagged.index_copy(1, cols, peak[:, cols] - last > limit)
+
+    b0, s = emission(0)
+    alpha = start * b0
+    if s is not None:
+        log_scale = log_scale + s.squeeze(1)
+    spare = None if grad else torch.empty_like(alpha)
+    for t in range(T):
+        if t:
+            b, s = emission(t)
+            if grad:
+                alpha = torch.bmm(AT, alpha) * b
+            else:
+                alpha, spare = torch.bmm(AT, alpha, out=spare).mul_(b), alpha
+            if s is not None:
+                log_scale = log_scale + s.squeeze(1) if grad else log_scale.add_(s.squeeze(1))
+        if t in ends:
+            read_off(alpha, ends[t])
+        if t == T - 1:
+            break
+        if t % renorm_every == renorm_every - 1:
+            r = alpha.amax(1, keepdim=True).clamp_min(tiny)  # [M, 1, N]
+            alpha = alpha / r if grad else alpha.div_(r)
+            lr = torch.log(r.squeeze(1))
+            acc = acc + lr if grad else acc.add_(lr)
+            peak = torch.maximum(peak, acc)
+    if not bool(flagged.any()):
+        return ll
+    mi, ni = flagged.nonzero(as_tuple=True)
+    if not shift_emissions:
+        # second stage: the robust pass (shifted emissions) on the flagged models x flagged sequences
+        mu, nu = torch.unique(mi), torch.unique(ni)
+        sub = forward_loglik_shared_gaussian(
+            log_startprob[mu], log_transmat[mu], X[nu], lengths[nu], means[mu], covars[mu],
+            None if log_endprob is None else log_endprob[mu], band, shift_emissions=True,
+        )
+        return ll.index_put((mi, ni), sub[torch.searchsorted(mu, mi), torch.searchsorted(nu, ni)])
+    log_b = (log_emission_full(X[ni], means[mi], covars[mi]) if full
+             else log_emission_diag(X[ni], means[mi], covars[mi]))
+    end_l = None if log_endprob is None else log_endprob[mi]
+    exact = forward_loglik(log_startprob[mi], log_transmat[mi], log_b, lengths[ni], end_l, band)
+    return ll.index_put((mi, ni), exact)
 
 
 def backward(
@@ -537,55 +642,96 @@ def posteriors(
 
 
 def posteriors_scaled(
-    log_startprob: Tensor, log_transmat: Tensor, log_emission: Tensor, lengths: Tensor
-) -> tuple[Tensor, Tensor, Tensor] | None:
-    """:func:`posteriors` by Rabiner's scaled forward-backward (probabilities renormalised every frame).
+    log_startprob: Tensor,
+    log_transmat: Tensor,
+    log_emission: Tensor,
+    lengths: Tensor,
+    log_endprob: Tensor | None = None,
+    band: int | None = None,
+    *,
+    renorm_every: int | None = None,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`posteriors` by scaled forward-backward (Rabiner), for a batch ``log_emission [B, T, K]``.
 
-    About three times fewer tensor operations per frame than the log-space recursion, which is
-    what makes Baum-Welch on small models fast. Padding frames get emission 1 so they leave the
-    scaled quantities untouched. Returns ``None`` when scaling underflows (every reachable state
-    ~700 nats (float64) below the frame's best state); callers then use the exact log-space
-    :func:`posteriors`.
+    What makes Baum-Welch on small models fast. Each frame's emissions are divided by their best state
+    and folded into the transition matrix (``A_t = A diag(b_t)``, built for all frames at once; padding
+    frames get the identity, so a sequence's end state carries through to the padded end). The forward
+    and the backward recursion are independent, so both advance in the same batched product: step ``i``
+    computes ``alpha_i`` and ``beta_{T-1-i}`` in one ``[2B, 1, K] @ [2B, K, K]`` call. Each recursion is
+    rescaled by its own sum every ``renorm_every`` steps, and the posteriors of a frame are normalised by
+    ``Z_t = sum_k alpha_hat_t beta_hat_t``. Sequences whose forward or backward mass fell more than
+    :func:`_loss_limit` nats after a rescaling step (where underflow may have lost a path that mattered,
+    see :func:`forward_loglik_shared_gaussian`) or that overflowed are recomputed exactly by the
+    log-space :func:`posteriors` (``band`` selects its banded recursion). Not differentiable (uses
+    ``out=`` buffers): with autograd on it returns :func:`posteriors`.
     """
     lengths = _check_lengths(log_emission, lengths)
-    B, T, K = log_emission.shape[-3:] if log_emission.dim() == 3 else (None, *log_emission.shape[-2:])
-    if log_emission.dim() != 3:
-        return None
-    t_idx = torch.arange(T, device=log_emission.device)
-    valid = (t_idx < lengths.unsqueeze(-1)).unsqueeze(-1)  # [B, T, 1]
-    mx = log_emission.amax(-1, keepdim=True)
-    b = torch.where(valid, torch.exp(log_emission - mx), torch.ones_like(log_emission))
-    mx = mx * valid
-    A = torch.exp(log_transmat)
-    A = A.expand(B, K, K) if A.dim() == 2 else A
-    a = torch.exp(log_startprob).expand(B, K) * b[:, 0]
-    c0 = a.sum(-1, keepdim=True)
-    alphas = [a / c0]
-    cs = [c0]
-    for t in range(1, T):
-        a = torch.bmm(alphas[-1].unsqueeze(1), A).squeeze(1) * b[:, t]
-        c = a.sum(-1, keepdim=True)
-        cs.append(c)
-        alphas.append(a / c)
-    c = torch.stack(cs, 1)  # [B, T, 1]
-    if not bool((c > 0).all()) or not bool(torch.isfinite(c).all()):
-        return None
-    alpha = torch.stack(alphas, 1)
-    loglik = (torch.log(c) + mx).sum((1, 2))
-    bc = b / c  # b_{t} / c_{t}
-    beta = torch.ones(B, K, dtype=b.dtype, device=b.device)
-    betas = [beta]
+    grad = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (log_startprob, log_transmat, log_emission, log_endprob))
+    if log_emission.dim() != 3 or grad:
+        return posteriors(log_startprob, log_transmat, log_emission, lengths, log_endprob, band)
+    B, T, K = log_emission.shape
+    dt, dev = log_emission.dtype, log_emission.device
+    tiny = torch.finfo(dt).tiny
+    renorm_every = renorm_every or _renorm_interval(dt)
+    valid = torch.arange(T, device=dev) < lengths.unsqueeze(-1)  # [B, T]
+    vt = valid.T.unsqueeze(-1)  # [T, B, 1]
+    mx = log_emission.amax(-1, keepdim=True)  # [B, T, 1]
+    b = torch.exp((log_emission - mx).transpose(0, 1)).masked_fill_(~vt, 1.0)  # [T, B, K]; 1 on padding
+    A = torch.exp(log_transmat).expand(B, K, K)
+    end = None if log_endprob is None else torch.exp(log_endprob).expand(B, K)
+    # Column vectors: forward u_t = A^T alpha_{t-1} (so alpha_t = u_t b_t), u_{t+1} = A^T diag(b_t) u_t; backward
+    # beta_t = A diag(b_{t+1}) beta_{t+1}. Each step is one elementwise product and one [2B] batched product.
     At = A.transpose(-1, -2)
-    for t in range(T - 2, -1, -1):
-        beta = torch.bmm((bc[:, t + 1] * beta).unsqueeze(1), At).squeeze(1)
-        betas.append(beta)
-    beta = torch.stack(betas[::-1], 1)
-    gamma = alpha * beta * valid
+    AA = torch.cat([At, A], 0).contiguous()  # [2B, K, K]
+    strict_pad = end is not None and bool((~valid).any())
+    if strict_pad:
+        # a strict end must hold at the last valid frame: padding frames step by the identity instead of A
+        eye = torch.eye(K, dtype=dt, device=dev)
+        vnext = vt[1:].unsqueeze(-1)  # [T-1, B, 1, 1]: frame t+1 valid
+        AAs = torch.cat([torch.where(vnext, At, eye), torch.where(vnext.flip(0), A, eye)], 1).unbind(0)
+    bb = torch.cat([b[:-1], b[1:].flip(0)], 1).unsqueeze(-1)  # [T-1, 2B, K, 1]: b_{i-1} fwd, b_{T-i} bwd at step i
+    v = torch.empty(T, 2 * B, K, 1, dtype=dt, device=dev)  # v[i] = [u_i ; beta_{T-1-i}]
+    c = torch.ones(T, 2 * B, 1, 1, dtype=dt, device=dev)  # rescaling factors (1 off the rescaling steps)
+    v[0, :B, :, 0] = torch.exp(log_startprob).expand(B, K)
+    v[0, B:, :, 0] = 1.0 if end is None else end
+    vs, bs = v.unbind(0), bb.unbind(0)
+    tmp = torch.empty(2 * B, K, 1, dtype=dt, device=dev)
+    for i in range(T):
+        if i:  # v_i = [A^T ; A] diag(b) v_{i-1}
+            torch.bmm(AAs[i - 1] if strict_pad else AA, torch.mul(vs[i - 1], bs[i - 1], out=tmp), out=vs[i])
+        if i % renorm_every == 0:
+            ci = c[i]
+            torch.sum(vs[i], -2, keepdim=True, out=ci).clamp_min_(tiny)
+            vs[i].div_(ci)
+    v, c = v.view(T, 2 * B, K), c.view(T, 2 * B)
+    alpha, beta = v[:, :B] * b, v[:, B:].flip(0)  # [T, B, K], time order
+    cf, cb = c[:, :B], c[:, B:].flip(0)  # forward factor of frame t; backward factor of frame t
+    ab = alpha * beta
+    Z = ab.sum(-1, keepdim=True)  # [T, B, 1]
+    gamma = (ab.div_(Z).mul_(vt)).transpose(0, 1)  # [B, T, K]
+    log_cf, log_cb = torch.log(cf), torch.log(cb)
+    acc_f, acc_b = log_cf.sum(0), log_cb.sum(0)
+    last_f = acc_f + torch.log((alpha[-1] if end is None else alpha[-1] * end).sum(-1).clamp_min(tiny))
+    start_b = (v[0, :B] * b[0] * beta[0]).sum(-1)
+    last_b = acc_b + torch.log(start_b.clamp_min(tiny))
+    peak_f = log_cf.cumsum(0).amax(0).clamp_min(0.0)
+    peak_b = log_cb.flip(0).cumsum(0).amax(0).clamp_min(0.0)
+    loglik = last_f + (mx.squeeze(-1) * valid).sum(-1)
     if T > 1:
-        r = (bc[:, 1:] * beta[:, 1:]) * valid[:, 1:]
-        xi_sum = (alpha[:, :-1].transpose(1, 2) @ r) * A
+        # xi_t(i, j) = alpha_hat_t(i) a_ij b_{t+1}(j) beta_hat_{t+1}(j) / (cf_{t+1} Z_{t+1})
+        r = b[1:] * beta[1:] * (vt[1:] / (cf[1:].unsqueeze(-1) * Z[1:]))
+        xi_sum = torch.einsum("tbi,tbj->bij", alpha[:-1], r) * A
     else:
         xi_sum = torch.zeros_like(A)
+    limit = _loss_limit(dt, T, K)
+    redo = (peak_f - last_f > limit) | (peak_b - last_b > limit) | ~torch.isfinite(loglik + gamma.sum((1, 2)))
+    if bool(redo.any()):
+        i = redo.nonzero().flatten()
+        end_i = None if log_endprob is None else log_endprob.expand(B, K)[i]
+        g_i, x_i, l_i = posteriors(log_startprob.expand(B, K)[i], log_transmat.expand(B, K, K)[i],
+                                   log_emission[i], lengths[i], end_i, band)
+        gamma, xi_sum, loglik = gamma.index_copy(0, i, g_i), xi_sum.index_copy(0, i, x_i), loglik.index_copy(0, i, l_i)
     return gamma, xi_sum, loglik
 
 
