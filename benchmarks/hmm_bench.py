@@ -7,7 +7,9 @@ machines). Prints seconds and ratios (peer time / cimodel time; > 1 means cimode
 (a) score 200 sequences (T=100, D=4) against 50 diag 10-state HMMs: ``HMMBank.log_likelihood``
     versus hmmlearn's per-model ``score(X, lengths)`` with implementation="log" and "scaling";
     target >= 20x over hmmlearn-scaling;
-(b) one Baum-Welch fit, 10 states, 20 sequences, 20 iterations: target no slower than hmmlearn-scaling;
+(b) one Baum-Welch fit, 10 states, 20 sequences, 20 iterations, from the same initial parameters (ergodic,
+    hmmlearn's default, and left-right, ours; hmmlearn keeps the zeros of a left-right transmat): target no
+    slower than hmmlearn-scaling;
 (c) 50 models fitted at once (``fit_models``) versus 50 separate ``fit`` calls.
 """
 
@@ -110,15 +112,13 @@ def _pomegranate_scoring(models, X3: np.ndarray, repeat: int) -> dict[str, float
     return {f"pomegranate DenseHMM x{len(models)} (float32)": t}
 
 
-def bench_fit(repeat: int) -> None:
-    from hmmlearn import hmm as hl
-
+def bench_fit(repeat: int, topology: str) -> None:
     rng = np.random.default_rng(1)
     K, D, N, T, iters = 10, 4, 20, 100, 20
-    gen = random_models(1, K, D, rng)[0]
+    gen = random_models(1, K, D, rng, topology=topology)[0]
     seqs = [gen.sample(T, torch.Generator().manual_seed(i))[0] for i in range(N)]
     X = np.concatenate([s.numpy() for s in seqs])
-    init = random_models(1, K, D, np.random.default_rng(2))[0]
+    init = random_models(1, K, D, np.random.default_rng(2), topology=topology)[0]
 
     def ours():
         init.clone().fit(seqs, n_iter=iters, tol=-np.inf, init=False)
@@ -129,7 +129,7 @@ def bench_fit(repeat: int) -> None:
         h.fit(X, [T] * N)
 
     a, b = best_of(ours, repeat), best_of(peer, max(1, repeat // 2))
-    print(f"(b) one Baum-Welch fit: {K} states, {N} sequences of T={T}, {iters} iterations")
+    print(f"(b) one Baum-Welch fit: {K} states ({topology}), {N} sequences of T={T}, {iters} iterations")
     print(f"    cimodel fit {a * 1e3:9.1f} ms   hmmlearn-scaling {b * 1e3:9.1f} ms   ratio {b / a:5.2f} (target >= 1)")
 
 
@@ -158,7 +158,8 @@ def main() -> None:
     print(f"machine: {cpu_name()}, {torch.get_num_threads()} torch thread(s), torch {torch.__version__}")
     bench_scoring(args.repeat, "left-right")
     bench_scoring(args.repeat, "ergodic")
-    bench_fit(args.repeat)
+    bench_fit(args.repeat, "ergodic")
+    bench_fit(args.repeat, "left-right")
     bench_many(args.repeat)
 
 

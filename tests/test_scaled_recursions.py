@@ -166,3 +166,28 @@ def test_batched_emissions_equal_difference_form_far_from_the_origin(cov):
         want = inf.log_emission_full(X, mu, L)
         got = inf.log_emission_batched(X, mu, L)
     torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-9)
+
+
+def test_bank_scores_in_cache_sized_chunks_equal_one_block(monkeypatch):
+    rng = np.random.default_rng(9)
+    models = [GaussianHMM(3, 2, seed=s) for s in range(3)]
+    seqs = [torch.tensor(rng.normal(size=(T, 2)) * 3) for T in (5, 40, 17, 40, 2, 33, 8)]
+    with torch.no_grad():
+        whole = HMMBank(models).log_likelihood(seqs)
+        monkeypatch.setattr(inf, "_CHUNK_ELEMENTS", 20)  # 9 states x 2 sequences per piece
+        pieces = HMMBank(models).log_likelihood(seqs)
+    torch.testing.assert_close(pieces, whole, rtol=1e-12, atol=1e-10)
+    torch.testing.assert_close(whole, torch.stack([m.log_likelihood(seqs) for m in models], 1), rtol=1e-10, atol=1e-8)
+
+
+def test_float32_posteriors_are_computed_wide_and_returned_narrow():
+    g = torch.Generator().manual_seed(4)
+    pi, A = _chain(3, 4, g, left_right=False)
+    log_b = -200.0 * torch.rand(3, 80, 4, generator=g, dtype=torch.float64)  # > float32's range over the sequence
+    lengths = torch.tensor([80, 61, 7])
+    with torch.no_grad():
+        ref = inf.posteriors(pi.log(), A.log(), log_b, lengths)
+        got = inf.posteriors_scaled(pi.log().float(), A.log().float(), log_b.float(), lengths)
+    assert all(t.dtype == torch.float32 for t in got)
+    torch.testing.assert_close(got[2].double(), ref[2], rtol=1e-6, atol=1e-2)
+    torch.testing.assert_close(got[0].double(), ref[0], rtol=0, atol=1e-4)

@@ -59,10 +59,10 @@ class HMMBank(nn.Module):
         """Log start/transition probabilities, means and variances (diag) or Cholesky factors (full) of
         all models, stacked ``[M, ...]``: the raw parameters are stacked first and transformed once."""
         ms = list(self.models)
-        log_start = masked_log_softmax(torch.stack([m.start_logits for m in ms]), torch.stack([m.start_mask for m in ms]))
-        log_trans = masked_log_softmax(torch.stack([m.trans_logits for m in ms]), torch.stack([m.trans_mask for m in ms]))
-        means = torch.stack([m.means for m in ms])
-        raw = torch.stack([m.cov_raw for m in ms])
+        stack = lambda name: torch.stack([getattr(m, name) for m in ms])  # noqa: E731
+        log_start = masked_log_softmax(stack("start_logits"), stack("start_mask"))
+        log_trans = masked_log_softmax(stack("trans_logits"), stack("trans_mask"))
+        means, raw = stack("means"), stack("cov_raw")
         cov = torch.exp(raw) if ms[0].covariance_type == "diag" else scale_tril_from_raw(raw)
         if any(m.strict for m in ms):
             ends = []

@@ -387,6 +387,12 @@ def forward_loglik_shared(
     return torch.logsumexp(_end_term(la, end), dim=-1)
 
 
+# Sequences per call of the bank's recursion on the CPU: the per-frame [M, K, n] tensors stay near 512 KiB in
+# float64 (three of them fit a core's L2 cache); ~10 % faster than one [M, K, N] block of 800 KiB in
+# benchmarks/hmm_bench.py (a).
+_CHUNK_ELEMENTS = 1 << 16
+
+
 def _renorm_interval(dtype: torch.dtype) -> int:
     """Frames between rescalings of the scaled recursions: 8 in float64, 2 in narrower types (every factor is
     at most 1, so the scaled mass only decays in between; float32 underflows after ~87 nats)."""
@@ -458,6 +464,13 @@ def forward_loglik_shared_gaussian(
     lengths = torch.as_tensor(lengths, device=X.device).long()
     if lengths.shape != (N,):
         raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
+    pieces = -(-(M * K * N) // _CHUNK_ELEMENTS)
+    if X.device.type == "cpu" and pieces > 1 and N > 1:  # keep the per-frame [M, K, n] tensors cache-sized
+        chunk = -(-N // min(pieces, N))
+        parts = [forward_loglik_shared_gaussian(log_startprob, log_transmat, X[i:i + chunk], lengths[i:i + chunk],
+                                                means, covars, log_endprob, band, shift_emissions=shift_emissions,
+                                                renorm_every=renorm_every) for i in range(0, N, chunk)]
+        return torch.cat(parts, 1)
     if renorm_every is None:
         renorm_every = 1 if shift_emissions else _renorm_interval(X.dtype)
     full = covars.dim() == 4
@@ -472,17 +485,17 @@ def forward_loglik_shared_gaussian(
         quad_w = -0.5 * prec[..., iu, ju] * weight  # [M, K, D(D+1)/2]
         lin_w = (prec @ means.unsqueeze(-1)).squeeze(-1)  # [M, K, D]
         mu_l_mu = (means * lin_w).sum(-1)
-        quad_x = X[..., iu] * X[..., ju]
     else:
         prec_d = 1.0 / covars  # [M, K, D]
         log_det = torch.log(covars).sum(-1)
         quad_w = -0.5 * prec_d
         lin_w = means * prec_d
         mu_l_mu = (means * lin_w).sum(-1)
-        quad_x = X * X
     # emission(t) = -maha / 2 = rhs @ lhs[t]: features x_i x_j, x_i and a constant 1 (for -mu'L mu / 2)
     rhs = torch.cat([quad_w, lin_w, (-0.5 * mu_l_mu).unsqueeze(-1)], dim=-1).reshape(M * K, -1)
-    lhs = torch.cat([quad_x, X, torch.ones_like(X[..., :1])], dim=-1).permute(1, 2, 0).contiguous()  # [T, F, N]
+    Xt = X.permute(1, 2, 0).contiguous()  # [T, D, N]: features built time-major
+    quad_x = Xt[:, iu] * Xt[:, ju] if full else Xt * Xt
+    lhs = torch.cat([quad_x, Xt, torch.ones_like(Xt[:, :1])], dim=1)  # [T, F, N]
     g = -0.5 * (log_det + D * math.log(2 * math.pi))  # [M, K] log normalisers
     g_max = g.amax(-1)  # [M]
     w = torch.exp(g - g_max.unsqueeze(-1))  # [M, K], <= 1
@@ -654,22 +667,28 @@ def posteriors_scaled(
     """:func:`posteriors` by scaled forward-backward (Rabiner), for a batch ``log_emission [B, T, K]``.
 
     What makes Baum-Welch on small models fast. Each frame's emissions are divided by their best state
-    and folded into the transition matrix (``A_t = A diag(b_t)``, built for all frames at once; padding
-    frames get the identity, so a sequence's end state carries through to the padded end). The forward
-    and the backward recursion are independent, so both advance in the same batched product: step ``i``
-    computes ``alpha_i`` and ``beta_{T-1-i}`` in one ``[2B, 1, K] @ [2B, K, K]`` call. Each recursion is
-    rescaled by its own sum every ``renorm_every`` steps, and the posteriors of a frame are normalised by
-    ``Z_t = sum_k alpha_hat_t beta_hat_t``. Sequences whose forward or backward mass fell more than
-    :func:`_loss_limit` nats after a rescaling step (where underflow may have lost a path that mattered,
-    see :func:`forward_loglik_shared_gaussian`) or that overflowed are recomputed exactly by the
-    log-space :func:`posteriors` (``band`` selects its banded recursion). Not differentiable (uses
-    ``out=`` buffers): with autograd on it returns :func:`posteriors`.
+    (``b_t <= 1``; padding frames get 1, and with a strict end state they step by the identity so the end
+    constraint holds at each sequence's last frame). The forward and the backward recursion are
+    independent, so both advance in the same batched product: step ``i`` computes ``u_i = A^T alpha_{i-1}``
+    and ``beta_{T-1-i}`` as ``[A^T ; A] @ (b * [u_{i-1} ; beta_{T-i}])``, one ``[2B, K, K] @ [2B, K, 1]``
+    call. Each recursion is rescaled by its own sum every ``renorm_every`` steps (default 8 in float64),
+    and the posteriors of a frame are normalised by ``Z_t = sum_k alpha_hat_t beta_hat_t``. Sequences
+    whose forward or backward mass fell more than :func:`_loss_limit` nats after a rescaling step (where
+    underflow may have lost a path that mattered, see :func:`forward_loglik_shared_gaussian`), or that
+    overflowed, are recomputed exactly by the log-space :func:`posteriors` (``band`` selects its banded
+    recursion). Narrower dtypes are computed in float64 and cast back. Not differentiable (uses ``out=``
+    buffers): with autograd on it returns :func:`posteriors`.
     """
     lengths = _check_lengths(log_emission, lengths)
     grad = torch.is_grad_enabled() and any(
         t is not None and t.requires_grad for t in (log_startprob, log_transmat, log_emission, log_endprob))
     if log_emission.dim() != 3 or grad:
         return posteriors(log_startprob, log_transmat, log_emission, lengths, log_endprob, band)
+    if log_emission.dtype != torch.float64:  # float32's range would send most long sequences to log space
+        wide = [None if t is None else t.to(torch.float64)
+                for t in (log_startprob, log_transmat, log_emission, log_endprob)]
+        out = posteriors_scaled(wide[0], wide[1], wide[2], lengths, wide[3], band, renorm_every=renorm_every)
+        return tuple(t.to(log_emission.dtype) for t in out)  # type: ignore[return-value]
     B, T, K = log_emission.shape
     dt, dev = log_emission.dtype, log_emission.device
     tiny = torch.finfo(dt).tiny
@@ -690,7 +709,8 @@ def posteriors_scaled(
         eye = torch.eye(K, dtype=dt, device=dev)
         vnext = vt[1:].unsqueeze(-1)  # [T-1, B, 1, 1]: frame t+1 valid
         AAs = torch.cat([torch.where(vnext, At, eye), torch.where(vnext.flip(0), A, eye)], 1).unbind(0)
-    bb = torch.cat([b[:-1], b[1:].flip(0)], 1).unsqueeze(-1)  # [T-1, 2B, K, 1]: b_{i-1} fwd, b_{T-i} bwd at step i
+    rev = torch.arange(T - 1, -1, -1, device=dev)  # time reversal (index_select is cheaper than flip)
+    bb = torch.cat([b[:-1], b.index_select(0, rev[:-1])], 1).unsqueeze(-1)  # [T-1, 2B, K, 1]: b_{i-1}, b_{T-i}
     v = torch.empty(T, 2 * B, K, 1, dtype=dt, device=dev)  # v[i] = [u_i ; beta_{T-1-i}]
     c = torch.ones(T, 2 * B, 1, 1, dtype=dt, device=dev)  # rescaling factors (1 off the rescaling steps)
     v[0, :B, :, 0] = torch.exp(log_startprob).expand(B, K)
@@ -705,8 +725,8 @@ def posteriors_scaled(
             torch.sum(vs[i], -2, keepdim=True, out=ci).clamp_min_(tiny)
             vs[i].div_(ci)
     v, c = v.view(T, 2 * B, K), c.view(T, 2 * B)
-    alpha, beta = v[:, :B] * b, v[:, B:].flip(0)  # [T, B, K], time order
-    cf, cb = c[:, :B], c[:, B:].flip(0)  # forward factor of frame t; backward factor of frame t
+    alpha, beta = v[:, :B] * b, v[:, B:].index_select(0, rev)  # [T, B, K], time order
+    cf, cb = c[:, :B], c[:, B:]  # forward factor of frame t; backward factor of step t (frame T-1-t)
     ab = alpha * beta
     Z = ab.sum(-1, keepdim=True)  # [T, B, 1]
     gamma = (ab.div_(Z).mul_(vt)).transpose(0, 1)  # [B, T, K]
@@ -716,16 +736,17 @@ def posteriors_scaled(
     start_b = (v[0, :B] * b[0] * beta[0]).sum(-1)
     last_b = acc_b + torch.log(start_b.clamp_min(tiny))
     peak_f = log_cf.cumsum(0).amax(0).clamp_min(0.0)
-    peak_b = log_cb.flip(0).cumsum(0).amax(0).clamp_min(0.0)
+    peak_b = log_cb.cumsum(0).amax(0).clamp_min(0.0)
     loglik = last_f + (mx.squeeze(-1) * valid).sum(-1)
     if T > 1:
         # xi_t(i, j) = alpha_hat_t(i) a_ij b_{t+1}(j) beta_hat_{t+1}(j) / (cf_{t+1} Z_{t+1})
         r = b[1:] * beta[1:] * (vt[1:] / (cf[1:].unsqueeze(-1) * Z[1:]))
-        xi_sum = torch.einsum("tbi,tbj->bij", alpha[:-1], r) * A
+        xi_sum = torch.bmm(alpha[:-1].permute(1, 2, 0), r.transpose(0, 1)) * A
     else:
         xi_sum = torch.zeros_like(A)
     limit = _loss_limit(dt, T, K)
-    redo = (peak_f - last_f > limit) | (peak_b - last_b > limit) | ~torch.isfinite(loglik + gamma.sum((1, 2)))
+    ok = torch.isfinite(loglik + Z.sum(0).squeeze(-1)) & (Z.amin(0).squeeze(-1) > 0)  # no overflow, no empty frame
+    redo = (peak_f - last_f > limit) | (peak_b - last_b > limit) | ~ok
     if bool(redo.any()):
         i = redo.nonzero().flatten()
         end_i = None if log_endprob is None else log_endprob.expand(B, K)[i]
