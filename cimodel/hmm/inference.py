@@ -162,6 +162,37 @@ def log_emission_full(X: Tensor, means: Tensor, scale_tril: Tensor) -> Tensor:
     return -0.5 * (D * math.log(2 * math.pi) + log_det + maha)
 
 
+def _expanded_gaussian(means: Tensor, covars: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
+    """Coefficients of the Mahalanobis form expanded in features: ``maha = q . f2(x) - 2 l . x + c``.
+
+    ``means [..., K, D]`` with variances ``[..., K, D]`` (diagonal) or Cholesky factors ``[..., K, D, D]``
+    (full). Returns ``q [..., K, F2]`` (precision entries, off-diagonal ones doubled), ``l = Lambda mu``,
+    ``c = mu' Lambda mu``, ``log|Sigma|`` and the ``(i, j)`` index pairs of the features
+    ``f2(x) = x_i x_j`` (``None`` for diagonal models, where ``f2(x) = x * x``); see :func:`_quadratic_features`.
+    """
+    D = means.shape[-1]
+    if covars.dim() == means.dim() + 1:
+        eye = torch.eye(D, dtype=covars.dtype, device=covars.device).expand_as(covars)
+        Linv = torch.linalg.solve_triangular(covars, eye, upper=False)
+        prec = Linv.transpose(-1, -2) @ Linv  # Lambda = Sigma^-1 from the Cholesky factor
+        log_det = 2.0 * torch.log(torch.diagonal(covars, dim1=-2, dim2=-1)).sum(-1)
+        pairs = torch.triu_indices(D, D, device=means.device)
+        weight = torch.where(pairs[0] == pairs[1], 1.0, 2.0).to(means.dtype)  # x_i x_j twice off the diagonal
+        quad = prec[..., pairs[0], pairs[1]] * weight
+        lin = (prec @ means.unsqueeze(-1)).squeeze(-1)
+    else:
+        quad, log_det, pairs = 1.0 / covars, torch.log(covars).sum(-1), None
+        lin = means * quad
+    return quad, lin, (means * lin).sum(-1), log_det, pairs
+
+
+def _quadratic_features(X: Tensor, pairs: Tensor | None, dim: int = -1) -> Tensor:
+    """The features ``x_i x_j`` of :func:`_expanded_gaussian` along ``dim`` of ``X``."""
+    if pairs is None:
+        return X * X
+    return X.index_select(dim, pairs[0]) * X.index_select(dim, pairs[1])
+
+
 def log_emission_batched(X: Tensor, means: Tensor, covars: Tensor) -> Tensor:
     """Gaussian log densities of a batch, one model per sequence: ``X [B, T, D]`` against ``means [B, K, D]``
     and variances ``[B, K, D]`` (diagonal) or Cholesky factors ``[B, K, D, D]`` (full) -> ``[B, T, K]``.
@@ -173,25 +204,17 @@ def log_emission_batched(X: Tensor, means: Tensor, covars: Tensor) -> Tensor:
     """
     D = X.shape[-1]
     center = means.mean(-2, keepdim=True)  # [B, 1, D]
-    Xc, mc = X - center, means - center
-    if covars.dim() == 4:
-        eye = torch.eye(D, dtype=covars.dtype, device=covars.device).expand_as(covars)
-        Linv = torch.linalg.solve_triangular(covars, eye, upper=False)
-        prec = Linv.transpose(-1, -2) @ Linv  # [B, K, D, D]
-        log_det = 2.0 * torch.log(torch.diagonal(covars, dim1=-2, dim2=-1)).sum(-1)
-        iu, ju = torch.triu_indices(D, D, device=X.device)
-        weight = torch.where(iu == ju, 1.0, 2.0).to(X.dtype)
-        quad_w = prec[..., iu, ju] * weight  # [B, K, D(D+1)/2]
-        lin_w = (prec @ mc.unsqueeze(-1)).squeeze(-1)  # [B, K, D]
-        quad_x = Xc[..., iu] * Xc[..., ju]
-    else:
-        prec_d = 1.0 / covars
-        log_det = torch.log(covars).sum(-1)
-        quad_w, lin_w, quad_x = prec_d, mc * prec_d, Xc * Xc
-    const = (mc * lin_w).sum(-1) + log_det + D * math.log(2 * math.pi)  # [B, K]
-    feats = torch.cat([quad_x, Xc], dim=-1)  # [B, T, F]
-    w = torch.cat([quad_w, -2.0 * lin_w], dim=-1).transpose(-1, -2)  # [B, F, K]
+    Xc = X - center
+    quad, lin, mu_l_mu, log_det, pairs = _expanded_gaussian(means - center, covars)
+    const = mu_l_mu + log_det + D * math.log(2 * math.pi)  # [B, K]
+    feats = torch.cat([_quadratic_features(Xc, pairs), Xc], dim=-1)  # [B, T, F]
+    w = torch.cat([quad, -2.0 * lin], dim=-1).transpose(-1, -2)  # [B, F, K]
     return -0.5 * (torch.baddbmm(const.unsqueeze(-2), feats, w))
+
+
+def _as_float64(*tensors: Tensor | None) -> list[Tensor | None]:
+    """The scaled recursions run in float64 (float32's exponent range would flag most long sequences)."""
+    return [None if t is None else t.to(torch.float64) for t in tensors]
 
 
 def _log_matvec(log_v: Tensor, A: Tensor, *, transpose: bool = False, rows: bool = False) -> Tensor:
@@ -454,8 +477,7 @@ def forward_loglik_shared_gaussian(
     would flag most badly fitting pairs).
     """
     if X.dtype != torch.float64:  # narrower types are scored in float64 and cast back (see above)
-        wide = [None if t is None else t.to(torch.float64)
-                for t in (log_startprob, log_transmat, X, means, covars, log_endprob)]
+        wide = _as_float64(log_startprob, log_transmat, X, means, covars, log_endprob)
         return forward_loglik_shared_gaussian(
             wide[0], wide[1], wide[2], lengths, wide[3], wide[4], wide[5], band,
             shift_emissions=shift_emissions, renorm_every=renorm_every).to(X.dtype)
@@ -474,28 +496,11 @@ def forward_loglik_shared_gaussian(
     if renorm_every is None:
         renorm_every = 1 if shift_emissions else _renorm_interval(X.dtype)
     full = covars.dim() == 4
-    if full:
-        # Lambda = Sigma^-1 from the Cholesky factor; log b = -0.5 x'Lx + x'L mu - 0.5 mu'L mu + g
-        eye = torch.eye(D, dtype=covars.dtype, device=covars.device).expand_as(covars)
-        Linv = torch.linalg.solve_triangular(covars, eye, upper=False)
-        prec = Linv.transpose(-1, -2) @ Linv  # [M, K, D, D]
-        log_det = 2.0 * torch.log(torch.diagonal(covars, dim1=-2, dim2=-1)).sum(-1)
-        iu, ju = torch.triu_indices(D, D, device=X.device)
-        weight = torch.where(iu == ju, 1.0, 2.0).to(X.dtype)  # x_i x_j appears twice off the diagonal
-        quad_w = -0.5 * prec[..., iu, ju] * weight  # [M, K, D(D+1)/2]
-        lin_w = (prec @ means.unsqueeze(-1)).squeeze(-1)  # [M, K, D]
-        mu_l_mu = (means * lin_w).sum(-1)
-    else:
-        prec_d = 1.0 / covars  # [M, K, D]
-        log_det = torch.log(covars).sum(-1)
-        quad_w = -0.5 * prec_d
-        lin_w = means * prec_d
-        mu_l_mu = (means * lin_w).sum(-1)
     # emission(t) = -maha / 2 = rhs @ lhs[t]: features x_i x_j, x_i and a constant 1 (for -mu'L mu / 2)
-    rhs = torch.cat([quad_w, lin_w, (-0.5 * mu_l_mu).unsqueeze(-1)], dim=-1).reshape(M * K, -1)
+    quad, lin, mu_l_mu, log_det, pairs = _expanded_gaussian(means, covars)
+    rhs = torch.cat([-0.5 * quad, lin, (-0.5 * mu_l_mu).unsqueeze(-1)], dim=-1).reshape(M * K, -1)
     Xt = X.permute(1, 2, 0).contiguous()  # [T, D, N]: features built time-major
-    quad_x = Xt[:, iu] * Xt[:, ju] if full else Xt * Xt
-    lhs = torch.cat([quad_x, Xt, torch.ones_like(Xt[:, :1])], dim=1)  # [T, F, N]
+    lhs = torch.cat([_quadratic_features(Xt, pairs, 1), Xt, torch.ones_like(Xt[:, :1])], dim=1)  # [T, F, N]
     g = -0.5 * (log_det + D * math.log(2 * math.pi))  # [M, K] log normalisers
     g_max = g.amax(-1)  # [M]
     w = torch.exp(g - g_max.unsqueeze(-1))  # [M, K], <= 1
@@ -685,8 +690,7 @@ def posteriors_scaled(
     if log_emission.dim() != 3 or grad:
         return posteriors(log_startprob, log_transmat, log_emission, lengths, log_endprob, band)
     if log_emission.dtype != torch.float64:  # float32's range would send most long sequences to log space
-        wide = [None if t is None else t.to(torch.float64)
-                for t in (log_startprob, log_transmat, log_emission, log_endprob)]
+        wide = _as_float64(log_startprob, log_transmat, log_emission, log_endprob)
         out = posteriors_scaled(wide[0], wide[1], wide[2], lengths, wide[3], band, renorm_every=renorm_every)
         return tuple(t.to(log_emission.dtype) for t in out)  # type: ignore[return-value]
     B, T, K = log_emission.shape
