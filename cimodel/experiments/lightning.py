@@ -512,12 +512,7 @@ class DiscriminativeFineTuner(L.LightningModule):
     @torch.no_grad()
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
         for m in self.bank.models:  # keep the covariance floor min_covar
-            floor = math.log(m.min_covar)
-            if m.covariance_type == "diag":
-                m.cov_raw.clamp_(min=floor)
-            else:
-                d = torch.diagonal(m.cov_raw, dim1=-2, dim2=-1)
-                d.clamp_(min=0.5 * floor)
+            m.apply_covariance_floor_()
 
     def _remember(self) -> None:
         ce = self.cross_entropy()

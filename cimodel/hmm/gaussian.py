@@ -218,6 +218,17 @@ class GaussianHMM(nn.Module):
             diag = torch.log(torch.diagonal(L, dim1=-2, dim2=-1))
             self.cov_raw.copy_(torch.tril(L, -1) + torch.diag_embed(diag))
 
+    @torch.no_grad()
+    def apply_covariance_floor_(self) -> None:
+        """Clamp the covariance parameters in place so that every variance (diag) or every diagonal entry of
+        the Cholesky factor squared (full) is at least ``min_covar``: the floor EM keeps, restored after a
+        gradient step (e.g. discriminative fine-tuning)."""
+        floor = math.log(self.min_covar)
+        if self.covariance_type == "diag":
+            self.cov_raw.clamp_(min=floor)
+        else:
+            torch.diagonal(self.cov_raw, dim1=-2, dim2=-1).clamp_(min=0.5 * floor)
+
     # ------------------------------------------------------------------ validation
     def validate(self, sequences: Sequence[Tensor] | Tensor) -> list[Tensor]:
         """Sequences converted to the model's dtype/device; ``ValueError`` naming any problem."""

@@ -28,6 +28,7 @@ import torch
 
 from cimodel.clustering import plan_clusters
 from cimodel.distance import symmetric_distance_matrix
+from cimodel.hmm.serialization import CheckpointError, atomic_save, load_checked
 from cimodel.learners.records import StepRecord
 from cimodel.memory import Concept, ConceptMemory, Exemplar, ModelRef, Prototype
 from cimodel.recall import RecallMode, Recognition, Regeneration, recognize_batch, regenerate
@@ -40,8 +41,11 @@ LEARNER_VERSION = 1
 _DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
-class MemoryFileError(ValueError):
-    """A learner memory file cannot be read (corrupt, truncated, wrong format or version)."""
+class MemoryFileError(CheckpointError):
+    """A learner memory file cannot be read (corrupt, truncated, wrong format or version, malformed contents).
+
+    A :class:`cimodel.hmm.CheckpointError` (and so a ``ValueError``): HMM and learner files share one error type.
+    """
 
 
 @dataclass
@@ -426,28 +430,21 @@ class ConceptLearner:
         pass
 
     def save(self, path: str) -> None:
-        """Save config, whole memory, history and RNG counters (tensors + primitives, versioned)."""
+        """Save config, whole memory, history and RNG counters (tensors + primitives, versioned), atomically:
+        a save that fails half-way leaves an existing file at ``path`` unchanged."""
         payload = {
             "format": LEARNER_FORMAT, "version": LEARNER_VERSION, "class": type(self).__name__,
             "config": asdict(self.config), "memory": self.memory.to_dict(), "seed_counter": self._seed_counter,
             "history": [r.to_dict() for r in self.history], "extra": self._extra_state(),
         }
-        torch.save(payload, path)
+        atomic_save(payload, path)
 
     @classmethod
     def load(cls, path: str, motor_inverse: Callable | None = None, **kwargs: Any) -> "ConceptLearner":
         """Load a learner saved by :meth:`save` (``torch.load(weights_only=True)``); raises
         :class:`MemoryFileError` for a corrupt / foreign / newer file."""
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # torch raises many types for corrupt pickles / zip files
-            raise MemoryFileError(f"cannot read learner memory file {path!r}: {type(exc).__name__}: {exc}") from exc
-        if not isinstance(payload, dict) or payload.get("format") != LEARNER_FORMAT:
-            raise MemoryFileError(f"{path!r} is not a {LEARNER_FORMAT} file")
-        if payload.get("version") != LEARNER_VERSION:
-            raise MemoryFileError(f"{path!r}: unsupported {LEARNER_FORMAT} version {payload.get('version')!r}")
+        payload = load_checked(path, format=LEARNER_FORMAT, version=LEARNER_VERSION, what="learner memory",
+                               error=MemoryFileError)
         name = payload.get("class")
         klass = ConceptLearner.registry.get(name) if isinstance(name, str) else None
         if klass is None or not issubclass(klass, cls):
