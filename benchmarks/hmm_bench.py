@@ -22,6 +22,12 @@ import time
 import numpy as np
 import torch
 
+try:  # imported before pinning threads: importing pomegranate (apricot/numba) resets torch to all cores
+    from pomegranate.distributions import Normal
+    from pomegranate.hmm import DenseHMM
+except ImportError:
+    DenseHMM = None
+
 torch.set_num_threads(1)
 
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models  # noqa: E402
@@ -87,9 +93,9 @@ def bench_scoring(repeat: int, topology: str) -> None:
         for h in hms:
             h.implementation = impl
         res[f"hmmlearn score() x{M} ({impl})"] = best_of(lambda: [h.score(X, lengths) for h in hms], max(1, repeat // 2))
-    try:
+    if DenseHMM is not None:
         res.update(_pomegranate_scoring(models, np.stack([s.numpy() for s in seqs]), repeat))
-    except ImportError:
+    else:
         print("    pomegranate not installed: skipped (pip install pomegranate)")
     base = res["cimodel HMMBank float64"]
     for k, v in res.items():
@@ -98,9 +104,6 @@ def bench_scoring(repeat: int, topology: str) -> None:
 
 
 def _pomegranate_scoring(models, X3: np.ndarray, repeat: int) -> dict[str, float]:
-    from pomegranate.distributions import Normal
-    from pomegranate.hmm import DenseHMM
-
     f32 = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731  (pomegranate works in float32)
     peers = []
     for m in models:
