@@ -36,14 +36,12 @@ def test_failed_learner_save_keeps_previous_file(tmp_path):
 
 
 def test_failed_hmm_save_keeps_previous_file(tmp_path, monkeypatch):
-    import cimodel.hmm.serialization as ser
-
     m = GaussianHMM(3, 2).fit([torch.randn(20, 2, dtype=torch.float64)])
     path = tmp_path / "hmm.pt"
     m.save(path)
     before = path.read_bytes()
-    real = ser.model_to_dict
-    monkeypatch.setattr(ser, "model_to_dict", lambda model: {**real(model), "extra": _Unpicklable()})
+    real = GaussianHMM.to_dict
+    monkeypatch.setattr(GaussianHMM, "to_dict", lambda model: {**real(model), "extra": _Unpicklable()})
     with pytest.raises(RuntimeError, match="on purpose"):
         m.save(path)  # fails while writing: the old file must survive
     assert path.read_bytes() == before

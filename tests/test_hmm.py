@@ -11,6 +11,7 @@ import torch
 from hmmlearn import hmm as hl
 
 from cimodel.hmm import CheckpointError, GaussianHMM, HMMBank, fit_models, inference as inf
+from cimodel.hmm.sequences import pad_sequences
 
 
 def random_model(K, D, cov="diag", topology="ergodic", seed=0, dtype=torch.float64, max_jump=1):
@@ -64,7 +65,7 @@ def test_forward_and_viterbi_equal_brute_force(cov, topology):
     assert vscore == pytest.approx(score, abs=1e-10)
     assert tuple(vpath.tolist()) == path
     # posteriors sum to one per frame and xi sums to T-1
-    X, L = inf.pad_sequences([x])
+    X, L = pad_sequences([x])
     gamma, xi, _ = inf.posteriors(m.log_startprob(), m.log_transmat(), m.log_emission(X), L)
     assert torch.allclose(gamma.sum(-1), torch.ones(1, 5, dtype=torch.float64))
     assert float(xi.detach().sum()) == pytest.approx(4.0)

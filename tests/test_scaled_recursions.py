@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from cimodel.hmm import GaussianHMM, HMMBank, fit_models, inference as inf
+from cimodel.hmm import GaussianHMM, HMMBank, emissions, fit_models, inference as inf, scaled
+from cimodel.hmm.sequences import pad_sequences
 
 
 def _chain(B: int, K: int, g: torch.Generator, left_right: bool) -> tuple[torch.Tensor, torch.Tensor]:
@@ -47,7 +48,7 @@ def test_posteriors_scaled_equal_log_space(left_right, strict, misfit):
     band = 1 if left_right else None
     with torch.no_grad():
         g_ref, x_ref, l_ref = inf.posteriors(pi.log(), A.log(), log_b, lengths, end, band)
-        g_fast, x_fast, l_fast = inf.posteriors_scaled(pi.log(), A.log(), log_b, lengths, end, band)
+        g_fast, x_fast, l_fast = scaled.posteriors_scaled(pi.log(), A.log(), log_b, lengths, end, band)
     torch.testing.assert_close(l_fast, l_ref, rtol=1e-10, atol=1e-8)
     torch.testing.assert_close(g_fast, g_ref, rtol=0, atol=1e-9)
     torch.testing.assert_close(x_fast, x_ref, rtol=0, atol=1e-8)
@@ -66,12 +67,12 @@ def test_scaled_em_statistics_of_a_badly_fitting_sequence_are_exact():
     g = torch.Generator().manual_seed(0)
     (rev,) = fit_models([GaussianHMM(5, 2, covariance_type="full", seed=1)], [[_arc(40, -1.0, g) for _ in range(3)]])
     x = [_arc(40, 1.0, g), _arc(31, 1.0, g)]
-    X, lengths = inf.pad_sequences(x)
+    X, lengths = pad_sequences(x)
     with torch.no_grad():
         args = (rev.log_startprob()[None].expand(2, -1), rev.log_transmat()[None].expand(2, -1, -1),
                 rev.log_emission(X), lengths)
         ref = inf.posteriors(*args, None, rev.band)
-        fast = inf.posteriors_scaled(*args, None, rev.band)
+        fast = scaled.posteriors_scaled(*args, None, rev.band)
     assert float(ref[2].max()) < -1000
     for a, b in zip(fast, ref):
         torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-9)
@@ -86,11 +87,11 @@ def test_posteriors_of_a_path_lost_to_underflow_are_exact():
     m.means_ = np.array([[0.0], [10.0]])
     m.covars_ = np.array([[1.0], [1.0]])
     x = torch.cat([torch.full((30, 1), 10.0), torch.zeros(30, 1)]).double()
-    X, lengths = inf.pad_sequences([x])
+    X, lengths = pad_sequences([x])
     with torch.no_grad():
         args = (m.log_startprob()[None], m.log_transmat()[None], m.log_emission(X), lengths, None, m.band)
         ref = inf.posteriors(*args)
-        fast = inf.posteriors_scaled(*args)
+        fast = scaled.posteriors_scaled(*args)
         bank = HMMBank([m]).log_likelihood([x])[0, 0]
     assert float(ref[0][0, 45, 0]) > 0.99  # the winning path waited in state 0
     for a, b in zip(fast, ref):
@@ -112,8 +113,8 @@ def test_ergodic_path_through_an_underflowed_state_is_recovered():
     want = ref.score(x.numpy())
     with torch.no_grad():
         got = float(HMMBank([m]).log_likelihood([x])[0, 0])
-        X, lengths = inf.pad_sequences([x])
-        post = inf.posteriors_scaled(m.log_startprob()[None], m.log_transmat()[None], m.log_emission(X), lengths)
+        X, lengths = pad_sequences([x])
+        post = scaled.posteriors_scaled(m.log_startprob()[None], m.log_transmat()[None], m.log_emission(X), lengths)
     assert got == pytest.approx(want, rel=1e-9)
     assert float(post[2][0]) == pytest.approx(want, rel=1e-9)
 
@@ -159,12 +160,12 @@ def test_batched_emissions_equal_difference_form_far_from_the_origin(cov):
     mu = torch.randn(B, K, D, generator=g, dtype=torch.float64) + 1e3
     var = torch.rand(B, K, D, generator=g, dtype=torch.float64) + 0.05
     if cov == "diag":
-        want = inf.log_emission_diag(X, mu, var)
-        got = inf.log_emission_batched(X, mu, var)
+        want = emissions.log_emission_diag(X, mu, var)
+        got = emissions.log_emission_batched(X, mu, var)
     else:
         L = torch.linalg.cholesky(torch.diag_embed(var) + 0.02)
-        want = inf.log_emission_full(X, mu, L)
-        got = inf.log_emission_batched(X, mu, L)
+        want = emissions.log_emission_full(X, mu, L)
+        got = emissions.log_emission_batched(X, mu, L)
     torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-9)
 
 
@@ -174,7 +175,7 @@ def test_bank_scores_in_cache_sized_chunks_equal_one_block(monkeypatch):
     seqs = [torch.tensor(rng.normal(size=(T, 2)) * 3) for T in (5, 40, 17, 40, 2, 33, 8)]
     with torch.no_grad():
         whole = HMMBank(models).log_likelihood(seqs)
-        monkeypatch.setattr(inf, "_CHUNK_ELEMENTS", 20)  # 9 states x 2 sequences per piece
+        monkeypatch.setattr(scaled, "_CHUNK_ELEMENTS", 20)  # 9 states x 2 sequences per piece
         pieces = HMMBank(models).log_likelihood(seqs)
     torch.testing.assert_close(pieces, whole, rtol=1e-12, atol=1e-10)
     torch.testing.assert_close(whole, torch.stack([m.log_likelihood(seqs) for m in models], 1), rtol=1e-10, atol=1e-8)
@@ -187,7 +188,7 @@ def test_float32_posteriors_are_computed_wide_and_returned_narrow():
     lengths = torch.tensor([80, 61, 7])
     with torch.no_grad():
         ref = inf.posteriors(pi.log(), A.log(), log_b, lengths)
-        got = inf.posteriors_scaled(pi.log().float(), A.log().float(), log_b.float(), lengths)
+        got = scaled.posteriors_scaled(pi.log().float(), A.log().float(), log_b.float(), lengths)
     assert all(t.dtype == torch.float32 for t in got)
     torch.testing.assert_close(got[2].double(), ref[2], rtol=1e-6, atol=1e-2)
     torch.testing.assert_close(got[0].double(), ref[0], rtol=0, atol=1e-4)

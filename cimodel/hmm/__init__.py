@@ -1,10 +1,17 @@
-"""Batched, differentiable Gaussian HMMs: the engine under every exemplar and prototype."""
+"""Batched, differentiable Gaussian HMMs: the engine under every exemplar and prototype.
 
-from . import inference
+Rooms: :mod:`.sequences` (checks, padding), :mod:`.emissions` (Gaussian log-densities), :mod:`.params` (the
+stacked parameter form), :mod:`.inference` (exact log-space recursions), :mod:`.scaled` (the fast scaled
+recursions and their exactness bound), :mod:`.em` (batched Baum-Welch), :mod:`.sampling`, :mod:`.gaussian`
+(``GaussianHMM``), :mod:`.bank` (``HMMBank``), :mod:`.serialization` (checked, atomic files).
+"""
+
+from . import emissions, inference, scaled
 from .bank import HMMBank
-from .em import SufficientStatistics
-from .gaussian import GaussianHMM, fit_models, stack_parameters
-from .inference import validate_sequences
+from .em import SufficientStatistics, fit_models
+from .gaussian import GaussianHMM
+from .params import StackedParams, stack_parameters
+from .sequences import validate_sequences
 from .serialization import CheckpointError
 
 __all__ = [
@@ -12,6 +19,7 @@ __all__ = [
     "HMMBank",
     "fit_models",
     "stack_parameters",
+    "StackedParams",
     "SufficientStatistics",
     "validate_sequences",
     "CheckpointError",

@@ -1,9 +1,9 @@
 """``HMMBank``: many Gaussian HMMs stacked so that N sequences are scored against M models in one call.
 
-This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18):
-each frame's emissions of all (sequence, model) pairs come from one matrix product and each forward step
-is one batched ``[M, K, K] @ [M, K, N]`` product, so there is no Python loop over models or sequences
-(:func:`cimodel.hmm.inference.forward_loglik_shared_gaussian`, scaled and exact).
+This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18): each frame's
+emissions of all (sequence, model) pairs come from one matrix product and each forward step is one batched
+``[M, K, K] @ [M, K, N]`` product, so there is no Python loop over models or sequences
+(:func:`cimodel.hmm.scaled.forward_loglik_shared_gaussian`, scaled, with its exact fallback).
 """
 
 from __future__ import annotations
@@ -13,17 +13,11 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from . import inference as inf
-from .gaussian import (
-    GaussianHMM,
-    _check_compatible,
-    _default_generator,
-    common_band,
-    masked_log_softmax,
-    sample_stacked,
-    scale_tril_from_raw,
-    stack_parameters,
-)
+from .gaussian import GaussianHMM
+from .params import StackedParams, check_compatible, stack_parameters
+from .sampling import default_generator, sample_stacked
+from .scaled import forward_loglik_shared_gaussian
+from .sequences import pad_sequences, validate_sequences
 
 __all__ = ["HMMBank"]
 
@@ -38,7 +32,7 @@ class HMMBank(nn.Module):
     def __init__(self, models: Sequence[GaussianHMM]) -> None:
         super().__init__()
         models = list(models)
-        _check_compatible(models)
+        check_compatible(models)
         self.models = nn.ModuleList(models)
 
     def __len__(self) -> int:
@@ -55,35 +49,24 @@ class HMMBank(nn.Module):
     def n_features(self) -> int:
         return self.models[0].n_features
 
-    def _stacked_log_params(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None]:
-        """Log start/transition probabilities, means and variances (diag) or Cholesky factors (full) of
-        all models, stacked ``[M, ...]``: the raw parameters are stacked first and transformed once."""
-        ms = list(self.models)
-        stack = lambda name: torch.stack([getattr(m, name) for m in ms])  # noqa: E731
-        log_start = masked_log_softmax(stack("start_logits"), stack("start_mask"))
-        log_trans = masked_log_softmax(stack("trans_logits"), stack("trans_mask"))
-        means, raw = stack("means"), stack("cov_raw")
-        cov = torch.exp(raw) if ms[0].covariance_type == "diag" else scale_tril_from_raw(raw)
-        if any(m.strict for m in ms):
-            ends = []
-            for m in ms:
-                e = m.log_endprob()
-                ends.append(e if e is not None else torch.zeros(m.n_states, dtype=m.dtype, device=m.device))
-            log_end = torch.stack(ends)
-        else:
-            log_end = None
-        return log_start, log_trans, means, cov, log_end
+    def stacked(self, *, differentiable: bool = False) -> StackedParams:
+        """All models' parameters in the engine's one stacked form (:func:`~cimodel.hmm.stack_parameters`)."""
+        return stack_parameters(list(self.models), differentiable=differentiable)
 
     def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:
-        """``log P(x_n | lambda_m)`` for every sequence and model -> ``[N, M]`` in one batched pass."""
+        """``log P(x_n | lambda_m)`` for every sequence and model (eq. 2's scores) -> ``[N, M]`` in one pass.
+
+        Raises:
+            ValueError: bad sequences (see :func:`~cimodel.hmm.validate_sequences`).
+        """
         m0 = self.models[0]
         min_len = max(m.min_length for m in self.models)
-        seqs = inf.validate_sequences(sequences, m0.n_features, dtype=m0.dtype, device=m0.device, min_length=min_len)
-        X, lengths = inf.pad_sequences(seqs)
-        log_start, log_trans, means, cov, log_end = self._stacked_log_params()
-        band = common_band(list(self.models))
-        # cov: variances (diag) or Cholesky factors (full); emissions fused into the time loop
-        ll = inf.forward_loglik_shared_gaussian(log_start, log_trans, X, lengths, means, cov, log_end, band)
+        seqs = validate_sequences(sequences, m0.n_features, dtype=m0.dtype, device=m0.device, min_length=min_len)
+        X, lengths = pad_sequences(seqs)
+        p = self.stacked(differentiable=True)
+        # emissions fused into the time loop: variances (diag) or Cholesky factors (full)
+        ll = forward_loglik_shared_gaussian(p.log_startprob, p.log_transmat, X, lengths, p.means,
+                                            p.emission_covars(), p.log_endprob, p.band)
         return ll.T
 
     forward = log_likelihood
@@ -91,5 +74,5 @@ class HMMBank(nn.Module):
     @torch.no_grad()
     def sample(self, n: int, T: int, generator: torch.Generator | None = None) -> Tensor:
         """``n`` sequences of ``T`` frames from every model -> ``[M, n, T, D]`` (reproducible with ``generator``)."""
-        X, _ = sample_stacked(stack_parameters(list(self.models)), n, T, generator or _default_generator(0))
+        X, _ = sample_stacked(self.stacked(), n, T, generator or default_generator(0))
         return X

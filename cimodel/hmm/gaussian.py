@@ -1,56 +1,52 @@
-"""``GaussianHMM``: a differentiable Gaussian hidden Markov model as a ``torch.nn.Module``.
+"""``GaussianHMM``: a differentiable Gaussian hidden Markov model as a ``torch.nn.Module`` (one model's face).
 
-The surface follows hmmlearn (``fit``, ``score``, ``predict``, ``sample``; ``startprob_``,
-``transmat_``, ``means_``, ``covars_`` views) while parameters live in unconstrained ``nn.Parameter``
-tensors, so ``log_likelihood`` can be minimised by gradient descent too (pomegranate 1.x style).
-Baum-Welch runs batched over sequences and over models (:func:`fit_models`), and a prototype keeps
-its sufficient statistics so it can absorb one more demonstration with weight 1 against its own
-weight ``n`` — the "over-weighting" re-estimation of the paper's Section IV-B — without storing
-past sequences.
+The surface follows hmmlearn (``fit``, ``score``, ``predict``, ``sample``; ``startprob_``, ``transmat_``,
+``means_``, ``covars_`` views) while parameters live in unconstrained ``nn.Parameter`` tensors, so
+``log_likelihood`` can be minimised by gradient descent too (pomegranate 1.x style). The work is done
+elsewhere: parameters in their stacked form (:mod:`.params`), exact recursions (:mod:`.inference`),
+Baum-Welch batched over sequences and models (:mod:`.em`), sampling (:mod:`.sampling`), checked atomic
+files (:mod:`.serialization`). A fitted model keeps its sufficient statistics, so it can absorb one more
+demonstration with weight 1 against its own weight ``n`` — the "over-weighting" re-estimation of the paper's
+Section IV-B — without storing past sequences.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import os
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, BinaryIO, Literal
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from . import inference as inf
-from .em import StackedParams, SufficientStatistics, e_step, floor_covariances, m_step
+from . import interop
+from .em import SufficientStatistics, e_step, fit_models, m_step
+from .emissions import log_emission_diag, log_emission_full
+from .params import (
+    StackedParams,
+    bakis_masks,
+    check_compatible,
+    masked_log_softmax,
+    min_length,
+    raw_from_scale_tril,
+    scale_tril_from_raw,
+    stack_parameters,
+)
+from .sampling import default_generator, sample_stacked
+from .sequences import pad_sequences, sequence_weights, validate_sequences
+from .serialization import CheckpointError, atomic_save, load_checked
 
 CovarianceType = Literal["diag", "full"]
 Topology = Literal["left-right", "ergodic"]
 
-__all__ = ["GaussianHMM", "fit_models", "stack_parameters", "common_band"]
+__all__ = ["GaussianHMM", "FORMAT", "VERSION"]
 
-
-def _bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, Tensor]:
-    if topology == "ergodic":
-        return torch.ones(n_states, dtype=torch.bool), torch.ones(n_states, n_states, dtype=torch.bool)
-    if topology != "left-right":
-        raise ValueError(f"topology must be 'left-right' or 'ergodic', got {topology!r}")
-    if max_jump < 1:
-        raise ValueError(f"max_jump must be >= 1, got {max_jump}")
-    i = torch.arange(n_states)
-    jump = i[None, :] - i[:, None]
-    trans = (jump >= 0) & (jump <= max_jump)
-    start = i == 0
-    return start, trans
-
-
-def masked_log_softmax(logits: Tensor, mask: Tensor) -> Tensor:
-    """Log-probabilities from unconstrained logits ``[..., K]``; ``mask`` False = structural zero (``-inf``)."""
-    return logits.masked_fill(~mask, float("-inf")).log_softmax(-1)
-
-
-def scale_tril_from_raw(raw: Tensor) -> Tensor:
-    """Cholesky factors ``[..., D, D]`` from the full-covariance parameters (strict lower part, log diagonal)."""
-    return torch.tril(raw, -1) + torch.diag_embed(torch.exp(torch.diagonal(raw, dim1=-2, dim2=-1)))
+FORMAT = "cimodel.GaussianHMM"  # the file format of GaussianHMM.save
+VERSION = 1
 
 
 class GaussianHMM(nn.Module):
@@ -106,7 +102,7 @@ class GaussianHMM(nn.Module):
         self.n_iter = int(n_iter)
         self.tol = float(tol)
         self.seed = int(seed)
-        start_mask, trans_mask = _bakis_masks(self.n_states, topology, self.max_jump)
+        start_mask, trans_mask = bakis_masks(self.n_states, topology, self.max_jump)
         self.register_buffer("start_mask", start_mask.to(device))
         self.register_buffer("trans_mask", trans_mask.to(device))
         K, D = self.n_states, self.n_features
@@ -136,9 +132,7 @@ class GaussianHMM(nn.Module):
     @property
     def min_length(self) -> int:
         """Shortest sequence the model can explain (> 1 only for ``strict`` left-right models)."""
-        if not self.strict:
-            return 1
-        return math.ceil((self.n_states - 1) / self.max_jump) + 1
+        return min_length(self.n_states, self.max_jump, self.strict)
 
     @property
     def band(self) -> int | None:
@@ -180,43 +174,32 @@ class GaussianHMM(nn.Module):
     def log_emission(self, X: Tensor) -> Tensor:
         """``log b_k(x_t)`` for a padded batch ``X [..., T, D]`` -> ``[..., T, K]``."""
         if self.covariance_type == "diag":
-            return inf.log_emission_diag(X, self.means, self.variances())
-        return inf.log_emission_full(X, self.means, self.scale_tril())
+            return log_emission_diag(X, self.means, self.variances())
+        return log_emission_full(X, self.means, self.scale_tril())
 
     # ------------------------------------------------------------------ stacking
     def stacked(self) -> StackedParams:
-        """This model's parameters (detached probabilities) as a stack of one."""
-        with torch.no_grad():
-            cov = self.variances() if self.covariance_type == "diag" else self.covariance_matrices()
-            end = None
-            if self.strict:
-                end = torch.zeros(1, self.n_states, dtype=self.dtype, device=self.device)
-                end[0, -1] = 1.0
-            return StackedParams(
-                self.log_startprob().exp()[None],
-                self.log_transmat().exp()[None],
-                self.means.detach().clone()[None],
-                cov.detach().clone()[None],
-                self.covariance_type,
-                end,
-                self.band,
-            )
+        """This model's parameters (detached) as a stack of one: :func:`~cimodel.hmm.stack_parameters`."""
+        return stack_parameters([self])
 
     @torch.no_grad()
-    def _load_stacked(self, p: StackedParams, i: int = 0) -> None:
-        self.start_logits.copy_(torch.log(p.startprob[i]).clamp_min(-1e4))
-        self.trans_logits.copy_(torch.log(p.transmat[i]).clamp_min(-1e4))
-        self.means.copy_(p.means[i])
-        self._set_cov(p.covars[i])
+    def load_stacked_(self, params: StackedParams, index: int = 0) -> "GaussianHMM":
+        """Set the parameters in place to those of model ``index`` of a stack (e.g. after a batched M-step)."""
+        self.start_logits.copy_(params.log_startprob[index].clamp_min(-1e4))
+        self.trans_logits.copy_(params.log_transmat[index].clamp_min(-1e4))
+        self.means.copy_(params.means[index])
+        if self.covariance_type == "diag":
+            self.cov_raw.copy_(torch.log(params.covars[index]))
+        else:
+            self.cov_raw.copy_(raw_from_scale_tril(params.cholesky()[index]))
+        return self
 
     @torch.no_grad()
     def _set_cov(self, cov: Tensor) -> None:
         if self.covariance_type == "diag":
             self.cov_raw.copy_(torch.log(cov))
         else:
-            L = torch.linalg.cholesky(cov)
-            diag = torch.log(torch.diagonal(L, dim1=-2, dim2=-1))
-            self.cov_raw.copy_(torch.tril(L, -1) + torch.diag_embed(diag))
+            self.cov_raw.copy_(raw_from_scale_tril(torch.linalg.cholesky(cov)))
 
     @torch.no_grad()
     def apply_covariance_floor_(self) -> None:
@@ -231,16 +214,27 @@ class GaussianHMM(nn.Module):
 
     # ------------------------------------------------------------------ validation
     def validate(self, sequences: Sequence[Tensor] | Tensor) -> list[Tensor]:
-        """Sequences converted to the model's dtype/device; ``ValueError`` naming any problem."""
-        return inf.validate_sequences(
+        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`).
+
+        Raises:
+            ValueError: naming the problem (empty, wrong feature dimension, NaN/Inf, too short).
+        """
+        return validate_sequences(
             sequences, self.n_features, dtype=self.dtype, device=self.device, min_length=self.min_length
         )
 
     # ------------------------------------------------------------------ scoring
     def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:
-        """``log P(x_n | lambda)`` for each sequence -> ``[N]``; differentiable in the parameters."""
+        """``log P(x_n | lambda)`` of each sequence (the likelihood of eqs. 1 and 16), exact log-space forward.
+
+        Args:
+            sequences: ``[T, D]`` tensors/arrays, or a ``[N, T, D]`` tensor.
+
+        Returns:
+            ``[N]``, differentiable in the parameters.
+        """
         seqs = self.validate(sequences)
-        X, lengths = inf.pad_sequences(seqs)
+        X, lengths = pad_sequences(seqs)
         return inf.forward_loglik(
             self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
         )
@@ -261,7 +255,7 @@ class GaussianHMM(nn.Module):
     def decode(self, x: Tensor | np.ndarray) -> tuple[Tensor, float]:
         """Viterbi path and its log-probability for one sequence."""
         (seq,) = self.validate([torch.as_tensor(x)])
-        X, lengths = inf.pad_sequences([seq])
+        X, lengths = pad_sequences([seq])
         path, score = inf.viterbi(
             self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
         )
@@ -271,7 +265,7 @@ class GaussianHMM(nn.Module):
     def predict_proba(self, x: Tensor | np.ndarray) -> Tensor:
         """State posteriors ``[T, K]`` of one sequence."""
         (seq,) = self.validate([torch.as_tensor(x)])
-        X, lengths = inf.pad_sequences([seq])
+        X, lengths = pad_sequences([seq])
         gamma, _, _ = inf.posteriors(
             self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
         )
@@ -287,11 +281,18 @@ class GaussianHMM(nn.Module):
         *,
         init: bool = True,
     ) -> "GaussianHMM":
-        """Baum-Welch over variable-length sequences with optional per-sequence weights.
+        """Maximum-likelihood parameters by Baum-Welch (eq. 9), over variable-length, optionally weighted sequences.
 
-        ``init=True`` first initialises by uniform segmentation along time (left-right) or
-        k-means (ergodic). The log-likelihood of each iteration (before its M-step, as hmmlearn)
-        is kept in ``monitor_``; it never decreases.
+        Args:
+            sequences: the training sequences.
+            weights: per-sequence weights (a sequence of weight 2 counts as two copies).
+            n_iter, tol: override the model's ``n_iter`` / ``tol``.
+            init: first initialise by uniform segmentation along time (left-right) or k-means (ergodic);
+                ``False`` starts from the current parameters.
+
+        Returns:
+            ``self``. The log-likelihood of each iteration (before its M-step, as hmmlearn) is kept in
+            ``monitor_``; it never decreases.
         """
         fit_models([self], [sequences], None if weights is None else [weights], n_iter=n_iter, tol=tol, init=init)
         return self
@@ -301,8 +302,8 @@ class GaussianHMM(nn.Module):
     ) -> SufficientStatistics:
         """Expected sufficient statistics of ``sequences`` under the current parameters (E-step)."""
         seqs = self.validate(sequences)
-        X, lengths = inf.pad_sequences(seqs)
-        w = _weights_tensor(weights, len(seqs), self.dtype, self.device)
+        X, lengths = pad_sequences(seqs)
+        w = sequence_weights(weights, len(seqs), self.dtype, self.device)
         owner = torch.zeros(len(seqs), dtype=torch.long, device=self.device)
         with torch.no_grad():
             return e_step(self.stacked(), X, lengths, owner, w, 1)
@@ -311,7 +312,7 @@ class GaussianHMM(nn.Module):
     def from_summaries(self, stats: SufficientStatistics) -> "GaussianHMM":
         """Re-estimate the parameters from sufficient statistics (M-step) and keep them."""
         new = m_step(stats, self.stacked(), self.start_mask[None], self.trans_mask[None], self.min_covar)
-        self._load_stacked(new)
+        self.load_stacked_(new)
         self._stats = stats
         self.n_sequences_ = float(stats.weight.sum())
         return self
@@ -320,6 +321,10 @@ class GaussianHMM(nn.Module):
     def statistics_(self) -> SufficientStatistics | None:
         """Sufficient statistics behind the current parameters (``None`` before fitting)."""
         return self._stats
+
+    @statistics_.setter
+    def statistics_(self, stats: SufficientStatistics | None) -> None:
+        self._stats = stats
 
     @torch.no_grad()
     def absorb(
@@ -351,7 +356,7 @@ class GaussianHMM(nn.Module):
         """A model re-estimated from the pooled statistics of two fitted models (prototype merge)."""
         if a._stats is None or b._stats is None:
             raise ValueError("both models must have sufficient statistics (fit them first)")
-        _check_compatible([a, b])
+        check_compatible([a, b])
         out = a.clone()
         out.from_summaries(a._stats + b._stats)
         return out
@@ -360,7 +365,7 @@ class GaussianHMM(nn.Module):
     @torch.no_grad()
     def sample(self, T: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Draw one sequence of ``T`` frames: ``(X [T, D], states [T])``; reproducible with ``generator``."""
-        X, states = sample_stacked(self.stacked(), 1, T, generator or _default_generator(self.seed))
+        X, states = sample_stacked(self.stacked(), 1, T, generator or default_generator(self.seed))
         return X[0, 0], states[0, 0]
 
     @torch.no_grad()
@@ -473,43 +478,13 @@ class GaussianHMM(nn.Module):
 
     # ------------------------------------------------------------------ interop and copies
     @classmethod
-    def from_hmmlearn(cls, hm, **kwargs) -> "GaussianHMM":
-        """Build from a fitted ``hmmlearn.hmm.GaussianHMM`` ("diag" or "full")."""
-        cov_type = hm.covariance_type
-        if cov_type not in ("diag", "full"):
-            raise ValueError(f"only 'diag' and 'full' hmmlearn models are supported, got {cov_type!r}")
-        start = np.asarray(hm.startprob_)
-        trans = np.asarray(hm.transmat_)
-        K, D = np.asarray(hm.means_).shape
-        if "topology" not in kwargs:
-            offsets = [j - i for i in range(K) for j in range(K) if trans[i, j] > 0]
-            is_lr = start[1:].sum() == 0 and min(offsets) >= 0
-            kwargs["topology"] = "left-right" if is_lr else "ergodic"
-            if is_lr:
-                kwargs.setdefault("max_jump", max(1, max(offsets)))
-        kwargs.setdefault("min_covar", float(getattr(hm, "min_covar", 1e-3)))
-        m = cls(K, D, covariance_type=cov_type, **kwargs)
-        m.startprob_ = start
-        m.transmat_ = trans
-        m.means_ = np.asarray(hm.means_)
-        full = np.asarray(hm.covars_)
-        m.covars_ = np.diagonal(full, axis1=1, axis2=2) if cov_type == "diag" else full
-        return m
+    def from_hmmlearn(cls, hm: Any, **kwargs: Any) -> "GaussianHMM":
+        """Build from a fitted ``hmmlearn.hmm.GaussianHMM`` (see :func:`~cimodel.hmm.interop.from_hmmlearn`)."""
+        return interop.from_hmmlearn(cls, hm, **kwargs)
 
-    def to_hmmlearn(self):
+    def to_hmmlearn(self) -> Any:
         """An ``hmmlearn.hmm.GaussianHMM`` with the same parameters (needs hmmlearn installed)."""
-        from hmmlearn import hmm as hl
-
-        out = hl.GaussianHMM(
-            n_components=self.n_states, covariance_type=self.covariance_type, min_covar=self.min_covar,
-            init_params="", params="stmc", n_iter=self.n_iter, tol=self.tol,
-        )
-        out.n_features = self.n_features
-        out.startprob_ = self.startprob_.astype(np.float64)
-        out.transmat_ = self.transmat_.astype(np.float64)
-        out.means_ = self.means_.astype(np.float64)
-        out.covars_ = self.covars_.astype(np.float64)
-        return out
+        return interop.to_hmmlearn(self)
 
     def clone(self) -> "GaussianHMM":
         return copy.deepcopy(self)
@@ -521,27 +496,72 @@ class GaussianHMM(nn.Module):
             n_iter=self.n_iter, tol=self.tol, seed=self.seed,
         )
 
-    def to_dict(self) -> dict:
-        from .serialization import model_to_dict
-
-        return model_to_dict(self)
+    def to_dict(self) -> dict[str, Any]:
+        """The model as tensors and primitives (format ``cimodel.GaussianHMM``, version 1): config, dtype,
+        parameters, ``n_sequences_``, ``monitor_`` and the sufficient statistics if any."""
+        with torch.no_grad():
+            d: dict[str, Any] = {
+                "format": FORMAT,
+                "version": VERSION,
+                "config": self.config(),
+                "dtype": str(self.dtype).replace("torch.", ""),
+                "startprob": self.log_startprob().exp().detach().cpu(),
+                "transmat": self.log_transmat().exp().detach().cpu(),
+                "means": self.means.detach().cpu().clone(),
+                "covars": torch.as_tensor(self.covars_),
+                "n_sequences": float(self.n_sequences_),
+                "monitor": [float(v) for v in self.monitor_],
+            }
+            if self._stats is not None:
+                d["stats"] = {k: v.detach().cpu() for k, v in self._stats.to_dict().items()}
+        return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "GaussianHMM":
-        from .serialization import model_from_dict
+    def from_dict(cls, d: dict[str, Any]) -> "GaussianHMM":
+        """Rebuild a model from :meth:`to_dict`.
 
-        return model_from_dict(d)
+        Raises:
+            CheckpointError: another format or version, or a malformed record.
+        """
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            found = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise CheckpointError(f"not a {FORMAT} record (format={found!r})")
+        if d.get("version") != VERSION:
+            raise CheckpointError(f"unsupported {FORMAT} version {d.get('version')!r} (this cimodel reads {VERSION})")
+        try:
+            cfg = dict(d["config"])
+            dtype = {"float32": torch.float32, "float64": torch.float64}[d["dtype"]]
+            m = cls(**cfg, dtype=dtype)
+            m.startprob_ = d["startprob"]
+            m.transmat_ = d["transmat"]
+            m.means_ = d["means"]
+            m.covars_ = d["covars"]
+            m.n_sequences_ = float(d["n_sequences"])
+            m.monitor_ = list(d.get("monitor", []))
+            if "stats" in d:
+                stats = {k: torch.as_tensor(v).to(dtype) for k, v in d["stats"].items()}
+                m._stats = SufficientStatistics.from_dict(stats)
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"corrupt {FORMAT} record: {type(exc).__name__}: {exc}") from None
+        return m
 
-    def save(self, path) -> None:
-        from .serialization import save_model
-
-        save_model(self, path)
+    def save(self, path: str | os.PathLike | BinaryIO) -> None:
+        """Write :meth:`to_dict` atomically (:func:`~cimodel.hmm.serialization.atomic_save`): a save that fails
+        half-way leaves an existing file at ``path`` as it was."""
+        atomic_save(self.to_dict(), path)
 
     @classmethod
-    def load(cls, path, map_location: str | torch.device = "cpu") -> "GaussianHMM":
-        from .serialization import load_model
+    def load(cls, path: str | os.PathLike | BinaryIO, map_location: str | torch.device = "cpu") -> "GaussianHMM":
+        """Read a file written by :meth:`save` (``torch.load(weights_only=True)``, format and version checked).
 
-        return load_model(path, map_location=map_location)
+        Raises:
+            FileNotFoundError: no such file.
+            CheckpointError: unreadable, truncated, another format or version, or malformed.
+        """
+        m = cls.from_dict(load_checked(path, format=FORMAT, version=VERSION, map_location=map_location))
+        return m.to(map_location) if map_location not in (None, "cpu") else m
 
     def extra_repr(self) -> str:
         return (
@@ -551,12 +571,6 @@ class GaussianHMM(nn.Module):
 
 
 # ---------------------------------------------------------------------- helpers
-def _default_generator(seed: int) -> torch.Generator:
-    g = torch.Generator()
-    g.manual_seed(seed)
-    return g
-
-
 def _apportion(shares: Tensor, total: int) -> Tensor:
     """Integer frame counts >= 1 summing to ``total`` (largest remainder); zero-length states allowed
     only when ``total`` is smaller than the number of states."""
@@ -574,271 +588,3 @@ def _check_stochastic(P: Tensor, name: str) -> None:
     sums = P.sum(-1)
     if not torch.allclose(sums, torch.ones_like(sums), atol=1e-6):
         raise ValueError(f"{name} rows must sum to 1, got sums {sums.tolist()}")
-
-
-def _weights_tensor(weights, n: int, dtype, device) -> Tensor:
-    if weights is None:
-        return torch.ones(n, dtype=dtype, device=device)
-    w = torch.as_tensor(weights, dtype=dtype, device=device).reshape(-1)
-    if w.numel() != n:
-        raise ValueError(f"got {w.numel()} weights for {n} sequences")
-    if not torch.isfinite(w).all() or bool((w < 0).any()) or float(w.sum()) <= 0:
-        raise ValueError("weights must be finite, non-negative and not all zero")
-    return w
-
-
-def _check_compatible(models: Sequence[GaussianHMM]) -> None:
-    if len(models) == 0:
-        raise ValueError("no models given")
-    m0 = models[0]
-    for i, m in enumerate(models):
-        if not isinstance(m, GaussianHMM):
-            raise TypeError(f"model {i} is a {type(m).__name__}, not a GaussianHMM")
-        if (m.n_states, m.n_features, m.covariance_type) != (m0.n_states, m0.n_features, m0.covariance_type):
-            raise ValueError(
-                f"model {i} has (n_states, n_features, covariance_type) = "
-                f"{(m.n_states, m.n_features, m.covariance_type)}, model 0 has "
-                f"{(m0.n_states, m0.n_features, m0.covariance_type)}"
-            )
-        if m.dtype != m0.dtype or m.device != m0.device:
-            raise ValueError(f"model {i} has dtype/device {m.dtype}/{m.device}, model 0 {m0.dtype}/{m0.device}")
-
-
-def stack_parameters(models: Sequence[GaussianHMM]) -> StackedParams:
-    """Stack the (detached) parameters of compatible models along a new leading dim."""
-    _check_compatible(models)
-    parts = [m.stacked() for m in models]
-    if all(p.endprob is None for p in parts):
-        end = None
-    else:
-        end = torch.cat(
-            [p.endprob if p.endprob is not None else torch.ones_like(p.startprob) for p in parts], 0
-        )
-    return StackedParams(
-        torch.cat([p.startprob for p in parts]),
-        torch.cat([p.transmat for p in parts]),
-        torch.cat([p.means for p in parts]),
-        torch.cat([p.covars for p in parts]),
-        models[0].covariance_type,
-        end,
-        common_band(models),
-    )
-
-
-def common_band(models: Sequence[GaussianHMM]) -> int | None:
-    """One band for a batch of models: the largest jump if all are left-right (exact for all), else None."""
-    bands = [m.band for m in models]
-    return None if any(b is None for b in bands) else max(bands)
-
-
-def sample_stacked(
-    params: StackedParams, n: int, T: int, generator: torch.Generator
-) -> tuple[Tensor, Tensor]:
-    """``n`` sequences of ``T`` frames from each of the ``M`` stacked models -> ``([M, n, T, D], [M, n, T])``.
-
-    Random numbers are drawn on the CPU from ``generator`` so results are reproducible.
-    """
-    if T < 1 or n < 1:
-        raise ValueError(f"need T >= 1 and n >= 1, got T={T}, n={n}")
-    M, K, D = params.means.shape
-    dev, dt = params.means.device, params.means.dtype
-    start = params.startprob.cpu().double()
-    trans = params.transmat.cpu().double()
-    states = torch.empty(M, n, T, dtype=torch.long)
-    probs = start[:, None, :].expand(M, n, K).reshape(M * n, K)
-    s = torch.multinomial(probs, 1, generator=generator).reshape(M, n)
-    states[:, :, 0] = s
-    m_idx = torch.arange(M)[:, None].expand(M, n)
-    for t in range(1, T):
-        rows = trans[m_idx, s].reshape(M * n, K)
-        s = torch.multinomial(rows, 1, generator=generator).reshape(M, n)
-        states[:, :, t] = s
-    z = torch.randn(M, n, T, D, generator=generator, dtype=torch.float64).to(device=dev, dtype=dt)
-    states_d = states.to(dev)
-    mi = torch.arange(M, device=dev)[:, None, None]
-    mu = params.means[mi, states_d]  # [M, n, T, D]
-    if params.covariance_type == "diag":
-        X = mu + torch.sqrt(params.covars[mi, states_d]) * z
-    else:
-        L = torch.linalg.cholesky(params.covars)[mi, states_d]  # [M, n, T, D, D]
-        X = mu + (L @ z.unsqueeze(-1)).squeeze(-1)
-    return X, states_d
-
-
-# ---------------------------------------------------------------------- batched Baum-Welch
-def _init_stats_uniform(X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, M: int, K: int, cov_type: str):
-    """Hard state assignment by uniform segmentation along time, as sufficient statistics."""
-    B, T, D = X.shape
-    t = torch.arange(T, device=X.device)
-    seg = torch.clamp((t[None, :] * K) // lengths[:, None], max=K - 1)  # [B, T]
-    valid = t[None, :] < lengths[:, None]
-    gamma = torch.nn.functional.one_hot(seg, K).to(X.dtype) * valid[..., None]
-    wg = gamma * w[:, None, None]
-
-    def scatter(values):
-        out = torch.zeros((M, *values.shape[1:]), dtype=values.dtype, device=values.device)
-        return out.index_add_(0, owner, values)
-
-    post = scatter(wg.sum(1))
-    obs = scatter(torch.einsum("btk,btd->bkd", wg, X))
-    if cov_type == "diag":
-        obs2 = scatter(torch.einsum("btk,btd->bkd", wg, X * X))
-    else:
-        obs2 = scatter(torch.einsum("btk,btd,bte->bkde", wg, X, X))
-    # transition counts of the hard path
-    stay = (seg[:, 1:] == seg[:, :-1]) & valid[:, 1:]
-    move = (seg[:, 1:] != seg[:, :-1]) & valid[:, 1:]
-    frm = seg[:, :-1]
-    to = seg[:, 1:]
-    trans = torch.zeros(B, K, K, dtype=X.dtype, device=X.device)
-    idx_b = torch.arange(B, device=X.device)[:, None].expand_as(frm)
-    trans.index_put_((idx_b[stay | move], frm[stay | move], to[stay | move]), w[idx_b[stay | move]], accumulate=True)
-    trans = scatter(trans)
-    return post, obs, obs2, trans
-
-
-def _initialise(models: Sequence[GaussianHMM], X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor) -> StackedParams:
-    M = len(models)
-    m0 = models[0]
-    K, D, cov_type = m0.n_states, m0.n_features, m0.covariance_type
-    dt, dev = m0.dtype, m0.device
-    params = stack_parameters(models)
-    t = torch.arange(X.shape[1], device=dev)
-    valid = (t[None, :] < lengths[:, None]).to(dt) * w[:, None]
-    # pooled (per-model) moments: fallback for states without frames and the covariance baseline
-    cnt = torch.zeros(M, dtype=dt, device=dev).index_add_(0, owner, valid.sum(1))
-    s1 = torch.zeros(M, D, dtype=dt, device=dev).index_add_(0, owner, torch.einsum("bt,btd->bd", valid, X))
-    s2 = torch.zeros(M, D, D, dtype=dt, device=dev).index_add_(0, owner, torch.einsum("bt,btd,bte->bde", valid, X, X))
-    g_mean = s1 / cnt[:, None]
-    g_cov = s2 / cnt[:, None, None] - g_mean[:, :, None] * g_mean[:, None, :]
-    g_cov = floor_covariances(g_cov + m0.min_covar * torch.eye(D, dtype=dt, device=dev), "full", m0.min_covar)
-    g_var = torch.diagonal(g_cov, dim1=-2, dim2=-1)
-    start_mask = torch.stack([m.start_mask for m in models])
-    trans_mask = torch.stack([m.trans_mask for m in models])
-    lr = torch.tensor([m.topology == "left-right" for m in models], device=dev)
-
-    post, obs, obs2, trans = _init_stats_uniform(X, lengths, owner, w, M, K, cov_type)
-    # k-means for ergodic models (init only: a per-model loop over scipy is acceptable here)
-    for i in (~lr).nonzero().flatten().tolist():
-        from scipy.cluster.vq import kmeans2
-
-        sel = owner == i
-        frames = torch.cat([X[b, : lengths[b]] for b in sel.nonzero().flatten().tolist()]).cpu().double().numpy()
-        k = min(K, len(frames))
-        _, labels = kmeans2(frames, k, minit="++", seed=models[i].seed)
-        onehot = np.eye(K)[labels]
-        xt = torch.from_numpy(frames).to(dt)
-        g = torch.from_numpy(onehot).to(dt)
-        post[i] = g.sum(0).to(dev)
-        obs[i] = (g.T @ xt).to(dev)
-        obs2[i] = (torch.einsum("nk,nd->kd", g, xt * xt) if cov_type == "diag" else torch.einsum("nk,nd,ne->kde", g, xt, xt)).to(dev)
-        trans[i] = torch.ones(K, K, dtype=dt, device=dev)
-    seen = post > 0.5
-    denom = post.clamp_min(1e-10)[..., None]
-    means = torch.where(seen[..., None], obs / denom, g_mean[:, None, :].expand(M, K, D))
-    if cov_type == "diag":
-        var = obs2 / denom - means * means
-        ok = post > 1.5
-        covars = torch.where(ok[..., None], var, g_var[:, None, :].expand(M, K, D))
-    else:
-        cov = obs2 / denom[..., None] - means[..., :, None] * means[..., None, :]
-        ok = post > D + 0.5
-        covars = torch.where(ok[..., None, None], cov, g_cov[:, None].expand(M, K, D, D))
-    covars = floor_covariances(covars, cov_type, m0.min_covar)
-    # transitions: hard-path counts plus a small pseudo-count on every allowed entry
-    tm = trans_mask.to(dt)
-    trans = (trans + 0.1 * tm) * tm
-    transmat = trans / trans.sum(-1, keepdim=True)
-    sm = start_mask.to(dt)
-    startprob = sm / sm.sum(-1, keepdim=True)
-    return StackedParams(startprob, transmat, means, covars, cov_type, params.endprob, params.band)
-
-
-def fit_models(
-    models: Sequence[GaussianHMM],
-    sequence_groups: Sequence[Sequence[Tensor] | Tensor],
-    weights: Sequence[Sequence[float] | Tensor | None] | None = None,
-    n_iter: int | None = None,
-    tol: float | None = None,
-    *,
-    init: bool = True,
-) -> list[GaussianHMM]:
-    """Fit ``M`` independent models, each on its own sequences, in one batched Baum-Welch run.
-
-    All sequences of all models share one padded batch; each E-step is a single forward-backward
-    call over it. Models stop individually when their log-likelihood gain drops below ``tol``
-    (their parameters are then frozen while the others continue). Returns the models, fitted in place.
-    """
-    models = list(models)
-    _check_compatible(models)
-    if len(sequence_groups) != len(models):
-        raise ValueError(f"got {len(sequence_groups)} sequence groups for {len(models)} models")
-    m0 = models[0]
-    dt, dev = m0.dtype, m0.device
-    seqs: list[Tensor] = []
-    owners: list[int] = []
-    ws: list[Tensor] = []
-    for i, (m, group) in enumerate(zip(models, sequence_groups)):
-        try:
-            g = m.validate(group)
-        except ValueError as exc:
-            raise ValueError(f"model {i}: {exc}") from None
-        seqs.extend(g)
-        owners.extend([i] * len(g))
-        ws.append(_weights_tensor(None if weights is None else weights[i], len(g), dt, dev))
-    X, lengths = inf.pad_sequences(seqs)
-    owner = torch.tensor(owners, dtype=torch.long, device=dev)
-    w = torch.cat(ws)
-    M = len(models)
-    n_iter = m0.n_iter if n_iter is None else int(n_iter)
-    tol = m0.tol if tol is None else float(tol)
-    start_mask = torch.stack([m.start_mask for m in models])
-    trans_mask = torch.stack([m.trans_mask for m in models])
-
-    with torch.no_grad():
-        params = _initialise(models, X, lengths, owner, w) if init else stack_parameters(models)
-        history: list[list[float]] = [[] for _ in range(M)]
-        active = torch.ones(M, dtype=torch.bool, device=dev)
-        stats: SufficientStatistics | None = None
-        final_stats: SufficientStatistics | None = None
-        for _ in range(max(1, n_iter)):
-            stats = e_step(params, X, lengths, owner, w, M)
-            for i in active.nonzero().flatten().tolist():
-                history[i].append(float(stats.loglik[i]))
-            new = m_step(stats, params, start_mask, trans_mask, m0.min_covar)
-            if bool(active.all()):
-                params, final_stats = new, stats
-            else:
-                params = _where_models(active, new, params)
-                final_stats = stats if final_stats is None else _where_stats(active, stats, final_stats)
-            for i in active.nonzero().flatten().tolist():
-                h = history[i]
-                if len(h) >= 2 and h[-1] - h[-2] < tol:
-                    active[i] = False
-            if not bool(active.any()):
-                break
-        assert final_stats is not None
-        for i, m in enumerate(models):
-            m._load_stacked(params, i)
-            m._stats = final_stats.select(i)
-            m.n_sequences_ = float(final_stats.weight[i])
-            m.monitor_ = history[i]
-            m.converged_ = not bool(active[i])
-    return models
-
-
-def _where_models(mask: Tensor, a: StackedParams, b: StackedParams) -> StackedParams:
-    def pick(x: Tensor, y: Tensor) -> Tensor:
-        return torch.where(mask.reshape(-1, *([1] * (x.dim() - 1))), x, y)
-
-    return StackedParams(
-        pick(a.startprob, b.startprob), pick(a.transmat, b.transmat), pick(a.means, b.means),
-        pick(a.covars, b.covars), a.covariance_type, a.endprob, a.band,
-    )
-
-
-def _where_stats(mask: Tensor, a: SufficientStatistics, b: SufficientStatistics) -> SufficientStatistics:
-    da, db = a.to_dict(), b.to_dict()
-    return SufficientStatistics.from_dict(
-        {k: torch.where(mask.reshape(-1, *([1] * (v.dim() - 1))), v, db[k]) for k, v in da.items()}
-    )

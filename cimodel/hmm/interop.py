@@ -1,0 +1,56 @@
+"""Conversion to and from hmmlearn's ``GaussianHMM`` (the peer the engine is tested against)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["from_hmmlearn", "to_hmmlearn"]
+
+
+def from_hmmlearn(cls: type, hm: Any, **kwargs: Any) -> Any:
+    """A ``cls`` (a :class:`~cimodel.hmm.GaussianHMM`) with the parameters of a fitted hmmlearn model.
+
+    The topology is read from the parameters unless given: no start mass after state 0 and no backward
+    transition make a left-right model with the largest forward jump as ``max_jump``.
+
+    Raises:
+        ValueError: a covariance type the engine does not support.
+    """
+    cov_type = hm.covariance_type
+    if cov_type not in ("diag", "full"):
+        raise ValueError(f"only 'diag' and 'full' hmmlearn models are supported, got {cov_type!r}")
+    start = np.asarray(hm.startprob_)
+    trans = np.asarray(hm.transmat_)
+    K, D = np.asarray(hm.means_).shape
+    if "topology" not in kwargs:
+        offsets = [j - i for i in range(K) for j in range(K) if trans[i, j] > 0]
+        is_lr = start[1:].sum() == 0 and min(offsets) >= 0
+        kwargs["topology"] = "left-right" if is_lr else "ergodic"
+        if is_lr:
+            kwargs.setdefault("max_jump", max(1, max(offsets)))
+    kwargs.setdefault("min_covar", float(getattr(hm, "min_covar", 1e-3)))
+    m = cls(K, D, covariance_type=cov_type, **kwargs)
+    m.startprob_ = start
+    m.transmat_ = trans
+    m.means_ = np.asarray(hm.means_)
+    full = np.asarray(hm.covars_)
+    m.covars_ = np.diagonal(full, axis1=1, axis2=2) if cov_type == "diag" else full
+    return m
+
+
+def to_hmmlearn(model: Any) -> Any:
+    """An ``hmmlearn.hmm.GaussianHMM`` with ``model``'s parameters (``init_params=""``, so ``fit`` starts there)."""
+    from hmmlearn import hmm as hl  # optional peer (dev extra): imported only when asked for
+
+    out = hl.GaussianHMM(
+        n_components=model.n_states, covariance_type=model.covariance_type, min_covar=model.min_covar,
+        init_params="", params="stmc", n_iter=model.n_iter, tol=model.tol,
+    )
+    out.n_features = model.n_features
+    out.startprob_ = model.startprob_.astype(np.float64)
+    out.transmat_ = model.transmat_.astype(np.float64)
+    out.means_ = model.means_.astype(np.float64)
+    out.covars_ = model.covars_.astype(np.float64)
+    return out
