@@ -5,20 +5,21 @@ Perform(m), the motor modality's signal, and gesture regeneration (Sec. V-A, Alg
 >>> arm = robot.NaoRightArm()
 >>> motor, res = robot.trajectory_to_motor(xy)        # image path [T, 2] / [B, T, 2] -> motor [.., T, 4]
 >>> perf = robot.perform(res.q)                        # joint path -> hand path and image projection
+>>> traj = robot.regenerate_visual(dxdy, duration_s=3)  # prototype's (dx, dy) -> timed JointTrajectory
 """
 
-from .drawing import (DEFAULT_CENTER, DEFAULT_SCALE, IMAGE_SIZE, REGION_HALF_PX, DrawingPlane, Performance,
-                      default_arm, motor_signal, motor_to_joints, perform, trajectory_to_motor)
-from .ik import IKResult, UnreachableTargetError, default_rest_pose, solve_path
-from .nao import MOTOR_JOINTS, URDF_PATH, NaoRightArm
+from .drawing import DrawingPlane, Performance, motor_signal, motor_to_joints, perform, trajectory_to_motor
+from .ik import IKResult, UnreachableTargetError, solve_path
+from .nao import (DEFAULT_CENTER, DEFAULT_SCALE, IMAGE_SIZE, MOTOR_JOINTS, REGION_HALF_PX, URDF_PATH, NaoRightArm,
+                  default_arm)
 from .plotting import plot_arm_pose_3d, plot_regenerated
-from .regenerate import (Regeneration, integrate_displacements, regenerate_motor, regenerate_visual,
+from .regenerate import (JointTrajectory, integrate_displacements, regenerate_motor, regenerate_visual,
                          time_joint_trajectory)
 
 __all__ = [
     "DEFAULT_CENTER", "DEFAULT_SCALE", "IMAGE_SIZE", "REGION_HALF_PX", "MOTOR_JOINTS", "URDF_PATH",
-    "NaoRightArm", "DrawingPlane", "Performance", "IKResult", "UnreachableTargetError", "Regeneration",
-    "default_arm", "default_rest_pose", "solve_path", "motor_signal", "motor_to_joints", "perform",
+    "NaoRightArm", "DrawingPlane", "Performance", "IKResult", "UnreachableTargetError", "JointTrajectory",
+    "default_arm", "solve_path", "motor_signal", "motor_to_joints", "perform",
     "trajectory_to_motor", "integrate_displacements", "time_joint_trajectory", "regenerate_visual",
     "regenerate_motor", "plot_regenerated", "plot_arm_pose_3d",
 ]

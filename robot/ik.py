@@ -17,19 +17,52 @@ determines the hand path completely.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import torch
 from torch import Tensor
 
-from .nao import NaoRightArm
+from .checks import as_float_tensor, check_count, check_real
 
-__all__ = ["IKResult", "UnreachableTargetError", "solve_path"]
+__all__ = ["ArmModel", "IKResult", "UnreachableTargetError", "solve_path", "solve_rest_pose"]
+
+
+class ArmModel(Protocol):
+    """What the solver needs of an arm (implemented by :class:`robot.NaoRightArm`)."""
+
+    dtype: torch.dtype
+    joint_names: tuple[str, ...]
+    motor_indices: tuple[int, ...]
+    lower: Tensor
+    upper: Tensor
+
+    @property
+    def n_joints(self) -> int: ...
+
+    @property
+    def shoulder(self) -> Tensor: ...
+
+    def fk_and_jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]: ...
+
+    def clamp(self, q: Tensor) -> Tensor: ...
+
+    def reach(self, wrist_yaw: float = 0.0) -> tuple[float, float]: ...
+
+    def rest_pose(self, center=None) -> Tensor: ...
+
+
+def _name_frames(frames: list[tuple[int, int]], batched: bool, limit: int = 12) -> str:
+    shown = [f"(path {b}, frame {t})" if batched else f"frame {t}" for b, t in frames[:limit]]
+    more = f" and {len(frames) - limit} more" if len(frames) > limit else ""
+    return ", ".join(shown) + more
 
 
 class UnreachableTargetError(ValueError):
-    """Raised when IK targets are out of the arm's reach (or the solver did not converge on them).
+    """IK targets that are NaN/Inf, out of the arm's reach, or on which the solver did not converge.
 
-    ``frames``: list of (path index, frame index); ``result``: the partial :class:`IKResult` when solved.
+    Attributes:
+        frames: the offending (path index, frame index) pairs.
+        result: the partial :class:`IKResult` when the solver ran, else ``None``.
     """
 
     def __init__(self, message: str, frames: list[tuple[int, int]], result: "IKResult | None" = None) -> None:
@@ -37,38 +70,65 @@ class UnreachableTargetError(ValueError):
         self.frames = frames
         self.result = result
 
+    @classmethod
+    def at(cls, message: str, mask: Tensor, batched: bool, result: "IKResult | None" = None,
+           detail: str = "") -> "UnreachableTargetError":
+        """The error for the frames where ``mask`` [B, T] is True: "``message`` at frame 3, frame 7``detail``".
+
+        Args:
+            message: what is wrong, e.g. "IK targets contain NaN/Inf".
+            mask: boolean [B, T] (B = 1 for a single path).
+            batched: name frames as "(path b, frame t)" (True) or "frame t" (False).
+            result: the partial result to attach.
+            detail: text appended after the frame list.
+        """
+        frames = [tuple(map(int, ix)) for ix in mask.nonzero()]
+        return cls(f"{message} at {_name_frames(frames, batched)}{detail}", frames, result)
+
 
 @dataclass
 class IKResult:
-    """Joint trajectory and per-frame diagnostics; leading dims match the targets ([T] or [B, T])."""
+    """Joint trajectory and per-frame diagnostics; leading dims match the targets ([T] or [B, T]).
 
-    q: Tensor  # [..., T, 5] joint angles (rad), inside the joint limits
-    error: Tensor  # [..., T] hand position error |FK(q) - target| (m)
-    converged: Tensor  # [..., T] bool, error < tol
-    iterations: Tensor  # [..., T] Gauss-Newton iterations used at that frame
-    joint_step: Tensor  # [..., T] max |q_t - q_{t-1}| over joints (rad), 0 at t = 0
-    at_limit: Tensor  # [..., T, 5] bool, joint on (within 1e-6 rad of) a limit
-    targets: Tensor  # [..., T, 3]
+    Attributes:
+        q: [..., T, 5] joint angles (rad), inside the joint limits.
+        error: [..., T] hand position error |FK(q) - target| (m).
+        converged: [..., T] bool, ``error < tol``.
+        iterations: [..., T] Gauss-Newton iterations used at that frame.
+        joint_step: [..., T] max |q_t - q_{t-1}| over joints (rad), 0 at t = 0.
+        at_limit: [..., T, 5] bool, an active joint on (within 1e-6 rad of) a limit.
+        targets: [..., T, 3] the hand targets (m, torso frame).
+        out_of_reach: [..., T] bool, the target's shoulder distance is outside the arm's reach (such a frame
+            never converges; its ``q`` is the solver's closest approach).
+        tol: the position tolerance (m).
+        info: solver settings (active joints, rest pose, rest gain).
+    """
+
+    q: Tensor
+    error: Tensor
+    converged: Tensor
+    iterations: Tensor
+    joint_step: Tensor
+    at_limit: Tensor
+    targets: Tensor
+    out_of_reach: Tensor
     tol: float = 1e-6
     info: dict = field(default_factory=dict)
 
     @property
     def all_converged(self) -> bool:
+        """Every frame of every path converged."""
         return bool(self.converged.all())
 
     @property
     def max_error(self) -> float:
+        """Largest hand position error (m)."""
         return float(self.error.max())
 
     @property
     def max_joint_step(self) -> float:
+        """Largest joint change between consecutive frames (rad)."""
         return float(self.joint_step.max())
-
-
-def _name_frames(frames: list[tuple[int, int]], batched: bool, limit: int = 12) -> str:
-    shown = [f"(path {b}, frame {t})" if batched else f"frame {t}" for b, t in frames[:limit]]
-    more = f" and {len(frames) - limit} more" if len(frames) > limit else ""
-    return ", ".join(shown) + more
 
 
 def _dls(jac: Tensor, err: Tensor, null: Tensor, free: Tensor, lam2: Tensor) -> Tensor:
@@ -83,7 +143,7 @@ def _dls(jac: Tensor, err: Tensor, null: Tensor, free: Tensor, lam2: Tensor) -> 
 
 
 def solve_path(
-    arm: NaoRightArm,
+    arm: ArmModel,
     points: Tensor,
     q0: Tensor | None = None,
     *,
@@ -96,19 +156,38 @@ def solve_path(
     max_step: float = 0.25,
     raise_on_failure: bool = True,
 ) -> IKResult:
-    """Inverse kinematics of hand paths ``points`` [T, 3] or [B, T, 3] (m, torso frame).
+    """Inverse kinematics of hand paths, all paths at once, warm-started frame to frame.
 
-    ``q0`` [5] or [B, 5]: start configuration of frame 0 (default ``rest``); ``rest`` [5]: the pose the
-    redundancy is pulled to (default :func:`default_rest_pose`). ``tol``: position tolerance (m) for
-    convergence. ``damping`` (m): DLS damping, ``lam^2 = damping^2 + 0.1 |e|^2``. ``max_step``: largest joint
-    change per iteration (rad). Raises :class:`UnreachableTargetError` (a ``ValueError``) naming the frames that
-    are NaN/Inf, outside the arm's reach, or not converged (``raise_on_failure=False`` returns the result with
-    ``converged`` False there instead; NaN/Inf always raise).
+    Args:
+        arm: the arm (a :class:`robot.NaoRightArm`).
+        points: hand targets [T, 3] or [B, T, 3] (m, torso frame).
+        q0: start configuration of frame 0, [5] or [B, 5] (default ``rest``).
+        rest: the pose [5] the redundancy is pulled to (default ``arm.rest_pose()``).
+        active_joints: the joints the solver moves (default the four motor joints; RWristYaw held).
+        tol: position tolerance (m) for convergence, > 0.
+        max_iter: Gauss-Newton iterations per frame, >= 1.
+        damping: DLS damping (m), >= 0; ``lam^2 = damping^2 + 0.1 |e|^2``.
+        rest_gain: fraction in [0, 1] of the way to ``rest`` taken in the null space on each frame's first step.
+        max_step: largest joint change per iteration (rad), > 0.
+        raise_on_failure: raise for frames that are out of reach or did not converge; ``False`` returns the
+            result with ``converged`` (and ``out_of_reach``) False/True there instead.
+
+    Returns:
+        The :class:`IKResult` (leading dims as ``points``).
+
+    Raises:
+        UnreachableTargetError: (a ``ValueError``) naming the frames that are NaN/Inf (always), or out of reach
+            / not converged (only when ``raise_on_failure``).
+        ValueError: a parameter is out of range or a shape is wrong.
     """
-    pts = torch.as_tensor(points)
-    if not pts.is_floating_point():
-        pts = pts.to(arm.dtype)
-    pts = pts.to(arm.dtype)
+    tol = check_real("tol", tol, low=0.0, low_open=True)
+    max_iter = check_count("max_iter", max_iter)
+    damping = check_real("damping", damping, low=0.0)
+    rest_gain = check_real("rest_gain", rest_gain, low=0.0, high=1.0)
+    max_step = check_real("max_step", max_step, low=0.0, low_open=True)
+    if not isinstance(raise_on_failure, bool):
+        raise ValueError(f"raise_on_failure must be True or False, got {raise_on_failure!r}")
+    pts = as_float_tensor(points, "IK targets (points)", arm.dtype)
     batched = pts.dim() == 3
     if pts.dim() not in (2, 3) or pts.shape[-1] != 3:
         raise ValueError(f"points must have shape [T, 3] or [B, T, 3], got {tuple(pts.shape)}")
@@ -118,24 +197,27 @@ def solve_path(
         raise ValueError(f"points must contain at least one frame, got shape {tuple(pts.shape)}")
     bad = ~torch.isfinite(p).all(dim=-1)
     if bad.any():
-        frames = [tuple(map(int, ix)) for ix in bad.nonzero()]
-        raise UnreachableTargetError(f"IK targets contain NaN/Inf at {_name_frames(frames, batched)}", frames)
+        raise UnreachableTargetError.at("IK targets contain NaN/Inf", bad, batched)
 
     n = arm.n_joints
     names = arm.joint_names
-    active = tuple(arm.joint_names[i] for i in arm.motor_indices) if active_joints is None else active_joints
+    active = tuple(arm.joint_names[i] for i in arm.motor_indices) if active_joints is None else tuple(active_joints)
     unknown = [a for a in active if a not in names]
     if unknown:
-        raise ValueError(f"unknown joints in active_joints: {unknown}")
+        raise ValueError(f"unknown joints in active_joints: {unknown} (the arm's joints: {list(names)})")
+    if not active:
+        raise ValueError("active_joints is empty: the solver needs at least one joint to move")
     free0 = torch.tensor([nm in active for nm in names], dtype=arm.dtype)
 
-    rest_q = default_rest_pose(arm) if rest is None else torch.as_tensor(rest, dtype=arm.dtype)
+    rest_q = arm.rest_pose() if rest is None else as_float_tensor(rest, "rest", arm.dtype)
     if rest_q.shape != (n,):
         raise ValueError(f"rest must have shape [{n}], got {tuple(rest_q.shape)}")
+    if not torch.isfinite(rest_q).all():
+        raise ValueError("rest contains NaN or Inf")
     if q0 is None:
         q = rest_q.expand(n_paths, n).clone()
     else:
-        q0 = torch.as_tensor(q0, dtype=arm.dtype)
+        q0 = as_float_tensor(q0, "q0", arm.dtype)
         if q0.shape not in ((n,), (n_paths, n)):
             raise ValueError(f"q0 must have shape [{n}] or [{n_paths}, {n}], got {tuple(q0.shape)}")
         if not torch.isfinite(q0).all():
@@ -153,11 +235,10 @@ def solve_path(
     dist = (p - arm.shoulder).norm(dim=-1)
     margin = 1e-3  # the interval is estimated on a grid; targets this close to it are left to the solver
     out = (dist > hi_r + margin) | (dist < lo_r - margin)
-    if out.any():
-        frames = [tuple(map(int, ix)) for ix in out.nonzero()]
-        raise UnreachableTargetError(
-            f"IK targets out of the arm's reach (shoulder distance outside [{lo_r:.4f}, {hi_r:.4f}] m) at "
-            f"{_name_frames(frames, batched)}", frames)
+    if raise_on_failure and out.any():
+        raise UnreachableTargetError.at(
+            f"IK targets out of the arm's reach (shoulder distance outside [{lo_r:.4f}, {hi_r:.4f}] m)", out,
+            batched)
 
     lower, upper = arm.lower, arm.upper
     q_out = torch.empty(n_paths, n_frames, n, dtype=arm.dtype)
@@ -218,17 +299,16 @@ def solve_path(
     at_limit = at_limit & (free0 > 0)
     sq = (lambda x: x) if batched else (lambda x: x[0])
     result = IKResult(q=sq(q_out), error=sq(err_out), converged=sq(converged), iterations=sq(it_out),
-                      joint_step=sq(step), at_limit=sq(at_limit), targets=pts, tol=tol,
+                      joint_step=sq(step), at_limit=sq(at_limit), targets=pts, out_of_reach=sq(out), tol=tol,
                       info={"active_joints": active, "rest": rest_q, "rest_gain": rest_gain})
     if raise_on_failure and not converged.all():
-        frames = [tuple(map(int, ix)) for ix in (~converged).nonzero()]
-        raise UnreachableTargetError(
-            f"IK did not converge (error >= {tol:g} m; target out of reach or outside the joint limits) at "
-            f"{_name_frames(frames, batched)}; worst error {float(err_out.max()):.3g} m", frames, result)
+        raise UnreachableTargetError.at(
+            f"IK did not converge (error >= {tol:g} m; target out of reach or outside the joint limits)",
+            ~converged, batched, result, f"; worst error {float(err_out.max()):.3g} m")
     return result
 
 
-def _reach_free_wrist(arm: NaoRightArm) -> tuple[float, float]:
+def _reach_free_wrist(arm: ArmModel) -> tuple[float, float]:
     lo, hi = float("inf"), -float("inf")
     for w in torch.linspace(float(arm.lower[-1]), float(arm.upper[-1]), 13).tolist():
         a, b = arm.reach(w)
@@ -236,25 +316,20 @@ def _reach_free_wrist(arm: NaoRightArm) -> tuple[float, float]:
     return lo, hi
 
 
-def default_rest_pose(arm: NaoRightArm, center: Tensor | tuple[float, float, float] | None = None) -> Tensor:
-    """The rest pose [5] (rad) that starts every path and resolves the redundancy: the hand on ``center``
-    (default: the default drawing plane's centre, ``robot.DEFAULT_CENTER``), joints as close to the middle of
-    their ranges as that allows (RWristYaw 0). Computed once per arm and centre (cached).
-    """
-    from .drawing import DEFAULT_CENTER
+def solve_rest_pose(arm: ArmModel, center: Tensor) -> Tensor:
+    """The rest pose [5] (rad) for a hand centre: the hand on ``center`` [3] (m, torso frame), the joints as
+    close to the middle of their ranges as that allows (RWristYaw 0).
 
-    c = tuple(float(v) for v in (DEFAULT_CENTER if center is None else torch.as_tensor(center).tolist()))
-    cache = arm.__dict__.setdefault("_rest_poses", {})
-    if c in cache:
-        return cache[c]
-    if arm.dtype != torch.float64:  # solve in float64, then cast
-        q = default_rest_pose(NaoRightArm(dtype=torch.float64, urdf_path=arm.urdf_path), c).to(arm.dtype)
-    else:
-        mid = 0.5 * (arm.lower + arm.upper)
-        mid[-1] = 0.0  # RWristYaw held straight
-        target = torch.tensor(c, dtype=arm.dtype)[None]
-        q = mid.clone()
-        for _ in range(60):  # iterate the null-space pull to (near) its fixed point
-            q = solve_path(arm, target, q0=q, rest=mid, rest_gain=0.5, tol=1e-12, max_iter=100).q[0]
-    cache[c] = q
+    The null-space pull of :func:`solve_path` is iterated to (near) its fixed point. Prefer
+    :meth:`robot.NaoRightArm.rest_pose`, which caches the result and solves in float64.
+
+    Raises:
+        UnreachableTargetError: ``center`` is out of the arm's reach.
+    """
+    mid = 0.5 * (arm.lower + arm.upper)
+    mid[-1] = 0.0  # RWristYaw held straight
+    target = as_float_tensor(center, "center", arm.dtype).reshape(1, 3)
+    q = mid.clone()
+    for _ in range(60):
+        q = solve_path(arm, target, q0=q, rest=mid, rest_gain=0.5, tol=1e-12, max_iter=100).q[0]
     return q

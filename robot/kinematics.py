@@ -17,7 +17,15 @@ __all__ = ["ChainParameters", "fk_and_jacobian", "rpy_matrix"]
 
 
 def rpy_matrix(rpy: tuple[float, float, float], dtype: torch.dtype = torch.float64) -> Tensor:
-    """URDF fixed-axis roll-pitch-yaw -> rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    """URDF fixed-axis roll-pitch-yaw -> rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll).
+
+    Args:
+        rpy: (roll, pitch, yaw) in rad.
+        dtype: the result's dtype (computed in float64).
+
+    Returns:
+        The rotation matrix [3, 3].
+    """
     r, p, y = (torch.tensor(v, dtype=torch.float64) for v in rpy)
     cr, sr, cp, sp, cy, sy = r.cos(), r.sin(), p.cos(), p.sin(), y.cos(), y.sin()
     rot = torch.stack(
@@ -34,9 +42,11 @@ def rpy_matrix(rpy: tuple[float, float, float], dtype: torch.dtype = torch.float
 class ChainParameters:
     """Serial chain of ``n`` revolute joints followed by a fixed tool offset.
 
-    ``origin_xyz[i]`` / ``origin_rot[i]``: transform from the previous joint's (rotated) frame to joint i's frame
-    (fixed joints between revolute ones are already folded in); ``axis[i]``: unit joint axis in joint i's frame;
-    ``tool_xyz`` / ``tool_rot``: fixed transform from the last joint frame to the hand point.
+    Attributes:
+        origin_xyz, origin_rot: [n, 3] / [n, 3, 3] transform from the previous joint's (rotated) frame to joint
+            i's frame (fixed joints between revolute ones are already folded in).
+        axis: [n, 3] unit joint axis in joint i's frame.
+        tool_xyz, tool_rot: [3] / [3, 3] fixed transform from the last joint frame to the hand point.
     """
 
     origin_xyz: Tensor  # [n, 3]
@@ -69,9 +79,16 @@ def fk_and_jacobian(params: ChainParameters, q: Tensor, jacobian: bool = True
                     ) -> tuple[Tensor, Tensor | None, Tensor]:
     """Hand position, position Jacobian and joint origins for joint angles ``q`` [..., n].
 
-    Returns ``(p_hand [..., 3], J [..., 3, n] or None, origins [..., n, 3])`` in the base (torso) frame.
     Rotations use Rodrigues' formula applied to the accumulated frame ``R``:
     ``R Rot(a, q) = cos(q) (R - w a^T) + sin(q) R [a]x + w a^T`` with ``w = R a`` the joint axis in the base frame.
+
+    Args:
+        params: the chain.
+        q: joint angles [..., n] (rad; not checked).
+        jacobian: also compute the Jacobian.
+
+    Returns:
+        ``(p_hand [..., 3], J [..., 3, n] or None, origins [..., n, 3])`` in the base (torso) frame.
     """
     batch = q.shape[:-1]
     dtype = q.dtype

@@ -12,14 +12,15 @@ import torch
 from matplotlib.figure import Figure
 from torch import Tensor
 
-from .drawing import REGION_HALF_PX, DrawingPlane, _as_float, default_arm
-from .nao import NaoRightArm
+from .checks import as_float_tensor
+from .drawing import DrawingPlane, motor_to_joints
+from .nao import REGION_HALF_PX, NaoRightArm, default_arm
 
 __all__ = ["plot_regenerated", "plot_arm_pose_3d"]
 
 
 def _xy(a, name: str) -> Tensor:
-    a = _as_float(a, torch.float64)
+    a = as_float_tensor(a, name, torch.float64)
     if a.dim() != 2 or a.shape[-1] != 2 or a.shape[0] < 1:
         raise ValueError(f"{name} must have shape [T, 2] with T >= 1, got {tuple(a.shape)}")
     if not torch.isfinite(a).all():
@@ -31,8 +32,18 @@ def plot_regenerated(generated_xy: Tensor, training_xys: Sequence[Tensor] = (), 
                      align: str | None = "centroid", title: str | None = None) -> Figure:
     """Fig. 6(c): a generated trajectory (solid) with training samples (dashed), red circle at the start.
 
-    Image coordinates (px, v down, so the y axis is inverted). ``align``: ``"centroid"`` or ``"start"``
-    translates each training sample onto the generated one; ``None`` plots them where they are.
+    Image coordinates (px, v down, so the y axis is inverted).
+
+    Args:
+        generated_xy: the generated path [T, 2] (px).
+        training_xys: training paths [T_i, 2] (px) drawn dashed.
+        ax: an existing axes to draw into (default: a new figure).
+        align: ``"centroid"`` or ``"start"`` translates each training sample onto the generated one; ``None``
+            plots them where they are.
+        title: the axes title.
+
+    Returns:
+        The figure.
     """
     if align not in (None, "centroid", "start"):
         raise ValueError(f"align must be None, 'centroid' or 'start', got {align!r}")
@@ -65,13 +76,23 @@ def plot_regenerated(generated_xy: Tensor, training_xys: Sequence[Tensor] = (), 
 
 def plot_arm_pose_3d(q: Tensor, ax=None, *, arm: NaoRightArm | None = None, plane: DrawingPlane | None = None,
                      n_poses: int = 6, title: str | None = None) -> Figure:
-    """3-D view of the right arm (shoulder-elbow-wrist-hand) at ``n_poses`` frames of ``q`` [T, 5] (or a
-    motor signal [T, 4]), the hand path, and the drawing region's outline on the plane (torso frame, m)."""
-    from .drawing import motor_to_joints
+    """3-D view of the right arm (shoulder-elbow-wrist-hand) along a joint trajectory, the hand path, and the
+    drawing region's outline on the plane (torso frame, m).
 
+    Args:
+        q: joint trajectory [T, 5] or motor signal [T, 4].
+        ax: an existing 3-D axes to draw into (default: a new figure).
+        arm: the arm (default :func:`robot.default_arm`).
+        plane: the drawing plane whose region is outlined.
+        n_poses: how many evenly spaced frames to draw the arm at.
+        title: the axes title.
+
+    Returns:
+        The figure.
+    """
     arm = default_arm() if arm is None else arm
     plane = DrawingPlane() if plane is None else plane
-    q = _as_float(q, arm.dtype)
+    q = as_float_tensor(q, "q", arm.dtype)
     if q.dim() != 2 or q.shape[0] < 1:
         raise ValueError(f"q must have shape [T, 5] or [T, 4], got {tuple(q.shape)}")
     if q.shape[-1] == 4:

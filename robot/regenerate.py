@@ -4,7 +4,8 @@ Sec. IV (recall) and Sec. V-A (Fig. 6(f)): the winning perceptual prototype gene
 pattern that the robot's inverse models turn into motor commands. Visual prototypes give per-frame image
 displacements (dx, dy), integrated here into an image path and sent through the drawing plane and IK; motor
 prototypes give the 4 motor joint angles directly. Either way the trajectory is timed to the requested duration
-and, where a joint would exceed its velocity limit, slowed down uniformly; the time scale is reported.
+and, where a joint would exceed its velocity limit, slowed down uniformly; the time scale is reported in the
+resulting :class:`JointTrajectory`.
 """
 
 from __future__ import annotations
@@ -14,28 +15,43 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .drawing import DrawingPlane, Performance, _as_float, default_arm, motor_to_joints, perform
-from .ik import IKResult, default_rest_pose, solve_path
-from .nao import MOTOR_JOINTS, NaoRightArm
+from .checks import as_float_tensor, check_real
+from .drawing import DrawingPlane, Performance, motor_to_joints, perform
+from .ik import IKResult, solve_path
+from .nao import MOTOR_JOINTS, NaoRightArm, default_arm
 
-__all__ = ["Regeneration", "integrate_displacements", "time_joint_trajectory", "regenerate_visual",
+__all__ = ["JointTrajectory", "integrate_displacements", "time_joint_trajectory", "regenerate_visual",
            "regenerate_motor"]
 
 
 @dataclass
-class Regeneration:
-    """A timed joint trajectory (RWristYaw included) and how it was obtained."""
+class JointTrajectory:
+    """A timed joint trajectory (RWristYaw included) for the Nao's right arm and how it was obtained.
 
-    q: Tensor  # [T', 5] joint angles (rad)
-    times: Tensor  # [T'] seconds from 0 to duration_s
-    duration_s: float  # actual duration (>= requested_duration_s)
+    Attributes:
+        q: [T', 5] joint angles (rad).
+        times: [T'] seconds from 0 to ``duration_s``.
+        duration_s: the actual duration (>= ``requested_duration_s``).
+        requested_duration_s: the duration asked for.
+        time_scale: ``duration_s / requested_duration_s``; 1.0 when the velocity limits allow the request.
+        peak_velocity_ratio: max over t, j of |dq_j/dt| / max_velocity_j at the actual duration (<= the limit
+            fraction).
+        performance: the hand path (FK) and its image projection, frame by frame.
+        ik: the IK diagnostics (visual regeneration only).
+        xy: [T, 2] the integrated image path that was tracked (visual regeneration only).
+        n_clamped: joint values pulled back onto a limit (motor regeneration only).
+    """
+
+    q: Tensor
+    times: Tensor
+    duration_s: float
     requested_duration_s: float
-    time_scale: float  # duration_s / requested_duration_s; 1.0 when the velocity limits allow the request
-    peak_velocity_ratio: float  # max_t,j |dq_j/dt| / max_velocity_j at the actual duration (<= limit fraction)
-    performance: Performance  # hand path (FK) and its image projection, frame by frame
-    ik: IKResult | None = None  # the IK diagnostics (visual regeneration only)
-    xy: Tensor | None = None  # [T, 2] the integrated image path that was tracked (visual regeneration only)
-    n_clamped: int = 0  # joint values pulled back onto a limit (motor regeneration only)
+    time_scale: float
+    peak_velocity_ratio: float
+    performance: Performance
+    ik: IKResult | None = None
+    xy: Tensor | None = None
+    n_clamped: int = 0
 
     @property
     def velocity(self) -> Tensor:
@@ -45,12 +61,21 @@ class Regeneration:
 
 def integrate_displacements(dxdy: Tensor, start_xy: Tensor | tuple[float, float] | None = None,
                             plane: DrawingPlane | None = None) -> Tensor:
-    """Per-frame displacements [T, 2] (px; the visual modality's dx, dy) -> image path [T + 1, 2] (px).
+    """Per-frame displacements (the visual modality's dx, dy) -> an image path.
 
-    ``start_xy``: the path's first point; default: the path's bounding box is centred on the plane's
-    ``center_px`` (the middle of the drawing region).
+    Args:
+        dxdy: displacements [T, 2] (px), T >= 1.
+        start_xy: the path's first point (px); default: the path's bounding box is centred on the plane's
+            ``center_px`` (the middle of the drawing region).
+        plane: the drawing plane (default :class:`robot.DrawingPlane()`).
+
+    Returns:
+        The image path [T + 1, 2] (px).
+
+    Raises:
+        ValueError: wrong shape, empty, NaN/Inf, or a bad ``start_xy``.
     """
-    d = _as_float(dxdy)
+    d = as_float_tensor(dxdy, "displacements")
     if d.dim() != 2 or d.shape[-1] != 2:
         raise ValueError(f"displacements must have shape [T, 2], got {tuple(d.shape)}")
     if d.shape[0] < 1:
@@ -62,7 +87,7 @@ def integrate_displacements(dxdy: Tensor, start_xy: Tensor | tuple[float, float]
         plane = DrawingPlane() if plane is None else plane
         mid = 0.5 * (path.amin(0) + path.amax(0))
         return path - mid + plane.center_px.to(d.dtype)
-    start = torch.as_tensor(start_xy, dtype=d.dtype)
+    start = as_float_tensor(start_xy, "start_xy", d.dtype)
     if start.shape != (2,) or not torch.isfinite(start).all():
         raise ValueError(f"start_xy must be a finite 2-vector, got {start_xy!r}")
     return path + start
@@ -80,16 +105,24 @@ def _resample(q: Tensor, times: Tensor, rate_hz: float) -> tuple[Tensor, Tensor]
 def time_joint_trajectory(q: Tensor, duration_s: float, arm: NaoRightArm | None = None, *,
                           max_velocity_fraction: float = 1.0, rate_hz: float | None = None
                           ) -> tuple[Tensor, Tensor, float, float, float]:
-    """Time ``q`` [T, 5] uniformly over ``duration_s``; slow down uniformly if a velocity limit is exceeded.
+    """Time a joint path uniformly over ``duration_s``; slow it down uniformly where a velocity limit would be
+    exceeded.
 
-    Returns ``(q', times, duration, time_scale, peak_velocity_ratio)``. ``rate_hz`` resamples linearly at a
-    control rate (the velocity bound is kept: linear interpolation does not raise finite-difference speeds).
+    Args:
+        q: joint path [T, 5], T >= 2.
+        duration_s: requested duration (s), > 0.
+        arm: the arm whose ``max_velocity`` applies (default :func:`robot.default_arm`).
+        max_velocity_fraction: the fraction in (0, 1] of each joint's velocity limit allowed.
+        rate_hz: resample linearly at this control rate (> 0); the velocity bound is kept, since linear
+            interpolation does not raise finite-difference speeds.
+
+    Returns:
+        ``(q', times, duration, time_scale, peak_velocity_ratio)``.
     """
     arm = default_arm() if arm is None else arm
-    if not (duration_s > 0 and duration_s < float("inf")):
-        raise ValueError(f"duration_s must be positive and finite, got {duration_s}")
-    if not (0 < max_velocity_fraction <= 1):
-        raise ValueError(f"max_velocity_fraction must be in (0, 1], got {max_velocity_fraction}")
+    duration_s = check_real("duration_s", duration_s, low=0.0, low_open=True)
+    check_real("max_velocity_fraction", max_velocity_fraction, low=0.0, high=1.0, low_open=True)
+    q = as_float_tensor(q, "joint trajectory")
     if q.dim() != 2 or q.shape[0] < 2:
         raise ValueError(f"a joint trajectory needs at least two frames, got shape {tuple(q.shape)}")
     n_frames = q.shape[0]
@@ -100,44 +133,71 @@ def time_joint_trajectory(q: Tensor, duration_s: float, arm: NaoRightArm | None 
     duration = duration_s * time_scale
     times = torch.linspace(0.0, duration, n_frames, dtype=q.dtype)
     if rate_hz is not None:
-        if not rate_hz > 0:
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-        q, times = _resample(q, times, rate_hz)
+        q, times = _resample(q, times, check_real("rate_hz", rate_hz, low=0.0, low_open=True))
     peak = float((torch.diff(q, dim=0).abs() / (torch.diff(times)[:, None] * arm.max_velocity.to(q.dtype))).max())
     return q, times, duration, time_scale, peak
 
 
 def regenerate_visual(dxdy: Tensor, duration_s: float, start_xy=None, plane: DrawingPlane | None = None,
                       arm: NaoRightArm | None = None, *, max_velocity_fraction: float = 1.0,
-                      rate_hz: float | None = None, **ik_kwargs) -> Regeneration:
-    """Visual prototype's generalised trajectory (dx, dy) [T, 2] (px) -> timed joint trajectory.
+                      rate_hz: float | None = None, **ik_kwargs) -> JointTrajectory:
+    """A visual prototype's generalised trajectory -> a timed joint trajectory (Algorithm 1 line 4's gesture).
 
-    Integrates the displacements (:func:`integrate_displacements`), maps the path onto the drawing plane, solves
-    IK frame to frame (raises ``UnreachableTargetError`` naming frames it cannot reach), then times it.
+    Integrates the displacements (:func:`integrate_displacements`), maps the path onto the drawing plane,
+    solves IK frame to frame, then times it (:func:`time_joint_trajectory`).
+
+    Args:
+        dxdy: displacements [T, 2] (px).
+        duration_s: requested duration (s).
+        start_xy: the path's first point (default: centred in the drawing region).
+        plane: the drawing plane (default :class:`robot.DrawingPlane()`).
+        arm: the arm (default :func:`robot.default_arm`).
+        max_velocity_fraction, rate_hz: as in :func:`time_joint_trajectory`.
+        **ik_kwargs: options of :func:`robot.ik.solve_path`.
+
+    Returns:
+        The :class:`JointTrajectory` with ``ik`` and ``xy`` filled in.
+
+    Raises:
+        UnreachableTargetError: frames the arm cannot reach (unless ``raise_on_failure=False``).
     """
     arm = default_arm() if arm is None else arm
     plane = DrawingPlane() if plane is None else plane
-    xy = integrate_displacements(_as_float(dxdy, arm.dtype), start_xy, plane)
-    ik_kwargs.setdefault("rest", default_rest_pose(arm, plane.center))
+    xy = integrate_displacements(as_float_tensor(dxdy, "displacements", arm.dtype), start_xy, plane)
+    ik_kwargs.setdefault("rest", arm.rest_pose(plane.center))
     res = solve_path(arm, plane.to_torso(xy), **ik_kwargs)
     q, times, duration, scale, peak = time_joint_trajectory(
         res.q, duration_s, arm, max_velocity_fraction=max_velocity_fraction, rate_hz=rate_hz)
-    return Regeneration(q=q, times=times, duration_s=duration, requested_duration_s=float(duration_s),
-                        time_scale=scale, peak_velocity_ratio=peak, performance=perform(q, plane, arm),
-                        ik=res, xy=xy)
+    return JointTrajectory(q=q, times=times, duration_s=duration, requested_duration_s=float(duration_s),
+                           time_scale=scale, peak_velocity_ratio=peak, performance=perform(q, plane, arm),
+                           ik=res, xy=xy)
 
 
 def regenerate_motor(joint4: Tensor, duration_s: float, arm: NaoRightArm | None = None,
                      plane: DrawingPlane | None = None, *, wrist_yaw: float = 0.0, limit_tolerance: float = 0.05,
-                     max_velocity_fraction: float = 1.0, rate_hz: float | None = None) -> Regeneration:
-    """Motor prototype's generalised trajectory [T, 4] (RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll;
-    rad) -> timed joint trajectory [T', 5] (RWristYaw = ``wrist_yaw``).
+                     max_velocity_fraction: float = 1.0, rate_hz: float | None = None) -> JointTrajectory:
+    """A motor prototype's generalised trajectory -> a timed joint trajectory.
 
-    Values up to ``limit_tolerance`` rad outside a joint limit are clamped onto it (counted in ``n_clamped``);
-    farther out raises ``ValueError`` naming the frames and joints.
+    Args:
+        joint4: motor trajectory [T, 4] (RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll; rad).
+        duration_s: requested duration (s).
+        arm: the arm (default :func:`robot.default_arm`).
+        plane: the drawing plane its performance is projected on.
+        wrist_yaw: RWristYaw (rad) filled in.
+        limit_tolerance: values up to this many rad outside a joint limit are clamped onto it (counted in
+            ``n_clamped``); farther out raises.
+        max_velocity_fraction, rate_hz: as in :func:`time_joint_trajectory`.
+
+    Returns:
+        The :class:`JointTrajectory` [T', 5].
+
+    Raises:
+        ValueError: wrong shape, NaN/Inf, or joints beyond their limits by more than ``limit_tolerance``
+            (naming the frames and joints).
     """
     arm = default_arm() if arm is None else arm
-    m = _as_float(joint4, arm.dtype)
+    limit_tolerance = check_real("limit_tolerance", limit_tolerance, low=0.0)
+    m = as_float_tensor(joint4, "motor trajectory", arm.dtype)
     if m.dim() != 2 or m.shape[-1] != len(MOTOR_JOINTS):
         raise ValueError(f"motor trajectory must have shape [T, {len(MOTOR_JOINTS)}], got {tuple(m.shape)}")
     if not torch.isfinite(m).all():
@@ -153,6 +213,6 @@ def regenerate_motor(joint4: Tensor, duration_s: float, arm: NaoRightArm | None 
     q = torch.maximum(torch.minimum(q, hi), lo)
     q, times, duration, scale, peak = time_joint_trajectory(
         q, duration_s, arm, max_velocity_fraction=max_velocity_fraction, rate_hz=rate_hz)
-    return Regeneration(q=q, times=times, duration_s=duration, requested_duration_s=float(duration_s),
-                        time_scale=scale, peak_velocity_ratio=peak, performance=perform(q, plane, arm),
-                        n_clamped=int(outside.sum()))
+    return JointTrajectory(q=q, times=times, duration_s=duration, requested_duration_s=float(duration_s),
+                           time_scale=scale, peak_velocity_ratio=peak, performance=perform(q, plane, arm),
+                           n_clamped=int(outside.sum()))
