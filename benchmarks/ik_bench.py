@@ -105,7 +105,7 @@ def main() -> None:
 
     arm = robot.NaoRightArm(dtype=torch.float64)
     plane = robot.DrawingPlane()
-    rest = robot.default_rest_pose(arm)
+    rest = arm.rest_pose()
     chain = pk_chain_fixed_wrist(arm)
     xy = sign_paths(args.paths, args.frames)
     pts = plane.to_torso(xy)

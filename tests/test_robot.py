@@ -290,6 +290,98 @@ def test_nan_targets_raise(arm):
         arm.inverse_kinematics(torch.zeros(0, 3, dtype=torch.float64))
 
 
+def test_out_of_reach_without_raising_returns_per_frame_flags(arm):
+    """raise_on_failure=False: an out-of-reach target is flagged, not raised (issue 11 item 8)."""
+    pts = _heart_points(10)
+    pts[3] = torch.tensor([0.5, -0.1, 0.1])  # beyond the 0.22 m reach
+    pts[7] = torch.tensor([0.0, -0.098, 0.1])  # inside the minimum reach
+    res = arm.inverse_kinematics(pts, raise_on_failure=False)
+    flags = [i not in (3, 7) for i in range(10)]
+    assert res.converged.tolist() == flags
+    assert res.out_of_reach.tolist() == [not f for f in flags]
+    lo, hi = arm.reach(0.0)
+    shoulder_dist = float((pts[3] - arm.shoulder).norm())
+    # the closest approach: the hand stretched towards the target, about (distance - max reach) short of it
+    assert float(res.error[3]) == pytest.approx(shoulder_dist - hi, abs=0.01)
+    assert float(res.error[7]) > 0.05
+    assert bool(torch.isfinite(res.q).all()) and bool(arm.within_limits(res.q).all())
+    np.testing.assert_allclose(arm.forward_kinematics(res.q[~res.out_of_reach]).numpy(),
+                               pts[~res.out_of_reach].numpy(), atol=1e-6)
+    # batched, and through the drawing plane: a point 2000 px off the image is flagged on its own path only
+    xy = torch.full((2, 4, 2), 320.0, dtype=torch.float64)
+    xy[1, 2] = torch.tensor([2320.0, 240.0])
+    motor, res2 = robot.trajectory_to_motor(xy, raise_on_failure=False)
+    assert motor.shape == (2, 4, 4)
+    assert res2.converged.tolist() == [[True] * 4, [True, True, False, True]]
+    assert res2.out_of_reach.tolist() == [[False] * 4, [False, False, True, False]]
+
+
+@pytest.mark.parametrize("option, value", [
+    ("tol", -1), ("tol", 0.0), ("tol", float("nan")), ("tol", float("inf")), ("tol", "1e-6"),
+    ("max_iter", 0), ("max_iter", 2.5), ("max_iter", True), ("damping", -1e-3), ("damping", float("nan")),
+    ("rest_gain", 1.5), ("rest_gain", -0.1), ("max_step", 0.0), ("max_step", -1.0),
+    ("raise_on_failure", "no"), ("active_joints", ()),
+])
+def test_nonsense_ik_options_are_rejected(arm, option, value):
+    pts = _heart_points(5)
+    with pytest.raises(ValueError, match=option):
+        arm.inverse_kinematics(pts, **{option: value})
+
+
+def test_nonsense_regeneration_options_are_rejected():
+    dxdy, _ = _infinity_dxdy(20)
+    motor, _ = robot.trajectory_to_motor(robot.integrate_displacements(dxdy))
+    with pytest.raises(ValueError, match="duration_s"):
+        robot.regenerate_visual(dxdy, float("nan"))
+    with pytest.raises(ValueError, match="max_velocity_fraction"):
+        robot.regenerate_visual(dxdy, 2.0, max_velocity_fraction=float("nan"))
+    with pytest.raises(ValueError, match="rate_hz"):
+        robot.regenerate_motor(motor, 2.0, rate_hz=float("inf"))
+    with pytest.raises(ValueError, match="limit_tolerance"):
+        robot.regenerate_motor(motor, 2.0, limit_tolerance=-0.1)
+    with pytest.raises(ValueError, match="scale"):
+        robot.DrawingPlane(scale=float("nan"))
+
+
+def _write_urdf(path, body: str):
+    path.write_text(f'<?xml version="1.0"?><robot name="broken">{body}</robot>')
+    return path
+
+
+def test_broken_urdfs_get_clear_errors(tmp_path):
+    good = robot.URDF_PATH.read_text()
+    no_joints = _write_urdf(tmp_path / "no_joints.urdf", '<link name="torso"/><link name="r_hand_point"/>')
+    with pytest.raises(ValueError, match="no joints"):
+        robot.NaoRightArm(urdf_path=no_joints)
+    with pytest.raises(ValueError, match="no joints"):  # not even a link: still a clear message
+        robot.NaoRightArm(urdf_path=_write_urdf(tmp_path / "empty.urdf", ""))
+    (tmp_path / "garbage.urdf").write_text("this is not xml <<<")
+    with pytest.raises(ValueError, match="not a readable URDF"):
+        robot.NaoRightArm(urdf_path=tmp_path / "garbage.urdf")
+    no_hand = tmp_path / "no_hand.urdf"
+    no_hand.write_text(good.replace("r_hand_point", "r_hand_tip"))
+    with pytest.raises(ValueError, match="r_hand_point"):
+        robot.NaoRightArm(urdf_path=no_hand)
+    no_limit = tmp_path / "no_limit.urdf"
+    no_limit.write_text(good.replace('<limit lower="-2.0857" upper="2.0857" velocity="8.27" effort="0"/>', "", 1))
+    with pytest.raises(ValueError, match="RShoulderPitch.*limit"):
+        robot.NaoRightArm(urdf_path=no_limit)
+    with pytest.raises(OSError):
+        robot.NaoRightArm(urdf_path=tmp_path / "missing.urdf")
+
+
+@pytest.mark.parametrize("bad", ["abc", None, b"\x00" * 40, [1.0, "x", 0, 0, 0], [1j, 0, 0, 0, 0]])
+def test_non_numeric_joint_angles_get_a_clear_error(arm, bad):
+    with pytest.raises(TypeError, match="joint angles must be real numbers"):
+        arm.forward_kinematics(bad)
+    with pytest.raises(TypeError, match="joint angles must be real numbers"):
+        arm.jacobian(bad)
+    with pytest.raises(TypeError, match="image points must be real numbers"):
+        robot.DrawingPlane().to_torso(bad)
+    # numeric lists are fine
+    np.testing.assert_allclose(arm.forward_kinematics([0, 0, 0, 0, 0]).numpy(), [0.2187, -0.113, 0.08769])
+
+
 def test_float32_ik(arm):
     arm32 = robot.NaoRightArm(dtype=torch.float32)
     res32 = arm32.inverse_kinematics(_heart_points(50).float())
@@ -429,7 +521,7 @@ def test_plots_produce_figures():
 def test_custom_plane_is_tracked_from_its_own_rest_pose():
     arm = robot.default_arm()
     plane = robot.DrawingPlane(center=(0.19, -0.09, 0.11), scale=2.5e-4)
-    rest = robot.default_rest_pose(arm, plane.center)
+    rest = arm.rest_pose(plane.center)
     np.testing.assert_allclose(arm.forward_kinematics(rest).numpy(), [0.19, -0.09, 0.11], atol=1e-9)
     assert bool(arm.within_limits(rest)) and float(rest[4]) == 0.0
     dxdy, xy = _infinity_dxdy(60)
@@ -438,4 +530,4 @@ def test_custom_plane_is_tracked_from_its_own_rest_pose():
     np.testing.assert_allclose(robot.perform(motor, plane, arm).xy.numpy(), (xy + plane.center_px).numpy(),
                                atol=0.01)
     with pytest.raises(UnreachableTargetError):
-        robot.default_rest_pose(arm, (0.6, 0.0, 0.0))
+        arm.rest_pose((0.6, 0.0, 0.0))
