@@ -152,7 +152,7 @@ def summary(learner, teacher, stream) -> dict:
     fr = [r.first_reward for r in h]
     per_concept = defaultdict(list)
     for p in learner.memory.ltm.perceptual():
-        per_concept[teacher.founders[p.concept]].append(p.id)
+        per_concept[teacher.concept_labels[p.concept]].append(p.id)
     key = lambda x: tuple(x[:3].flatten().tolist())
     variant_of = {key(x): (c, v) for x, c, v in stream}
     mixed = sum(len({variant_of[key(q)] for q in p.sequences}) > 1 for p in learner.memory.ltm.perceptual())
@@ -173,7 +173,7 @@ def summary(learner, teacher, stream) -> dict:
 
 def recall_accuracy(learner, teacher, test, using="prototypes") -> float:
     recs = learner.recognize_batch([x for x, _, _ in test], using=using)
-    return sum(teacher.founders.get(r.concept) == c for r, (_, c, _) in zip(recs, test)) / len(test)
+    return sum(teacher.concept_labels.get(r.concept) == c for r, (_, c, _) in zip(recs, test)) / len(test)
 
 
 def compare(n_seeds: int) -> None:

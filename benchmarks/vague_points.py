@@ -20,7 +20,8 @@ import torch
 torch.set_num_threads(1)
 
 from cimodel.experiments import Dataset, generate_signs  # noqa: E402
-from cimodel.experiments.protocol import features_for, run_rbcil_fold, settings_for  # noqa: E402
+import modalities  # noqa: E402
+from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E402
 
 OPTIONS = [
     ("literal defaults (ll_min raw, conceptual update line 11, eq. 18 generated)", {}),
@@ -56,13 +57,13 @@ def main() -> None:
     extract_kwargs = {} if args.smoothing is None or args.modality != "visual" else {"smoothing": args.smoothing}
     feats = features_for(ds, args.modality, **extract_kwargs)
     splits = ds.split_kfold(5, 0)[: args.folds]
-    settings = settings_for(args.modality, **({"covariance_type": args.covariance} if args.covariance else {}))
+    settings = modalities.get(args.modality).config(**({"covariance_type": args.covariance} if args.covariance else {}))
     print(f"{args.modality}: {len(ds)} generated demonstrations, {args.folds} folds, settings {settings}")
     print(f"{'option':<74s} {'accuracy':>15s} {'protos/fold':>22s} {'mixed':>6s} {'reward 1-30':>11s} {'s':>6s}")
     for label, opts in OPTIONS:
         t = time.perf_counter()
-        rows = [run_rbcil_fold(feats, ds, f, settings, compare_without_cp=False, baselines=False,
-                               learner_options=opts) for f in splits]
+        rows = run_experiment(label, ds, args.modality, settings=settings.replace(**opts), features=feats,
+                              splits=splits, compare_without_cp=False, baselines=False).folds
         acc = np.array([r.accuracy["prototypes"] for r in rows])
         protos = [int(sum(r.prototypes_per_concept.values())) for r in rows]
         mixed = sum(mixed_prototypes(r, ds, feats) for r in rows)
@@ -71,9 +72,9 @@ def main() -> None:
               f"{mixed:>6d} {early:>+11.3f} {time.perf_counter() - t:6.1f}")
     t = time.perf_counter()
     for order in ("creation", "exemplars"):
-        rows = [run_rbcil_fold(feats, ds, f, settings, compare_without_cp=False, baselines=False,
-                               learner_options={"conceptual_prototypes": False, "untried_order": order})
-                for f in splits]
+        rows = run_experiment(order, ds, args.modality,
+                              settings=settings.replace(conceptual_prototypes=False, untried_order=order),
+                              features=feats, splits=splits, compare_without_cp=False, baselines=False).folds
         acc = np.array([r.accuracy["prototypes"] for r in rows])
         early = np.mean([np.mean(r.first_rewards[:30]) for r in rows])
         protos = [int(sum(r.prototypes_per_concept.values())) for r in rows]

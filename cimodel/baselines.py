@@ -1,58 +1,59 @@
 """Batch HMM baselines of Sec. V-A3: one HMM per concept, one per labelled perceptual variant, or both.
 
-All models are trained in ONE batched :func:`cimodel.hmm.fit_models` call (same parameters as the learners:
-10 states, left-right, diag); recognition is eqs. 2-3 over ONE :class:`HMMBank` call.
+All models are trained in ONE batched :func:`cimodel.hmm.fit_models` call with the learners' settings (one
+:class:`~cimodel.config.LearnerConfig`: 10 states, left-right, diag by default); recognition is eqs. 2-3
+(:func:`cimodel.recall.recognize_scores`) over ONE :class:`HMMBank` call, with the learners' result type
+:class:`~cimodel.recall.Recognition` (``concept`` is a concept label, ``model`` names the winning model by its
+kind and its index in :attr:`~_BatchModels.models`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Hashable, Literal, Sequence
+from typing import Any, Hashable, Sequence
 
 import torch
 
-__all__ = ["BatchRecognition", "BatchConceptual", "BatchPerceptual", "BatchBoth"]
+from cimodel.config import LearnerConfig
+from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
+from cimodel.memory import ModelRef
+from cimodel.recall import Recognition, recognize_scores, score_matrix
 
-
-@dataclass
-class BatchRecognition:
-    """``concept``: recognised label; ``model``: index into ``models``; ``kind``: "conceptual" | "perceptual";
-    ``scores``: eq. 2 value per concept label; ``log_likelihoods``: [M] tensor over all models."""
-
-    concept: Hashable
-    model: int
-    kind: Literal["conceptual", "perceptual"]
-    scores: dict
-    log_likelihoods: torch.Tensor
+__all__ = ["BatchConceptual", "BatchPerceptual", "BatchBoth"]
 
 
 class _BatchModels:
+    """Batch-trained HMMs of labelled demonstrations.
+
+    Args:
+        config: the settings of the HMMs (a :class:`LearnerConfig`, or ``n_features`` as an int); model ``k``
+            is seeded with ``config.seed + k``.
+        **overrides: settings over ``config`` (e.g. ``n_states=5``).
+    """
+
     uses_concepts: bool = False
     uses_variants: bool = False
 
-    def __init__(self, n_features: int, n_states: int = 10, covariance_type: str = "diag",
-                 topology: str = "left-right", max_jump: int = 1, min_covar: float = 1e-3, n_iter: int = 20,
-                 seed: int = 0, dtype: torch.dtype = torch.float64) -> None:
-        self.n_features, self.n_states, self.covariance_type, self.topology = n_features, n_states, covariance_type, topology
-        self.max_jump, self.min_covar, self.n_iter, self.seed, self.dtype = max_jump, min_covar, n_iter, seed, dtype
-        self.models: list = []
+    def __init__(self, config: LearnerConfig | int | None = None, **overrides: Any) -> None:
+        self.config = LearnerConfig.build(config, **overrides)
+        self.models: list[GaussianHMM] = []
         self.model_concepts: list[Hashable] = []
         self.model_kinds: list[str] = []
         self.model_variants: list[Hashable | None] = []
-        self._bank = None
+        self._bank: HMMBank | None = None
 
-    def _validate(self, sequences: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        from cimodel.hmm import validate_sequences
+    @property
+    def n_features(self) -> int:
+        return self.config.n_features
 
+    def validate(self, sequences: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+        """Check a list of ``[T, n_features]`` sequences (at least 2 frames, finite) and return them."""
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("expected a list of [T, D] sequences, got one [T, D] tensor")
-        return validate_sequences(list(sequences), self.n_features, dtype=self.dtype, min_length=2)
+        return validate_sequences(list(sequences), self.n_features, dtype=self.config.torch_dtype, min_length=2)
 
     def fit(self, sequences: Sequence[torch.Tensor], concept_labels: Sequence[Hashable],
             variant_labels: Sequence[Hashable] | None = None) -> "_BatchModels":
         """Train the models on labelled demonstrations (variants needed by the perceptual models)."""
-        from cimodel.hmm import GaussianHMM, HMMBank, fit_models
-
-        seqs = self._validate(sequences)
+        seqs = self.validate(sequences)
         if len(concept_labels) != len(seqs):
             raise ValueError(f"{len(concept_labels)} concept labels for {len(seqs)} sequences")
         if self.uses_variants:
@@ -65,9 +66,8 @@ class _BatchModels:
             if self.uses_variants:
                 groups.setdefault(("perceptual", y, variant_labels[i]), []).append(s)
         keys = list(groups)
-        models = [GaussianHMM(self.n_states, self.n_features, self.covariance_type, self.topology,
-                              max_jump=self.max_jump, min_covar=self.min_covar, n_iter=self.n_iter,
-                              dtype=self.dtype, seed=self.seed + k) for k in range(len(keys))]
+        c = self.config
+        models = [GaussianHMM(**c.hmm_kwargs(), seed=c.seed + k) for k in range(len(keys))]
         self.models = list(fit_models(models, [groups[k] for k in keys]))
         self.model_kinds = [k[0] for k in keys]
         self.model_concepts = [k[1] for k in keys]
@@ -75,26 +75,20 @@ class _BatchModels:
         self._bank = HMMBank(self.models)
         return self
 
-    def recognize_batch(self, sequences: Sequence[torch.Tensor]) -> list[BatchRecognition]:
+    def recognize_batch(self, sequences: Sequence[torch.Tensor]) -> list[Recognition]:
         """Eqs. 2-3 for every sequence in one [N, M] bank call."""
         if self._bank is None:
             raise ValueError(f"{type(self).__name__} is not fitted")
-        seqs = self._validate(sequences)
-        with torch.no_grad():
-            ll = self._bank.log_likelihood(seqs).to(torch.float64)
-        out = []
-        for row in ll:
-            best = int(torch.argmax(row))
-            scores: dict = {}
-            for y, v in zip(self.model_concepts, row.tolist()):
-                scores[y] = max(scores.get(y, float("-inf")), v)
-            out.append(BatchRecognition(self.model_concepts[best], best, self.model_kinds[best], scores, row.clone()))
-        return out
+        ll = score_matrix(self.models, self.validate(sequences), bank=self._bank)
+        refs = [ModelRef(k, i) for i, k in enumerate(self.model_kinds)]
+        return recognize_scores(ll, refs, self.model_concepts)
 
-    def recognize(self, x: torch.Tensor) -> BatchRecognition:
+    def recognize(self, x: torch.Tensor) -> Recognition:
+        """Eqs. 2-3 for one ``[T, D]`` sequence."""
         return self.recognize_batch([x])[0]
 
     def predict(self, sequences: Sequence[torch.Tensor]) -> list[Hashable]:
+        """The recognised concept label of every sequence."""
         return [r.concept for r in self.recognize_batch(sequences)]
 
     def regenerate(self, concept: Hashable, variant: Hashable | None = None, length: int | None = None) -> torch.Tensor:

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import torch
+
+from cimodel.experiments.dollar1 import default_dollar1_folder
+from cimodel.experiments.reproduce import reproduce
+from cimodel.experiments.reproduction import ReproduceConfig
+from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
 
 def _demo(args: argparse.Namespace) -> int:
     """Fit, score and sample small HMMs on generated data (a smoke test of the engine)."""
-    from cimodel.hmm import GaussianHMM, HMMBank, fit_models
-
     torch.manual_seed(args.seed)
     g = torch.Generator().manual_seed(args.seed)
     t = torch.linspace(0, 1, 60, dtype=torch.float64)
@@ -34,12 +38,7 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _config(args: argparse.Namespace, **parts):
-    from pathlib import Path
-
-    from cimodel.experiments.dollar1 import default_dollar1_folder
-    from cimodel.experiments.reproduce import ReproduceConfig
-
+def _config(args: argparse.Namespace, **parts) -> ReproduceConfig:
     torch.set_num_threads(args.threads)
     dollar1 = getattr(args, "dollar1", "none")
     if dollar1 == "auto":
@@ -53,9 +52,7 @@ def _config(args: argparse.Namespace, **parts):
                            finetune=not args.no_finetune, faces_dir=_folder(args.faces, "faces"), **parts)
 
 
-def _run_and_report(cfg, quiet: bool) -> int:
-    from cimodel.experiments.reproduce import reproduce
-
+def _run_and_report(cfg: ReproduceConfig, quiet: bool) -> int:
     rep = reproduce(cfg, progress=not quiet)
     print(f"report: {cfg.out / 'report.md'}  metrics: {cfg.out / 'metrics.json'}  "
           f"figures: {len(rep.figures)} PNG files in {cfg.out / 'figures'}")
@@ -85,9 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     return _run_and_report(cfg, args.quiet)
 
 
-def _folder(value: str | None, what: str):
-    from pathlib import Path
-
+def _folder(value: str | None, what: str) -> Path | None:
     if value is None:
         return None
     p = Path(value)

@@ -14,14 +14,14 @@ from typing import Literal, Sequence
 
 import torch
 
+from cimodel.hmm import HMMBank
+
 DistanceSource = Literal["generated", "training"]
 
 __all__ = ["DistanceSource", "pseudo_distance_matrix", "symmetric_distance_matrix", "symmetrize"]
 
 
-def _bank(models: Sequence):
-    from cimodel.hmm import HMMBank
-
+def _bank(models: Sequence) -> HMMBank:
     return HMMBank(list(models))
 
 

@@ -1,9 +1,9 @@
 """Multimodal concept recognition (Sec. V-C, eqs. 24-26).
 
 A multimodal concept is a set of prototypes from several modalities. Here each modality has its own
-learner (its own memory of exemplars and prototypes); ``concept_keys`` align the modalities' concept
-ids to shared concept keys (by default each concept's ``label``: the effect label in EBCIL, or the
-label a simulated teacher founded it with).
+learner (its own memory of exemplars and prototypes); ``concept_labels`` align the modalities' concept
+ids to shared concept labels (by default each concept's ``label``: the effect label in EBCIL; an RBCIL
+learner's concepts are named by its teacher, ``SimulatedTeacher.concept_labels``).
 
 Eq. 24: ``log P(x_1..x_L | q_y) = sum_l max_{lambda in q_y, modality l} log P(x_l | lambda) / T_l``;
 eq. 25: ``y* = argmax_y``; eq. 26: the confidence, the mean over test items of
@@ -29,8 +29,8 @@ __all__ = ["FusedRecognition", "MultimodalRecognizer", "fuse_scores", "recogniti
 
 @dataclass
 class FusedRecognition:
-    """Eq. 25 result: the concept key, the fused eq. 24 score of every candidate concept, and the
-    per-modality per-frame terms (``per_modality[name][key]``)."""
+    """Eq. 25 result: the concept label, the fused eq. 24 score of every candidate concept, and the
+    per-modality per-frame terms (``per_modality[name][label]``)."""
 
     concept: Hashable | None
     scores: dict[Hashable, float]
@@ -51,7 +51,7 @@ class MultimodalRecognizer:
 
     Args:
         learners: modality name -> a trained learner (``RBCIL``/``EBCIL``) of that modality.
-        concept_keys: modality name -> {learner concept id -> shared concept key}. Missing modalities
+        concept_labels: modality name -> {learner concept id -> shared concept label}. Missing modalities
             use each concept's ``label`` (an error if a concept has none).
         using: which of each memory's HMMs recognise (``"prototypes"``, the paper's default).
     """
@@ -59,27 +59,25 @@ class MultimodalRecognizer:
     def __init__(
         self,
         learners: Mapping[str, object],
-        concept_keys: Mapping[str, Mapping[int, Hashable]] | None = None,
+        concept_labels: Mapping[str, Mapping[int, Hashable]] | None = None,
         using: RecallMode = "prototypes",
     ) -> None:
         if not learners:
             raise ValueError("MultimodalRecognizer needs at least one modality's learner")
         self.learners = dict(learners)
         self.using = using
-        self.concept_keys: dict[str, dict[int, Hashable]] = {}
+        self.concept_labels: dict[str, dict[int, Hashable]] = {}
         for name, learner in self.learners.items():
-            given = None if concept_keys is None else concept_keys.get(name)
+            given = None if concept_labels is None else concept_labels.get(name)
             if given is not None:
-                self.concept_keys[name] = dict(given)
+                self.concept_labels[name] = dict(given)
                 continue
-            keys = {}
-            for cid, concept in learner.memory.concepts.items():
-                if concept.label is None:
-                    raise ValueError(
-                        f"modality {name!r}: concept {cid} has no label; pass concept_keys to align the modalities"
-                    )
-                keys[cid] = concept.label
-            self.concept_keys[name] = keys
+            labels = learner.memory.concept_labels
+            missing = [cid for cid in learner.memory.concepts if cid not in labels]
+            if missing:
+                raise ValueError(f"modality {name!r}: concept {missing[0]} has no label; pass concept_labels "
+                                 "to align the modalities")
+            self.concept_labels[name] = labels
 
     @property
     def modalities(self) -> list[str]:
@@ -91,11 +89,11 @@ class MultimodalRecognizer:
             raise ValueError(f"unknown modality {name!r}; this recogniser has {self.modalities}")
         learner = self.learners[name]
         try:
-            seqs = [learner._validate(s) for s in sequences]
+            seqs = [learner.validate(s) for s in sequences]
         except ValueError as exc:
             raise ValueError(f"modality {name!r}: {exc}") from None
         recs = recognize_batch(learner.memory, seqs, using=self.using)
-        keys = self.concept_keys[name]
+        keys = self.concept_labels[name]
         out = []
         for seq, rec in zip(seqs, recs):
             T = int(seq.shape[0])
@@ -104,7 +102,7 @@ class MultimodalRecognizer:
                 if not np.isfinite(ll):
                     continue  # the concept has no model in this modality: skipped
                 if cid not in keys:
-                    raise ValueError(f"modality {name!r}: concept {cid} is missing from concept_keys")
+                    raise ValueError(f"modality {name!r}: concept {cid} is missing from concept_labels")
                 key = keys[cid]
                 terms[key] = max(terms.get(key, -np.inf), ll / T)
             out.append(terms)
@@ -136,6 +134,7 @@ class MultimodalRecognizer:
         return out
 
     def recognize(self, perception: Mapping[str, torch.Tensor]) -> FusedRecognition:
+        """Eqs. 24-25 for one item (modality name -> ``[T_l, D_l]`` sequence)."""
         return self.recognize_batch([perception])[0]
 
 

@@ -7,22 +7,32 @@
   (the effect label in EBCIL).
 
 Model ids are unique over WM and LTM and never reused. Serialisation (:meth:`ConceptMemory.to_dict`) uses only
-tensors and primitives so that ``torch.load(weights_only=True)`` can read it back.
+tensors and primitives so that ``torch.load(weights_only=True)`` can read it back; the memory is stored inside a
+learner file (``ConceptLearner.save``), whose one checked loader gives every problem as :class:`MemoryFileError`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Literal
+from typing import Any, Hashable, Iterator, Literal
 
 import torch
+
+from cimodel.hmm import CheckpointError, GaussianHMM
 
 ModelKind = Literal["exemplar", "conceptual", "perceptual"]
 PrototypeKind = Literal["conceptual", "perceptual"]
 
 __all__ = [
     "ModelKind", "PrototypeKind", "ModelRef", "Exemplar", "Prototype", "Concept",
-    "WorkingMemory", "LongTermMemory", "ConceptMemory",
+    "WorkingMemory", "LongTermMemory", "ConceptMemory", "MemoryCheckpoint", "MemoryFileError",
 ]
+
+
+class MemoryFileError(CheckpointError):
+    """A learner memory file cannot be read (corrupt, truncated, wrong format or version, malformed contents).
+
+    A :class:`cimodel.hmm.CheckpointError` (and so a ``ValueError``): HMM and learner files share one error type.
+    """
 
 
 @dataclass(frozen=True)
@@ -35,7 +45,15 @@ class ModelRef:
 
 @dataclass
 class Exemplar:
-    """An HMM exemplar lambda_e of WM: trained on one demonstration ``sequence`` (New_W, eq. 21)."""
+    """An HMM exemplar lambda_e of WM: trained on one demonstration ``sequence`` (New_W, eq. 21).
+
+    Attributes:
+        id: model id (unique over WM and LTM).
+        concept: its concept c^W (eq. 13).
+        model: the HMM.
+        sequence: the demonstration it encodes.
+        step: the learning step that stored it.
+    """
 
     id: int
     concept: int
@@ -54,7 +72,17 @@ class Exemplar:
 
 @dataclass
 class Prototype:
-    """An HMM prototype lambda_p of LTM (New_L, eq. 22) with the sequences encoded in it and ``ll_min``."""
+    """An HMM prototype lambda_p of LTM (New_L, eq. 22) with the sequences encoded in it and ``ll_min``.
+
+    Attributes:
+        id: model id (unique over WM and LTM).
+        concept: its concept c^L (eq. 14).
+        kind: ``"conceptual"`` (all the concept's variants) or ``"perceptual"`` (one variant).
+        model: the HMM.
+        sequences: the demonstrations encoded in it.
+        ll_min: the lowest log-likelihood of those sequences (Alg. 1 line 7; perceptual prototypes only).
+        step: the learning step that made it.
+    """
 
     id: int
     concept: int
@@ -71,7 +99,14 @@ class Prototype:
 
 @dataclass
 class Concept:
-    """A concept q_y (New_C, eq. 23) with its motor program a_y and optional label (EBCIL effect)."""
+    """A concept q_y (New_C, eq. 23) with its motor program a_y and optional label (EBCIL effect).
+
+    Attributes:
+        id: concept id.
+        motor_program: a_y, what the agent performs for it when it has no perceptual prototype.
+        label: EBCIL's effect label (None for RBCIL, whose concepts are named by the teacher).
+        step: the learning step that founded it.
+    """
 
     id: int
     motor_program: torch.Tensor
@@ -149,9 +184,6 @@ class LongTermMemory:
 class ConceptMemory:
     """The agent's whole memory: WM, LTM, concepts Q and motor programs a_y (Fig. 1)."""
 
-    FORMAT = "cimodel.concept_memory"
-    VERSION = 1
-
     def __init__(self) -> None:
         self.wm = WorkingMemory()
         self.ltm = LongTermMemory()
@@ -182,6 +214,11 @@ class ConceptMemory:
         return self.ltm.c_L
 
     @property
+    def concept_labels(self) -> dict[int, Hashable]:
+        """Concept id -> label, for the concepts that carry one (EBCIL: the effect label they were founded with)."""
+        return {c.id: c.label for c in self.concepts.values() if c.label is not None}
+
+    @property
     def a_y(self) -> dict[int, torch.Tensor]:
         return {c.id: c.motor_program for c in self.concepts.values()}
 
@@ -206,10 +243,12 @@ class ConceptMemory:
     def n_perceptual(self) -> int:
         return len(self.ltm.perceptual())
 
-    def model(self, ref: ModelRef):
+    def model(self, ref: ModelRef) -> Exemplar | Prototype:
+        """The exemplar or prototype ``ref`` names."""
         return self.wm[ref.id] if ref.kind == "exemplar" else self.ltm[ref.id]
 
     def sizes(self) -> dict[str, int]:
+        """WM, LTM, concept and perceptual prototype counts."""
         return {"wm": self.wm_size, "ltm": self.ltm_size, "concepts": self.n_concepts,
                 "perceptual": self.n_perceptual}
 
@@ -227,9 +266,8 @@ class ConceptMemory:
 
     # ---- serialisation -------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
+        """The memory as tensors and primitives (the ``"memory"`` part of a learner file)."""
         return {
-            "format": self.FORMAT,
-            "version": self.VERSION,
             "next_model_id": self._next_model_id,
             "next_concept_id": self._next_concept_id,
             "exemplars": [
@@ -249,13 +287,13 @@ class ConceptMemory:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "ConceptMemory":
-        """Rebuild from :meth:`to_dict`; raises ValueError naming what is malformed."""
-        from cimodel.hmm import GaussianHMM
+        """Rebuild from :meth:`to_dict`.
 
-        if not isinstance(d, dict) or d.get("format") != cls.FORMAT:
-            raise ValueError(f"not a {cls.FORMAT} payload")
-        if d.get("version") != cls.VERSION:
-            raise ValueError(f"unsupported {cls.FORMAT} version {d.get('version')!r} (expected {cls.VERSION})")
+        Raises:
+            MemoryFileError: naming what is malformed.
+        """
+        if not isinstance(d, dict):
+            raise MemoryFileError(f"malformed memory: expected a dict, got {type(d).__name__}")
         mem = cls()
         try:
             mem._next_model_id = int(d["next_model_id"])
@@ -277,12 +315,14 @@ class ConceptMemory:
                 ll_min = None if p["ll_min"] is None else float(p["ll_min"])
                 mem.ltm.add(Prototype(int(p["id"]), int(p["concept"]), p["kind"], GaussianHMM.from_dict(p["model"]),
                                       list(p["sequences"]), ll_min, int(p["step"])))
-        except (KeyError, TypeError, AttributeError, IndexError) as exc:
-            raise ValueError(f"malformed {cls.FORMAT} payload: {type(exc).__name__}: {exc}") from exc
+        except CheckpointError as exc:
+            raise MemoryFileError(f"malformed memory: {exc}") from None
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            raise MemoryFileError(f"malformed memory: {type(exc).__name__}: {exc}") from None
         for e in mem.wm:
             if e.concept not in mem.concepts:
-                raise ValueError(f"malformed {cls.FORMAT} payload: exemplar {e.id} links to unknown concept {e.concept}")
+                raise MemoryFileError(f"malformed memory: exemplar {e.id} links to unknown concept {e.concept}")
         for p in mem.ltm:
             if p.concept not in mem.concepts:
-                raise ValueError(f"malformed {cls.FORMAT} payload: prototype {p.id} links to unknown concept {p.concept}")
+                raise MemoryFileError(f"malformed memory: prototype {p.id} links to unknown concept {p.concept}")
         return mem

@@ -1,5 +1,9 @@
 """Recall phase (Sec. IV-D): concept recognition by eqs. 2-3 and regeneration.
 
+Eqs. 2-3 are written once, over an ``[N, M]`` matrix of log-likelihoods and the concept of each model
+(:func:`best_per_concept`, :func:`recognize_scores`): the learners' memories (:func:`recognize_batch`), the
+batch baselines (:mod:`cimodel.baselines`) and Algorithm 1's line-1 ranking all go through them.
+
 Recognition scores sequences against a set of the memory's HMMs in ONE batched :class:`HMMBank` call:
 ``using="prototypes"`` (all LTM prototypes, the paper's choice), ``"perceptual"`` (perceptual prototypes
 only) or ``"prototypes+exemplars"`` (LTM and WM, Sec. V-A3). Eq. 2 takes, per concept, the best of its models;
@@ -9,31 +13,37 @@ concept's stored motor program a_y.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Hashable, Literal, Sequence
 
 import torch
 
+from cimodel.hmm import HMMBank
 from cimodel.memory import ConceptMemory, ModelRef
 
 RecallMode = Literal["prototypes", "perceptual", "prototypes+exemplars"]
 RECALL_MODES = ("prototypes", "perceptual", "prototypes+exemplars")
 
 __all__ = ["RecallMode", "RECALL_MODES", "Recognition", "Regeneration", "candidates", "score_matrix",
-           "recognize_batch", "regenerate"]
+           "best_per_concept", "recognize_scores", "recognize_batch", "regenerate"]
 
 
 @dataclass
 class Recognition:
     """Eq. 2-3 result for one sequence.
 
-    ``concept``/``model``: the winner (None when the memory has no model of the requested kind);
-    ``score``: its log-likelihood; ``scores``: eq. 2 value per concept; ``log_likelihoods``: every scored model.
+    Attributes:
+        concept: the winning concept (a memory's concept id, or a baseline's concept label); None when there
+            is no model of the requested kind.
+        model: the winning model's :class:`ModelRef` (a baseline's models are named by their index).
+        score: its log-likelihood.
+        scores: eq. 2 value per concept.
+        log_likelihoods: every scored model's log-likelihood.
     """
 
-    concept: int | None
+    concept: Hashable | None
     model: ModelRef | None
     score: float
-    scores: dict[int, float]
+    scores: dict[Hashable, float]
     log_likelihoods: dict[ModelRef, float]
 
 
@@ -48,7 +58,11 @@ class Regeneration:
 
 
 def candidates(memory: ConceptMemory, using: RecallMode = "prototypes") -> list[tuple[ModelRef, int, object]]:
-    """(ref, concept, model) of the HMMs used for recognition, in a fixed order (LTM then WM, by id)."""
+    """(ref, concept, model) of the HMMs used for recognition, in a fixed order (LTM then WM, by id).
+
+    Raises:
+        ValueError: an unknown ``using``.
+    """
     if using not in RECALL_MODES:
         raise ValueError(f"unknown recognition mode {using!r}; expected one of {RECALL_MODES}")
     out = []
@@ -61,53 +75,77 @@ def candidates(memory: ConceptMemory, using: RecallMode = "prototypes") -> list[
     return out
 
 
-def score_matrix(models: Sequence, sequences: Sequence[torch.Tensor], bank=None) -> torch.Tensor:
-    """[N, M] log-likelihoods of ``sequences`` under ``models`` in one batched call (``bank`` reused if given)."""
+def score_matrix(models: Sequence, sequences: Sequence[torch.Tensor], bank: HMMBank | None = None) -> torch.Tensor:
+    """[N, M] float64 log-likelihoods of ``sequences`` under ``models`` in one batched call (``bank`` reused)."""
     if bank is None:
-        from cimodel.hmm import HMMBank
-
         bank = HMMBank(list(models))
     with torch.no_grad():
         return bank.log_likelihood(list(sequences)).to(torch.float64)
 
 
-def _per_concept(ll: torch.Tensor, concept_of_model: torch.Tensor, n_concepts: int) -> torch.Tensor:
-    """Eq. 2: [N, C] maximum log-likelihood over each concept's models (-inf for a concept without models)."""
-    n = ll.shape[0]
-    out = torch.full((n, n_concepts), float("-inf"), dtype=ll.dtype)
-    idx = concept_of_model.unsqueeze(0).expand(n, -1)
-    return out.scatter_reduce(1, idx, ll, reduce="amax", include_self=True)
+def best_per_concept(ll: torch.Tensor, column: torch.Tensor, n_concepts: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. 2: per sequence and concept, the best of the concept's models.
+
+    Args:
+        ll: ``[N, M]`` log-likelihoods.
+        column: ``[M]`` concept column (``0..n_concepts-1``) of each model.
+        n_concepts: number of concept columns ``C``.
+
+    Returns:
+        ``values [N, C]`` (``-inf`` for a concept without models) and ``model [N, C]``, the index of the first
+        model reaching the value (``-1`` for a concept without models).
+    """
+    member = torch.nn.functional.one_hot(column, n_concepts).T.bool()  # [C, M]
+    masked = ll[:, None, :].masked_fill(~member[None], float("-inf"))  # [N, C, M]
+    values = masked.amax(-1)
+    hit = member[None] & (ll[:, None, :] == values[..., None])
+    model = torch.where(hit.any(-1), hit.to(torch.int8).argmax(-1), torch.full_like(values, -1, dtype=torch.long))
+    return values, model
+
+
+def recognize_scores(ll: torch.Tensor, refs: Sequence[ModelRef], concepts: Sequence[Hashable],
+                     order: Sequence[Hashable] | None = None) -> list[Recognition]:
+    """Eqs. 2-3 for every row of ``ll``.
+
+    Args:
+        ll: ``[N, M]`` log-likelihoods of N sequences under M models.
+        refs: name of each model.
+        concepts: concept of each model.
+        order: the concepts in the order ``Recognition.scores`` lists them (default: first appearance).
+
+    Returns:
+        One :class:`Recognition` per row; the eq. 3 winner is the best model (ties: the first), its concept
+        the recognised one.
+    """
+    order = list(dict.fromkeys(concepts)) if order is None else list(order)
+    col = {y: k for k, y in enumerate(order)}
+    per_concept, _ = best_per_concept(ll, torch.tensor([col[y] for y in concepts], dtype=torch.long), len(order))
+    out = []
+    for r in range(ll.shape[0]):
+        row = ll[r]
+        best = int(torch.argmax(row))
+        out.append(Recognition(
+            concept=concepts[best],
+            model=refs[best],
+            score=float(row[best]),
+            scores={y: float(per_concept[r, col[y]]) for y in order},
+            log_likelihoods={ref: float(v) for ref, v in zip(refs, row.tolist())},
+        ))
+    return out
 
 
 def recognize_batch(
     memory: ConceptMemory,
     sequences: Sequence[torch.Tensor],
     using: RecallMode = "prototypes",
-    bank=None,
+    bank: HMMBank | None = None,
 ) -> list[Recognition]:
     """Recognise every sequence (already validated) with eqs. 2-3 over ONE [N, M] bank call."""
     cands = candidates(memory, using)
     if not cands:
         return [Recognition(None, None, float("-inf"), {}, {}) for _ in sequences]
-    refs = [c[0] for c in cands]
-    concepts = sorted({c[1] for c in cands})
-    col = {y: k for k, y in enumerate(concepts)}
     ll = score_matrix([c[2] for c in cands], sequences, bank=bank)  # [N, M]
-    per_concept = _per_concept(ll, torch.tensor([col[c[1]] for c in cands]), len(concepts))
-    out = []
-    for r in range(ll.shape[0]):
-        row = ll[r]
-        best = int(torch.argmax(row))  # eq. 3 winner = best model of the best concept (ties: first model)
-        out.append(Recognition(
-            concept=cands[best][1],
-            model=refs[best],
-            score=float(row[best]),
-            scores={y: float(per_concept[r, col[y]]) for y in concepts},
-            log_likelihoods={ref: float(v) for ref, v in zip(refs, row.tolist())},
-        ))
-    return out
-
-
+    return recognize_scores(ll, [c[0] for c in cands], [c[1] for c in cands], order=sorted({c[1] for c in cands}))
 def _length_of(sequences: Sequence[torch.Tensor]) -> int:
     return max(2, int(round(sum(int(s.shape[0]) for s in sequences) / len(sequences))))
 

@@ -2,48 +2,58 @@
 
 Registered by default:
 
-=========  ======  ==========  ============================================================  =================
-name       D       kind        raw input                                                     defaults
-=========  ======  ==========  ============================================================  =================
-visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  10 states, K 0.5
-motor      4       perception  joints [T,4] / [T,5], or a visual trajectory via robot IK      10 states, K 0.5
-auditory   4       perception  WAV path or (waveform, sample_rate) -> MFCC c0..c3            5 states, K 0.9
-emotion    1024    effect      face image -> cropped 32x32 face (Eigenfaces input)           10 states, K 0.5
-tactile    1       effect      head-sensor pressure [T] -> [T, 1]                            10 states, K 0.5
-=========  ======  ==========  ============================================================  =================
+=========  ======  ==========  ============================================================  ======================
+name       D       kind        raw input                                                     defaults (overrides)
+=========  ======  ==========  ============================================================  ======================
+visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full cov, floor 1e-2
+motor      4       perception  joints [T,4] / [T,5], or a visual trajectory via robot IK      full cov, floor 1e-5
+auditory   4       perception  WAV path or (waveform, sample_rate) -> MFCC c0..c3            5 states, K 0.9, 1e-2
+emotion    1024    effect      face image -> cropped 32x32 face (Eigenfaces input)           full cov
+tactile    1       effect      head-sensor pressure [T] -> [T, 1]                            full cov
+=========  ======  ==========  ============================================================  ======================
 
-``modalities.register(Modality(...))`` adds a new one; ``modalities.get(name).extract(raw)`` runs one.
+A modality's defaults are overrides of :class:`cimodel.config.LearnerConfig` (10 states, K_cutoff 0.5, Num_th 3,
+left-right, diagonal covariances floored at 1e-3): ``modalities.get(name).config()`` is its settings,
+``modalities.get(name).learner()`` a learner built with them. ``modalities.register(Modality(...))`` adds a new
+modality; ``modalities.get(name).extract(raw)`` runs one.
 """
 
 from __future__ import annotations
 
 from . import auditory, effects, emotion, motor, tactile, visual
-from .registry import (LearnerDefaults, Modality, ModalityError, UnknownModalityError, get, names, register,
-                       unregister)
+from .registry import Modality, ModalityError, UnknownModalityError, get, names, register, unregister
 
 __all__ = [
-    "LearnerDefaults", "Modality", "ModalityError", "UnknownModalityError", "register", "unregister", "get",
-    "names", "visual", "motor", "auditory", "emotion", "tactile", "effects", "GESTURE_DEFAULTS",
-    "AUDITORY_DEFAULTS",
+    "Modality", "ModalityError", "UnknownModalityError", "register", "unregister", "get",
+    "names", "visual", "motor", "auditory", "emotion", "tactile", "effects",
 ]
 
-GESTURE_DEFAULTS = LearnerDefaults(n_states=10, covariance_type="full", k_cutoff=0.5)
-"""Sec. V-A / VI: 10 HMM states, K_cutoff = 0.5, Num_th = 3."""
-AUDITORY_DEFAULTS = LearnerDefaults(n_states=5, covariance_type="diag", k_cutoff=0.9)
-"""Sec. V-B: 5 HMM states, K_cutoff = 0.9 (other settings as in Sec. V-A)."""
+# Learner settings of the built-in modalities, as overrides of cimodel.config.LearnerConfig. The paper states
+# 10 states, K_cutoff 0.5, Num_th 3 (Sec. V-A, VI: the LearnerConfig defaults) and 5 states, K_cutoff 0.9 for
+# speech (Sec. V-B). Our choices where it is silent: full covariances for the low-dimensional gestures and
+# diagonal ones for the MFCCs; covariance floors in each modality's own units (dx, dy pixels; joint radians;
+# MFCCs).
+_GESTURE = {"covariance_type": "full"}
+_DEFAULTS = {
+    "visual": {**_GESTURE, "min_covar": 1e-2},
+    "motor": {**_GESTURE, "min_covar": 1e-5},
+    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2},
+    "emotion": _GESTURE,
+    "tactile": _GESTURE,
+}
 
 
 def _register_defaults() -> None:
     for m in (
-        Modality("visual", 2, visual.extract, GESTURE_DEFAULTS,
+        Modality("visual", 2, visual.extract, _DEFAULTS["visual"],
                  description="hand trajectory displacements {dx, dy} in image pixels (Sec. V-A)"),
-        Modality("motor", 4, motor.extract, GESTURE_DEFAULTS,
+        Modality("motor", 4, motor.extract, _DEFAULTS["motor"],
                  description="RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll in rad (Sec. V-A2, VI)"),
-        Modality("auditory", 4, auditory.extract, AUDITORY_DEFAULTS,
+        Modality("auditory", 4, auditory.extract, _DEFAULTS["auditory"],
                  description="MFCC c0..c3 of silence-trimmed speech (Sec. V-B)"),
-        Modality("emotion", 32 * 32, emotion.extract, GESTURE_DEFAULTS, kind="effect",
+        Modality("emotion", 32 * 32, emotion.extract, _DEFAULTS["emotion"], kind="effect",
                  description="cropped, standardised face for the Eigenfaces effect recogniser (Sec. VI)"),
-        Modality("tactile", 1, tactile.extract, GESTURE_DEFAULTS, kind="effect",
+        Modality("tactile", 1, tactile.extract, _DEFAULTS["tactile"], kind="effect",
                  description="head touch-sensor pressure; a caress is the Love effect (Sec. VI)"),
     ):
         register(m, overwrite=True)

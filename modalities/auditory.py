@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.io import wavfile
 
 from ._checks import as_float_array
 
@@ -31,8 +32,6 @@ __all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract"]
 
 def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     """WAV file -> ``(waveform [N] float64 in [-1, 1], sample_rate)``; multi-channel audio is averaged to mono."""
-    from scipy.io import wavfile
-
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"WAV file not found: {path}")

@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 
 import cv2
 import numpy as np
+import torch
 
 __all__ = ["EXPRESSIONS", "render_face", "detect_face", "crop_face", "EigenfacesClassifier", "extract"]
 
@@ -321,6 +322,4 @@ class EigenfacesClassifier:
 
 def extract(raw: Any, *, face_detector: FaceDetector = "contour", crop_size: int = 32) -> "Any":
     """Emotion perception ``[1, crop_size**2]``: the detected, cropped, standardised face (Eigenfaces input)."""
-    import torch
-
     return torch.from_numpy(crop_face(raw, face_detector, crop_size)[None, :].copy())

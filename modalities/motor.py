@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from . import visual
 from ._checks import as_float_array
 
 __all__ = ["JOINT_NAMES", "JOINT_LIMITS", "JOINT_LIMIT_TOL", "check_joints", "extract"]
@@ -59,13 +60,11 @@ def extract(raw: Any, *, ik_kwargs: dict[str, Any] | None = None, **visual_kwarg
                                  "apply only to visual input")
             return torch.from_numpy(check_joints(a[:, :4], "motor input").copy())
         raw = a
-    from . import visual
-
     xy = visual.trajectory(raw, **visual_kwargs)
     if xy.shape[0] < 2:
         raise ValueError(f"motor input: trajectory has {xy.shape[0]} point(s); at least 2 are needed")
     try:
-        import robot
+        import robot  # lazy: robot loads pytorch-kinematics and the Nao URDF (about a second); only IK needs it
         to_motor = robot.trajectory_to_motor
     except (ImportError, AttributeError) as exc:
         raise RuntimeError("motor input: a visual trajectory needs robot.trajectory_to_motor "

@@ -2,25 +2,35 @@
 
 A *modality* turns a raw signal (video frames, stylus points, a WAV file, joint angles, a face image, a
 touch signal) into the perception sequence ``[T, D]`` that the HMM exemplars and prototypes learn
-(Sections V-A, V-B and VI of the paper).  Adding a modality takes a few lines::
+(Sections V-A, V-B and VI of the paper).  Its learner defaults are overrides of the one settings object
+:class:`cimodel.config.LearnerConfig`, so a modality's learner is one call away::
+
+    learner = modalities.get("auditory").learner()              # RBCIL with 5 states, K_cutoff 0.9 (Sec. V-B)
+    learner = modalities.get("motor").learner(EBCIL, seed=3)    # any learner class, any override
+
+Adding a modality takes a few lines::
 
     import modalities
     modalities.register(modalities.Modality(
         name="pen_speed", n_features=1,
-        extractor=lambda raw: np.linalg.norm(np.diff(raw, axis=0), axis=1, keepdims=True)))
+        extractor=lambda raw: np.linalg.norm(np.diff(raw, axis=0), axis=1, keepdims=True),
+        defaults={"n_states": 6}))
 """
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from typing import Any, Callable, Literal
+from types import MappingProxyType
+from typing import Any, Callable, Literal, Mapping
 
 import numpy as np
 import torch
 
+from cimodel.config import LearnerConfig
+from cimodel.learners import RBCIL, ConceptLearner
+
 __all__ = [
-    "LearnerDefaults",
     "Modality",
     "ModalityError",
     "UnknownModalityError",
@@ -42,42 +52,6 @@ class UnknownModalityError(ModalityError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
-@dataclass(frozen=True)
-class LearnerDefaults:
-    """Default concept-learner settings of a modality (paper Sec. V-A, V-B, VI).
-
-    ``n_states``: HMM states (10 for visual/motor/kinesthetic, 5 for auditory);
-    ``k_cutoff``: K_cutoff of the clustering threshold D_cutoff (eq. 20; 0.5, auditory 0.9);
-    ``num_th``: Num_th, minimum cluster size for a new perceptual prototype (3);
-    ``covariance_type`` / ``topology`` / ``max_jump``: HMM structure (the paper does not state them; these are
-    our choices: left-right models, full covariances for the low-dimensional trajectories, diagonal for MFCCs).
-    """
-
-    n_states: int = 10
-    covariance_type: Literal["diag", "full"] = "full"
-    k_cutoff: float = 0.5
-    topology: Literal["left-right", "ergodic"] = "left-right"
-    max_jump: int = 1
-    num_th: int = 3
-
-    def __post_init__(self) -> None:
-        if int(self.n_states) != self.n_states or self.n_states < 1:
-            raise ModalityError(f"n_states must be a positive integer, got {self.n_states!r}")
-        if self.covariance_type not in ("diag", "full"):
-            raise ModalityError(f"covariance_type must be 'diag' or 'full', got {self.covariance_type!r}")
-        if self.topology not in ("left-right", "ergodic"):
-            raise ModalityError(f"topology must be 'left-right' or 'ergodic', got {self.topology!r}")
-        if not (np.isfinite(self.k_cutoff) and self.k_cutoff > 0):
-            raise ModalityError(f"k_cutoff must be a positive finite number, got {self.k_cutoff!r}")
-        if self.max_jump < 1 or self.num_th < 1:
-            raise ModalityError("max_jump and num_th must be >= 1")
-
-    def hmm_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for ``cimodel.hmm.GaussianHMM`` (``n_features`` comes from the modality)."""
-        return dict(n_states=self.n_states, covariance_type=self.covariance_type, topology=self.topology,
-                    max_jump=self.max_jump)
-
-
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
@@ -85,8 +59,16 @@ _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 class Modality:
     """One perception channel: ``extract(raw) -> Tensor [T, n_features]`` plus learner defaults.
 
-    ``kind`` is ``"perception"`` for sequences that HMMs learn (visual, motor, auditory) and ``"effect"`` for
-    the EBCIL effect channels (emotion, tactile) whose output feeds an effect recogniser.
+    Args:
+        name: identifier-like name.
+        n_features: the dimension D of the sequences ``extract`` returns.
+        extractor: raw signal -> ``[T, n_features]`` array or tensor.
+        defaults: the modality's learner settings as overrides of :class:`cimodel.config.LearnerConfig`
+            (e.g. ``{"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2}``); checked on construction.
+        kind: ``"perception"`` for sequences that HMMs learn (visual, motor, auditory) and ``"effect"`` for
+            the EBCIL effect channels (emotion, tactile) whose output feeds an effect recogniser.
+        description: one line for listings.
+
     ``extract`` checks the extractor's output (a finite, non-empty ``[T, n_features]`` array) so a wrongly
     written extractor fails loudly, and returns it as a tensor of ``dtype`` (float64 by default).
     """
@@ -94,7 +76,7 @@ class Modality:
     name: str
     n_features: int
     extractor: Callable[..., Any] = field(repr=False)
-    defaults: LearnerDefaults = field(default_factory=LearnerDefaults)
+    defaults: Mapping[str, Any] = field(default_factory=dict)
     kind: Literal["perception", "effect"] = "perception"
     description: str = ""
 
@@ -105,10 +87,36 @@ class Modality:
             raise ModalityError(f"n_features must be a positive integer, got {self.n_features!r}")
         if not callable(self.extractor):
             raise ModalityError(f"extractor of modality {self.name!r} is not callable")
-        if not isinstance(self.defaults, LearnerDefaults):
-            raise ModalityError(f"defaults of modality {self.name!r} must be a LearnerDefaults")
+        if not isinstance(self.defaults, Mapping):
+            raise ModalityError(f"defaults of modality {self.name!r} must be a mapping of LearnerConfig "
+                                f"settings, got {type(self.defaults).__name__}")
+        if "n_features" in self.defaults:
+            raise ModalityError(f"defaults of modality {self.name!r} may not set n_features (it is the "
+                                "modality's own)")
+        object.__setattr__(self, "defaults", MappingProxyType(dict(self.defaults)))
+        try:
+            self.config()
+        except (TypeError, ValueError) as exc:
+            raise ModalityError(f"defaults of modality {self.name!r}: {exc}") from None
         if self.kind not in ("perception", "effect"):
             raise ModalityError(f"kind must be 'perception' or 'effect', got {self.kind!r}")
+
+    def config(self, **overrides: Any) -> LearnerConfig:
+        """The modality's learner settings: :class:`LearnerConfig` defaults, the modality's, then ``overrides``."""
+        return LearnerConfig.build(self.n_features, **{**self.defaults, **overrides})
+
+    def learner(self, algorithm: type[ConceptLearner] = RBCIL, /, **overrides: Any) -> ConceptLearner:
+        """A fresh learner with the modality's settings.
+
+        Args:
+            algorithm: the learner class (``RBCIL`` by default, or ``EBCIL``).
+            **overrides: settings over the modality's (e.g. ``seed=3``) and other constructor arguments
+                (``motor_inverse``, EBCIL's ``effect_recognizer``).
+        """
+        fields = set(LearnerConfig.field_names())
+        settings = {k: v for k, v in overrides.items() if k in fields}
+        extras = {k: v for k, v in overrides.items() if k not in fields}
+        return algorithm(self.config(**settings), **extras)
 
     def extract(self, raw: Any, *, dtype: torch.dtype = torch.float64, **kwargs: Any) -> torch.Tensor:
         """Raw signal -> perception sequence ``[T, n_features]`` (extra keyword arguments go to the extractor)."""

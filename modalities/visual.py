@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
+from scipy.signal import savgol_filter
 
 from ._checks import as_float_array
 
@@ -335,8 +336,6 @@ def smooth_path(xy: np.ndarray, window: int = DEFAULT_SMOOTHING, order: int = 2)
     differencing a raw track gives {dx, dy} dominated by noise; a short polynomial smoother (as trackers
     commonly apply) keeps the motion and removes most of the jitter.
     """
-    from scipy.signal import savgol_filter
-
     w = min(int(window), xy.shape[0] - (1 - xy.shape[0] % 2))  # odd and <= T
     if w <= order + 1:
         return xy

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from cimodel.hmm import CheckpointError, GaussianHMM
+import cimodel.hmm.serialization as ser
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners import RBCIL, MemoryFileError, SimulatedTeacher
 
@@ -36,8 +37,6 @@ def test_failed_learner_save_keeps_previous_file(tmp_path):
 
 
 def test_failed_hmm_save_keeps_previous_file(tmp_path, monkeypatch):
-    import cimodel.hmm.serialization as ser
-
     m = GaussianHMM(3, 2).fit([torch.randn(20, 2, dtype=torch.float64)])
     path = tmp_path / "hmm.pt"
     m.save(path)

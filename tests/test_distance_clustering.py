@@ -7,6 +7,7 @@ import torch
 
 from cimodel.clustering import complete_link_clusters, d_cutoff, plan_clusters
 from cimodel.distance import pseudo_distance_matrix, symmetric_distance_matrix, symmetrize
+from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
 
 
@@ -19,8 +20,6 @@ def _line(T, direction, g, noise=0.05):
 
 @pytest.fixture(scope="module")
 def models():
-    from cimodel.hmm import GaussianHMM, fit_models
-
     g = torch.Generator().manual_seed(0)
     groups = [[_line(40, 1.0, g) for _ in range(3)], [_line(40, 1.0, g) for _ in range(3)],
               [_line(40, -1.0, g) for _ in range(3)]]
@@ -42,8 +41,6 @@ def test_generated_distance_matrix_is_batched_reproducible_and_separates(models)
 
 
 def test_generated_distance_matches_eq18_by_hand(models):
-    from cimodel.hmm import HMMBank
-
     ms, _ = models
     d = pseudo_distance_matrix(ms, n_samples=2, length=30, generator=torch.Generator().manual_seed(9))
     bank = HMMBank(ms)
@@ -57,8 +54,6 @@ def test_generated_distance_matches_eq18_by_hand(models):
 def test_training_source_uses_own_sequences_per_frame(models):
     ms, groups = models
     d = pseudo_distance_matrix(ms, source="training", sequences=groups)
-    from cimodel.hmm import HMMBank
-
     bank = HMMBank(ms)
     one = lambda x, k: float(bank.log_likelihood([x]).detach()[0, k])
     manual = np.mean([(one(s, 1) - one(s, 2)) / s.shape[0] for s in groups[1]])

@@ -6,8 +6,10 @@ import warnings
 from collections import Counter
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
+import torch
 from scipy.io import wavfile
 
 from cimodel.experiments.data import Dataset, Demonstration
@@ -129,12 +131,6 @@ def test_noise_levels_change_the_jitter():
 
 
 def test_signs_with_motor_through_robot_ik():
-    try:
-        from cimodel.experiments.signs import _robot_trajectory_to_motor
-        _robot_trajectory_to_motor()
-    except ImportError as exc:
-        pytest.skip(f"robot IK not available yet: {exc}")
-    import torch
     torch.set_num_threads(1)
     demos = generate_signs(counts={("Tick", "1"): 2, ("Heart", "2"): 1}, seed=3, with_motor=True)
     lim = S2.JOINT_LIMITS
@@ -149,10 +145,6 @@ def test_signs_with_motor_through_robot_ik():
 
 
 def test_signs_render_video():
-    try:
-        from modalities.visual import render_trajectory_video  # noqa: F401
-    except ImportError as exc:
-        pytest.skip(f"modalities.visual.render_trajectory_video not available yet: {exc}")
     d = generate_signs(counts={("Arc", "1"): 1}, render_video=True)[0]
     assert d.frames.shape[:1] == (len(d.trajectory),) and d.frames.shape[1:3] == (480, 640)
     with pytest.raises(ValueError, match="GiB"):
@@ -384,7 +376,6 @@ def test_scenario2_actions_are_distinct_but_varied(scenario2):
 
 
 def test_scenario2_effects_rendered_or_from_folder(tmp_path):
-    import cv2
     for e in S2.FACE_EXPRESSIONS:
         (tmp_path / e).mkdir()
         for i in range(2):
@@ -400,18 +391,10 @@ def test_scenario2_effects_rendered_or_from_folder(tmp_path):
     (tmp_path / "happy" / "1.png").unlink()
     with pytest.raises(ValueError, match="happy"):
         S2.generate_scenario2(n_per_action=1, actions=acts, faces_dir=tmp_path)
-    try:
-        from modalities.emotion import render_face  # noqa: F401
-    except ImportError as exc:
-        pytest.skip(f"modalities.emotion.render_face not available yet: {exc}")
     rendered = S2.generate_scenario2(n_per_action=1, actions=acts)
     assert all(d.effect["face"].ndim == 2 and d.effect["face"].dtype == np.uint8 for d in rendered)
 
 
 def test_scenario2_love_touch_effect():
-    try:
-        from modalities.tactile import caress_signal  # noqa: F401
-    except ImportError as exc:
-        pytest.skip(f"modalities.tactile.caress_signal not available yet: {exc}")
     demos = S2.generate_scenario2(n_per_action=2, actions=["Air Kiss", "Caressing the Face"])
     assert all("touch" in d.effect and d.meta["effect_label"] == "caress" for d in demos)

@@ -34,7 +34,7 @@ def trained():
         for c in stream:
             learner.observe(demo(m, c, rng), teacher.judging(c))
         learners[m] = learner
-        keys[m] = dict(teacher.founders)
+        keys[m] = dict(teacher.concept_labels)
     test = [(c, {m: demo(m, c, rng) for m in ("a", "b")}) for _ in range(10) for c in "ABC"]
     return learners, keys, test
 
@@ -44,20 +44,20 @@ def test_fusion_beats_each_modality_alone(trained):
     truth = [c for c, _ in test]
     accs = {}
     for combo in (("a",), ("b",), ("a", "b")):
-        rec = MultimodalRecognizer({m: learners[m] for m in combo}, concept_keys={m: keys[m] for m in combo})
+        rec = MultimodalRecognizer({m: learners[m] for m in combo}, concept_labels={m: keys[m] for m in combo})
         out = rec.recognize_batch([{m: p[m] for m in combo} for _, p in test])
         accs[combo] = np.mean([o.concept == y for o, y in zip(out, truth)])
     assert accs[("a", "b")] >= 0.95
     assert accs[("a", "b")] > accs[("a",)] + 0.15
     assert accs[("a", "b")] > accs[("b",)] + 0.15
     # each modality alone gets the concept it can separate right
-    rec_a = MultimodalRecognizer({"a": learners["a"]}, concept_keys={"a": keys["a"]})
+    rec_a = MultimodalRecognizer({"a": learners["a"]}, concept_labels={"a": keys["a"]})
     assert all(r.concept == "C" for r in rec_a.recognize_batch([{"a": p["a"]} for c, p in test if c == "C"]))
 
 
 def test_fused_score_is_sum_of_per_frame_terms_and_confidence(trained):
     learners, keys, test = trained
-    rec = MultimodalRecognizer(learners, concept_keys=keys)
+    rec = MultimodalRecognizer(learners, concept_labels=keys)
     c, item = test[0]
     out = rec.recognize(item)
     # eq. 24 by hand: per modality, max over the concept's prototypes of log P / T
@@ -75,14 +75,14 @@ def test_fused_score_is_sum_of_per_frame_terms_and_confidence(trained):
     confused = [(c, p) for c, p in test if c in "AB"]
     truth = [c for c, _ in confused]
     conf_fused = recognition_confidence(rec.recognize_batch([p for _, p in confused]), truth)
-    single = MultimodalRecognizer({"a": learners["a"]}, concept_keys={"a": keys["a"]})
+    single = MultimodalRecognizer({"a": learners["a"]}, concept_labels={"a": keys["a"]})
     conf_a = recognition_confidence(single.recognize_batch([{"a": p["a"]} for _, p in confused]), truth)
     assert conf_a < 0.2 * conf_fused and conf_fused > 0.5
 
 
 def test_skipped_modality_and_errors(trained):
     learners, keys, test = trained
-    rec = MultimodalRecognizer(learners, concept_keys=keys)
+    rec = MultimodalRecognizer(learners, concept_labels=keys)
     # a concept without prototypes in a modality is skipped, not -inf
     assert fuse_scores({"a": {"A": -1.0, "B": -2.0}, "b": {"A": -0.5}}) == {"A": -1.5, "B": -2.0}
     with pytest.raises(ValueError, match="unknown modalities"):

@@ -1,13 +1,21 @@
 """RBCIL (Algorithm 1), EBCIL, recall, teachers, persistence and batch baselines (Sec. IV, V-A3)."""
+import copy
+import dataclasses
 import math
 
 import pytest
 import torch
 
+from cimodel import LearnerConfig, RankedConcept
+from cimodel.memory import ModelRef
+from cimodel.recall import Recognition
+
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
 from cimodel.clustering import Cluster, ClusterPlan
+import cimodel.learners.base as base
 from cimodel.learners import (EBCIL, RBCIL, InteractiveTeacher, MemoryFileError, ScriptedTeacher, SimulatedTeacher,
-                              TeacherError)
+                              TeacherError, plot_gesture)
+from cimodel.memory import Exemplar, Prototype
 
 N_STATES = 6  # tests use 6 states and short sequences to stay fast; the benchmark uses the paper's 10
 
@@ -183,16 +191,12 @@ def test_low_likelihood_rewarded_demo_becomes_exemplar_lines_9_12():
 
 
 def test_cluster_plan_application_update_and_merge(monkeypatch):
-    import cimodel.learners.base as base
-
     learner, g = _three_concepts()
     _until_prototype(learner, "A0", 0, g)
     mem = learner.memory
     # a second perceptual prototype of concept 0 and a few exemplars
     learner._try_clustering  # noqa: B018 (exists)
     extra = learner._fit_groups([[demo("A0", 38, g) for _ in range(3)]])[0]
-    from cimodel.memory import Exemplar, Prototype
-
     p2 = Prototype(mem.new_model_id(), 0, "perceptual", extra, [demo("A0", 38, g)], None, 0)
     mem.ltm.add(p2)
     for _ in range(4):
@@ -208,13 +212,50 @@ def test_cluster_plan_application_update_and_merge(monkeypatch):
     old_ids = {p.id for p in protos}
     seqs = sum(len(p.sequences) for p in protos) + 1
     res = learner._try_clustering(0, 99)
-    assert res["merged"] == 1 and res["consumed"] == 3
+    assert res.merged == 1 and res.consumed == 3
     now = mem.ltm.perceptual(0)
     assert not old_ids & {p.id for p in now} and len(now) == 2  # two old merged into one, plus one new
     merged = max(now, key=lambda p: len(p.sequences))
     assert len(merged.sequences) == seqs
     assert {e.id for e in mem.wm.of_concept(0)} == {e.id for e in exs[3:]}
     assert merged.ll_min == pytest.approx(float(_ll(merged.model, merged.sequences).min()))
+
+
+def test_one_settings_object_with_keyword_overrides():
+    learner = RBCIL(n_features=2, k_cutoff=0.9)
+    assert learner.config == LearnerConfig(n_features=2, k_cutoff=0.9) == RBCIL(2, k_cutoff=0.9).config
+    assert learner.config.covariance_type == "diag" and learner.config.min_covar == 1e-3  # LearnerConfig defaults
+    cfg = LearnerConfig(n_features=2, n_states=N_STATES, seed=4)
+    again = RBCIL(cfg, seed=5)
+    assert again.config == dataclasses.replace(cfg, seed=5) and cfg.seed == 4  # overrides make a copy
+    assert EBCIL(cfg).config is cfg
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.seed = 1
+    with pytest.raises(TypeError, match="unknown learner setting"):
+        RBCIL(2, n_sates=3)
+    with pytest.raises(TypeError, match="n_features"):
+        RBCIL(2, n_features=2)
+    with pytest.raises(ValueError, match="min_covar"):
+        LearnerConfig(n_features=2, min_covar=0.0)
+    assert RBCIL(2, dtype=torch.float32).config.dtype == "float32"
+
+
+def test_rank_concepts_is_the_order_observe_performs(trained, stream):
+    learner, _ = trained
+    x = make_stream(21, n=1)[0][0]
+    snap, n_hist = learner.memory.snapshot(), len(learner.history)
+    ranking = learner.rank_concepts(x)
+    assert learner.memory.snapshot() == snap and len(learner.history) == n_hist  # nothing learnt
+    assert all(isinstance(r, RankedConcept) for r in ranking)
+    assert sorted(r.concept for r in ranking) == sorted(learner.memory.concepts)
+    assert [r.log_likelihood for r in ranking] == sorted((r.log_likelihood for r in ranking), reverse=True)
+    rec = learner.recognize(x)  # eq. 3's winner is line 1's first concept
+    assert (ranking[0].concept, ranking[0].model, ranking[0].log_likelihood) == (rec.concept, rec.model, rec.score)
+    t = ScriptedTeacher([-1] * len(ranking))
+    copy.deepcopy(learner).observe(x, t)
+    assert t.asked == [r.concept for r in ranking]  # lines 1-5 and 19 perform them in this order
+    with pytest.raises(ValueError, match="frame"):
+        learner.rank_concepts(torch.zeros(1, 2, dtype=torch.float64))
 
 
 # --------------------------------------------------------------------------- known structure, EBCIL, variant
@@ -233,14 +274,14 @@ def test_known_structure_recovered(trained, stream):
     for p in mem.ltm.perceptual():
         vs = {variant_of[tuple(s.flatten()[:6].tolist())] for s in p.sequences}
         assert len(vs) == 1  # each perceptual prototype encodes one variant
-        per_label.setdefault(teacher.founders[p.concept], set()).update(vs)
-        per_label.setdefault(("n", teacher.founders[p.concept]), []).append(p.id)
+        per_label.setdefault(teacher.concept_labels[p.concept], set()).update(vs)
+        per_label.setdefault(("n", teacher.concept_labels[p.concept]), []).append(p.id)
     assert {k: len(v) for k, v in per_label.items() if isinstance(k, tuple)} == {("n", "A"): 1, ("n", "B"): 2, ("n", "C"): 1}
     assert per_label["B"] == {"B0", "B1"}
     # recall on held-out demonstrations (eqs. 2-3)
     test = make_stream(100, n=3)
     recs = learner.recognize_batch([x for x, _, _ in test])
-    acc = sum(teacher.founders[r.concept] == c for r, (_, c, _) in zip(recs, test)) / len(test)
+    acc = sum(teacher.concept_labels[r.concept] == c for r, (_, c, _) in zip(recs, test)) / len(test)
     assert acc >= 0.9
 
 
@@ -251,7 +292,7 @@ def test_ebcil_with_perfect_recogniser_reaches_same_concepts(trained, stream):
     part = lambda hist: sorted(sorted(i for i, r in enumerate(hist) if r.concept == y) for y in {r.concept for r in hist})
     assert part(recs) == part(rb.history)
     assert eb.memory.n_perceptual == rb.memory.n_perceptual
-    assert eb.label_to_concept.keys() == {"A", "B", "C"}
+    assert set(eb.memory.concept_labels.values()) == {"A", "B", "C"}
     assert sum(r.first_reward for r in recs[-10:]) >= 8  # recognised before learning, late in the stream
     with pytest.raises(ValueError, match="effect label"):
         eb.observe(stream[0][0], {"face": 3.5})
@@ -389,7 +430,7 @@ def test_save_load_round_trip_and_continue(trained, stream, tmp_path):
         assert ra.concept == rb.concept and ra.log_likelihoods == pytest.approx(rb.log_likelihoods)
     # both continue identically (copies, so the module fixture is not changed)
     a = RBCIL.load(path)
-    ta, tb = SimulatedTeacher(teacher.founders), SimulatedTeacher(teacher.founders)
+    ta, tb = SimulatedTeacher(teacher.concept_labels), SimulatedTeacher(teacher.concept_labels)
     for x, c, _ in make_stream(11, n=1):
         assert a.observe(x, ta.judging(c)).to_dict() == loaded.observe(x, tb.judging(c)).to_dict()
     assert a.memory.snapshot() == loaded.memory.snapshot()
@@ -420,7 +461,7 @@ def test_corrupt_memory_files_fail_cleanly(trained, tmp_path):
     with pytest.raises(MemoryFileError, match="EBCIL"):
         RBCIL.load(tmp_path / "eb.pt")
     eb2 = EBCIL.load(tmp_path / "eb.pt")
-    assert eb2.label_to_concept == {"A": 0}
+    assert eb2.memory.concept_labels == {0: "A"}
 
 
 # --------------------------------------------------------------------------- batch baselines (Sec. V-A3)
@@ -430,6 +471,9 @@ def test_batch_baselines(stream):
     for cls, n_models in ((BatchConceptual, 3), (BatchPerceptual, 4), (BatchBoth, 7)):
         b = cls(2, n_states=N_STATES).fit(xs, ys, vs)
         assert len(b.models) == n_models
+        r = b.recognize(test[0][0])  # the learners' result type: eqs. 2-3 written once
+        assert isinstance(r, Recognition) and isinstance(r.model, ModelRef) and r.concept == test[0][1]
+        assert r.score == max(r.log_likelihoods.values()) == r.scores[r.concept]
         pred = b.predict([x for x, _, _ in test])
         assert sum(p == c for p, (_, c, _) in zip(pred, test)) / len(test) >= 0.9
     assert BatchPerceptual(2, n_states=N_STATES).fit(xs, ys, vs).regenerate("B", "B1", length=20).shape == (20, 2)
@@ -460,8 +504,6 @@ def test_alternative_options_run_and_stay_pure(stream):
 
 
 def test_plot_gesture_saves_png(tmp_path):
-    from cimodel.learners import plot_gesture
-
     out = plot_gesture(demo("A0", 30, _g()), str(tmp_path / "g.png"), title="arc")
     assert (tmp_path / "g.png").stat().st_size > 500 and out.endswith("g.png")
     with pytest.raises(ValueError, match="trajectory"):

@@ -2,6 +2,7 @@
 of the prototypes, fold sweeps over ranks, and clear errors for bad input."""
 import csv
 import math
+from types import SimpleNamespace
 
 import lightning as L
 import numpy as np
@@ -9,10 +10,11 @@ import pytest
 import torch
 
 import modalities
-from cimodel.experiments.lightning import (ConceptLearningModule, ConceptStreamDataModule, DiscriminativeFineTuner,
-                                           FoldSweepDataModule, collate_demonstrations, confusion_matrix,
-                                           finetune_and_compare, fold_trainer, predict_keys, run_fold, run_fold_sweep)
-from cimodel.experiments.lightning import _RankShare
+from cimodel.experiments.finetune import DiscriminativeFineTuner, finetune_and_compare
+from cimodel.experiments.lightning import (ConceptLearningModule, ConceptStreamDataModule, collate_demonstrations,
+                                           fold_trainer, run_trainer_fold)
+from cimodel.experiments.protocol import confusion_matrix, predict_labels
+from cimodel.experiments.sweep import FoldSweepDataModule, _RankShare, run_fold_sweep
 from cimodel.experiments.signs import PAPER_COUNTS, generate_signs
 from cimodel.learners.ebcil import EBCIL
 from cimodel.learners.rbcil import RBCIL
@@ -49,7 +51,7 @@ def learner(**kw):
 def fold_run(signs, tmp_path_factory):
     dm = make_dm(signs, fold=0, seed=0)
     out = tmp_path_factory.mktemp("run")
-    module = run_fold(dm, learner(), seed=0, save_dir=out, enable_progress_bar=True)
+    module = run_trainer_fold(dm, learner(), seed=0, save_dir=out, enable_progress_bar=True)
     return dm, module, out
 
 
@@ -128,11 +130,11 @@ def test_fold_run_logs_csv_metrics(fold_run):
 def test_seeded_fold_runs_are_identical(signs, tmp_path):
     runs = []
     for name in ("a", "b"):
-        module = run_fold(make_dm(signs, fold=1, seed=0), learner(), seed=0, save_dir=tmp_path / name,
+        module = run_trainer_fold(make_dm(signs, fold=1, seed=0), learner(), seed=0, save_dir=tmp_path / name,
                           enable_progress_bar=False)
         runs.append((read_csv(module), module.test_predicted))
     assert runs[0] == runs[1]
-    other = run_fold(make_dm(signs, fold=1, seed=0, order_seed=7), learner(), seed=0, save_dir=tmp_path / "c",
+    other = run_trainer_fold(make_dm(signs, fold=1, seed=0, order_seed=7), learner(), seed=0, save_dir=tmp_path / "c",
                      enable_progress_bar=False)
     assert [r["train/first_reward"] for r in read_csv(other)] != [r["train/first_reward"] for r in runs[0][0]]
 
@@ -150,11 +152,11 @@ def test_ebcil_module_with_effect_labels(signs):
     x, y, v = signs
     effects = [c.lower() for c in y]
     dm = ConceptStreamDataModule(x, y, v, effects=effects, k=3, fold=0)
-    module = ConceptLearningModule(EBCIL(2, n_states=N_STATES, seed=0), key_of_label=str.lower)
+    module = ConceptLearningModule(EBCIL(2, n_states=N_STATES, seed=0), concept_label_of=str.lower)
     trainer = fold_trainer(None, enable_progress_bar=False)
     trainer.fit(module, datamodule=dm)
     trainer.test(module, datamodule=dm, verbose=False)
-    assert set(module.concept_keys.values()) == set(effects)
+    assert set(module.concept_labels.values()) == set(effects)
     assert set(module.test_true) == set(effects)
     assert module.trainer.callback_metrics["test/accuracy"].item() >= 0.6
 
@@ -193,7 +195,7 @@ def test_checkpoint_carries_the_memory(fold_run, tmp_path):
     fresh = ConceptLearningModule(learner())
     fresh.on_load_checkpoint(torch.load(path, weights_only=False))
     assert fresh.learner.memory.ltm_size == module.learner.memory.ltm_size
-    assert predict_keys(fresh.learner, fresh.concept_keys, dm.test_sequences()) == module.test_predicted
+    assert predict_labels(fresh.learner, fresh.concept_labels, dm.test_sequences()) == module.test_predicted
 
 
 def test_confusion_matrix_counts_unrecognised():
@@ -208,7 +210,7 @@ def test_finetuning_lowers_training_cross_entropy(fold_run):
     dm, module, _ = fold_run
     before = {p.id: p.model.means.detach().clone() for p in module.learner.memory.ltm}
     res = finetune_and_compare(module.learner, module.observed, (dm.test_sequences(), dm.test_labels),
-                               concept_keys=module.concept_keys, epochs=15, lr=0.05, return_tuner=True)
+                               concept_labels=module.concept_labels, epochs=15, lr=0.05, return_tuner=True)
     tuner = res["tuner"]
     plain = np.mean([p == t for p, t in zip(module.test_predicted, module.test_true)])
     assert res["plain_accuracy"] == pytest.approx(plain)
@@ -226,8 +228,8 @@ def test_finetuning_lowers_training_cross_entropy(fold_run):
     for p in module.learner.memory.ltm:  # the learner itself is untouched
         assert torch.equal(p.model.means, before[p.id])
     tuned = tuner.finetuned_learner()
-    keys = module.concept_keys
-    assert predict_keys(tuned, keys, dm.test_sequences()) == [keys[c] for c in tuner.predict_concepts(dm.test_sequences())]
+    keys = module.concept_labels
+    assert predict_labels(tuned, keys, dm.test_sequences()) == [keys[c] for c in tuner.predict_concepts(dm.test_sequences())]
 
 
 def test_finetuner_logsumexp_and_errors(fold_run):
@@ -288,8 +290,6 @@ def test_sweep_over_two_ddp_spawn_processes_matches_one(signs):
 
 
 def test_one_fold_refuses_several_processes():
-    from types import SimpleNamespace
-
     module = ConceptLearningModule(learner())
     module._trainer = SimpleNamespace(world_size=2)
     with pytest.raises(ValueError, match="FoldSweepModule"):

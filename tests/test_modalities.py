@@ -16,7 +16,8 @@ from scipy.signal import resample_poly
 import modalities
 from modalities import auditory, emotion, tactile, visual
 from modalities.effects import FacialOrTouchEffect
-from modalities.registry import LearnerDefaults, Modality, ModalityError
+from cimodel import EBCIL, RBCIL, LearnerConfig
+from modalities.registry import Modality, ModalityError
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FSDD = DATA / "fsdd"
@@ -43,12 +44,26 @@ def test_default_modalities_and_paper_defaults():
     assert modalities.names("effect") == ["emotion", "tactile"]
     dims = {n: modalities.get(n).n_features for n in ("visual", "motor", "auditory", "tactile")}
     assert dims == {"visual": 2, "motor": 4, "auditory": 4, "tactile": 1}
-    for name in ("visual", "motor"):
-        d = modalities.get(name).defaults
-        assert (d.n_states, d.k_cutoff, d.num_th) == (10, 0.5, 3)
-    d = modalities.get("auditory").defaults
-    assert (d.n_states, d.k_cutoff) == (5, 0.9)
-    assert d.hmm_kwargs()["n_states"] == 5
+    for name, floor in (("visual", 1e-2), ("motor", 1e-5)):
+        c = modalities.get(name).config()
+        assert (c.n_states, c.k_cutoff, c.num_th, c.covariance_type, c.min_covar) == (10, 0.5, 3, "full", floor)
+        assert c.n_features == modalities.get(name).n_features
+    c = modalities.get("auditory").config()
+    assert (c.n_states, c.k_cutoff, c.covariance_type, c.min_covar) == (5, 0.9, "diag", 1e-2)
+    assert c.hmm_kwargs()["n_states"] == 5
+    # a modality's defaults are overrides of the one LearnerConfig: everything else is LearnerConfig's default
+    base = LearnerConfig(n_features=4)
+    assert c.replace(**{k: getattr(base, k) for k in modalities.get("auditory").defaults}) == base
+
+
+def test_a_modality_learner_in_one_call():
+    learner = modalities.get("auditory").learner()
+    assert isinstance(learner, RBCIL) and learner.config == modalities.get("auditory").config()
+    eb = modalities.get("motor").learner(EBCIL, seed=3, k_cutoff=0.7, effect_recognizer=str.lower)
+    assert isinstance(eb, EBCIL) and eb.effect_recognizer is str.lower
+    assert (eb.config.seed, eb.config.k_cutoff, eb.config.min_covar, eb.config.n_features) == (3, 0.7, 1e-5, 4)
+    with pytest.raises(TypeError, match="unknown learner setting"):
+        modalities.get("visual").config(n_sates=3)
 
 
 def test_unknown_modality_lists_known_names():
@@ -72,7 +87,7 @@ def test_duplicate_registration_needs_overwrite():
 
 def test_new_modality_in_a_few_lines_and_output_checked():
     speed = Modality("pen_speed", 1, lambda xy: np.linalg.norm(np.diff(np.asarray(xy, float), axis=0), axis=1)[:, None],
-                     LearnerDefaults(n_states=4, covariance_type="diag"))
+                     {"n_states": 4, "covariance_type": "diag"})
     modalities.register(speed)
     try:
         out = modalities.get("pen_speed").extract([[0, 0], [3, 4], [3, 5]])
@@ -97,7 +112,11 @@ def test_bad_modality_definitions(kwargs, msg):
     with pytest.raises(ModalityError, match=msg):
         Modality(extractor=lambda r: r, **kwargs)
     with pytest.raises(ModalityError, match="covariance_type"):
-        LearnerDefaults(covariance_type="spherical")
+        Modality("ok", 2, lambda r: r, {"covariance_type": "spherical"})
+    with pytest.raises(ModalityError, match="unknown learner setting"):
+        Modality("ok", 2, lambda r: r, {"n_sates": 3})
+    with pytest.raises(ModalityError, match="n_features"):
+        Modality("ok", 2, lambda r: r, {"n_features": 3})
     with pytest.raises(ModalityError, match="expects a Modality"):
         modalities.register("visual")
 

@@ -12,6 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from cimodel.distance import symmetric_distance_matrix  # noqa: E402
+
 from .protocol import ExperimentResult, FusionResult  # noqa: E402
 
 __all__ = [
@@ -87,7 +89,7 @@ def plot_regenerated_visual(exp: ExperimentResult, path: str | Path, fold: int =
     """Fig. 6(c): generalised trajectories of the perceptual prototypes (solid) over some of their training
     samples (dashed); red circles mark the start. Visual prototypes encode {dx, dy}: paths are integrated."""
     fr = exp.folds[fold]
-    protos = sorted(fr.learner.memory.ltm.perceptual(), key=lambda p: (str(fr.founders.get(p.concept)), p.id))
+    protos = sorted(fr.learner.memory.ltm.perceptual(), key=lambda p: (str(fr.concept_labels.get(p.concept)), p.id))
     n = max(1, len(protos))
     cols = min(6, n)
     rows = int(np.ceil(n / cols))
@@ -102,7 +104,7 @@ def plot_regenerated_visual(exp: ExperimentResult, path: str | Path, fold: int =
             ax.plot(tr[:, 0], -tr[:, 1], "--", color="0.6", lw=0.8)
         ax.plot(gen[:, 0], -gen[:, 1], "-", color="C0", lw=1.6)
         ax.plot(gen[0, 0], -gen[0, 1], "o", mfc="none", mec="red", ms=7)
-        ax.set_title(f"{fr.founders.get(p.concept)} (#{p.id}, n={len(p.sequences)})", fontsize=8)
+        ax.set_title(f"{fr.concept_labels.get(p.concept)} (#{p.id}, n={len(p.sequences)})", fontsize=8)
         ax.set_aspect("equal", adjustable="datalim")
         ax.axis("on")
         ax.set_xticks([])
@@ -117,7 +119,7 @@ def plot_regenerated_motor(exp: ExperimentResult, path: str | Path, fold: int = 
     perceptual prototype, else the stored motor program) over its training samples."""
     fr = exp.folds[fold]
     learner = fr.learner
-    concepts = sorted(learner.memory.concepts, key=lambda c: str(fr.founders.get(c)))
+    concepts = sorted(learner.memory.concepts, key=lambda c: str(fr.concept_labels.get(c)))
     fig, axes = plt.subplots(len(concepts), 1, figsize=(7, 1.9 * len(concepts)), squeeze=False)
     for ax, c in zip(axes[:, 0], concepts):
         reg = learner.regenerate(c)
@@ -128,7 +130,7 @@ def plot_regenerated_motor(exp: ExperimentResult, path: str | Path, fold: int = 
                     ax.plot(s[:, j].numpy(), "--", color=f"C{j}", lw=0.6, alpha=0.6)
         for j in range(traj.shape[1]):
             ax.plot(traj[:, j], color=f"C{j}", lw=1.5, label=joint_names[j] if j < len(joint_names) else f"joint {j}")
-        ax.set_title(f"{fr.founders.get(c)}: regenerated from {reg.kind.replace('_', ' ')}", fontsize=8)
+        ax.set_title(f"{fr.concept_labels.get(c)}: regenerated from {reg.kind.replace('_', ' ')}", fontsize=8)
         ax.set_ylabel("rad")
     axes[0, 0].legend(fontsize=6, ncol=4, loc="upper right")
     axes[-1, 0].set_xlabel("frame")
@@ -150,8 +152,6 @@ def classical_mds(d: np.ndarray, dims: int = 2) -> np.ndarray:
 
 def plot_proto_symbol_space(exp: ExperimentResult, path: str | Path, fold: int = 0, seed: int = 0) -> str:
     """Figs. 6(d)/7(c)/9(c)/11(c): the proto-symbol space, MDS of eq. 19 distances among perceptual prototypes."""
-    from cimodel.distance import symmetric_distance_matrix
-
     fr = exp.folds[fold]
     protos = sorted(fr.learner.memory.ltm.perceptual(), key=lambda p: p.id)
     fig, ax = plt.subplots(figsize=(5, 4.2))
@@ -162,7 +162,7 @@ def plot_proto_symbol_space(exp: ExperimentResult, path: str | Path, fold: int =
         xy = classical_mds(np.sqrt(np.clip(d, 0, None)))
         names = exp.concept_names
         for p, (x, y) in zip(protos, xy):
-            label = fr.founders.get(p.concept)
+            label = fr.concept_labels.get(p.concept)
             k = names.index(label) if label in names else 0
             ax.scatter(x, y, color=f"C{k}", s=40)
             ax.annotate(f"{label}", (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
@@ -174,12 +174,12 @@ def plot_proto_symbol_space(exp: ExperimentResult, path: str | Path, fold: int =
 
 def plot_confusion(exp: ExperimentResult, path: str | Path) -> str:
     """Figs. 6(e)/7(d)/9(d): average row-normalised confusion matrix over the folds."""
+    names = exp.concept_names
     mats = []
     for f in exp.folds:
-        c = f.confusion
+        c = f.confusion[: len(names), : len(names)]  # the concept names' rows / columns (not "no concept")
         mats.append(c / np.clip(c.sum(1, keepdims=True), 1, None))
     m = np.mean(mats, axis=0)
-    names = exp.concept_names
     fig, ax = plt.subplots(figsize=(4.8, 4.2))
     im = ax.imshow(m, cmap="Blues", vmin=0, vmax=1)
     for i in range(len(names)):

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.io import wavfile
 
 from .data import Demonstration
+from .signs import PAPER_COUNTS
 
 __all__ = [
     "DIGIT_TO_CONCEPT", "DIGIT_TO_SIGN", "SIGN_TO_DIGIT", "FSDD_PATTERN", "FSDDFile", "FSDDScan",
@@ -186,8 +187,6 @@ def select_paper_counts(
     Default counts are Section V-A's (digit 0: 22 for Heart 1, digit 1: 21 for Heart 2, ...; 210 in all),
     drawn at random (seeded) with speakers as balanced as the folder allows. Result sorted by digit.
     """
-    from .signs import PAPER_COUNTS
-
     counts = dict(PAPER_COUNTS if counts is None else counts)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xF5DD]))
     out: list[Demonstration] = []

@@ -5,16 +5,14 @@ from __future__ import annotations
 import json
 import platform
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from . import figures as F
 from .protocol import PAPER_RESULTS, ExperimentResult
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .reproduce import ReproduceConfig, Reproduction
+from .reproduction import ReproduceConfig, Reproduction
 
 __all__ = ["write_report", "metrics_dict"]
 
@@ -44,7 +42,7 @@ def _prototype_table(exp: ExperimentResult, paper_totals: list[int] | None) -> l
     return lines
 
 
-def metrics_dict(rep: "Reproduction", cfg: "ReproduceConfig") -> dict[str, Any]:
+def metrics_dict(rep: Reproduction, cfg: ReproduceConfig) -> dict[str, Any]:
     """Machine-readable results: per scenario and modality, mean/std test accuracy and prototype counts per fold."""
     out: dict[str, Any] = {
         "config": {"k": cfg.k, "seed": cfg.seed, "fsdd": str(cfg.fsdd) if cfg.fsdd else None,
@@ -82,7 +80,7 @@ def metrics_dict(rep: "Reproduction", cfg: "ReproduceConfig") -> dict[str, Any]:
     return out
 
 
-def write_report(rep: "Reproduction", out: Path, cfg: "ReproduceConfig") -> None:
+def write_report(rep: Reproduction, out: Path, cfg: ReproduceConfig) -> None:
     out = Path(out)
     figs = out / "figures"
     lines = ["# cimodel reproduction report", "",

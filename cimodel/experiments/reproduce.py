@@ -11,63 +11,46 @@ writers mixed across folds and writers left out.
 from __future__ import annotations
 
 import json
+import logging
 import time
+import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
+
+import modalities
+from cimodel.config import LearnerConfig
+from modalities.effects import FacialOrTouchEffect
+from modalities.emotion import EigenfacesClassifier, render_face
 
 from .data import Dataset
-from .protocol import ExperimentResult, FusionResult, features_for, run_experiment, run_fusion, settings_for
+from .dollar1 import load_dollar1
+from .fsdd import load_fsdd, pair_with_gestures, select_paper_counts
+from .protocol import features_for, run_experiment, run_fusion
+from .report import write_report
+from .reproduction import ReproduceConfig, Reproduction
+from .scenario2 import generate_scenario2
+from .signs import generate_signs
 
 __all__ = ["ReproduceConfig", "Reproduction", "reproduce", "build_effect_recognizer", "dollar1_dataset"]
 
 
-@dataclass
-class ReproduceConfig:
-    out: Path
-    fsdd: Path | None = None
-    dollar1: Path | None = None
-    k: int = 5
-    seed: int = 0
-    dollar1_reps: int = 2
-    dollar1_speeds: tuple[str, ...] = ("medium",)
-    compare_without_cp: bool = True
-    baselines: bool = True
-    finetune: bool = True
-    finetune_epochs: int = 5  # Lightning fine-tuning epochs per fold (each ~2 s on one core)
-    scenario1: tuple[str, ...] | None = ("visual", "motor", "auditory")  # modalities; None skips Scenario 1
-    scenario2: bool = True
-    faces_dir: Path | None = None
-    sign_counts: dict[tuple[str, str], int] | None = None  # None: the paper's 210 (Sec. V-A)
-    scenario2_per_action: int = 15  # Sec. VI: 15 demonstrations per action
-    overrides: dict[str, Any] = field(default_factory=dict)  # LearnerSettings fields over the paper's values
-
-
-@dataclass
-class Reproduction:
-    experiments: dict[str, ExperimentResult] = field(default_factory=dict)
-    fusion: FusionResult | None = None
-    dollar1: dict[str, ExperimentResult] = field(default_factory=dict)
-    finetune: list[dict[str, Any]] = field(default_factory=list)
-    timings: dict[str, float] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-    figures: list[str] = field(default_factory=list)
+def _settings(cfg: ReproduceConfig, modality: str) -> LearnerConfig:
+    """The modality's learner settings with the run's overrides."""
+    return modalities.get(modality).config(**cfg.overrides)
 
 
 def build_effect_recognizer(seed: int = 0, n_per_class: int = 20, faces_dir: Path | None = None):
     """The robot's prior knowledge of effects (Sec. VI): Eigenfaces on faces it saw before and the touch-sensor
     caress recogniser. Faces are rendered with other seeds than the experiment's, or, with ``faces_dir``
     (``faces_dir/<expression>/*.png``), every other real image of each expression is used for training."""
-    from modalities.effects import FacialOrTouchEffect
-    from modalities.emotion import EigenfacesClassifier, render_face
-
     images, labels = [], []
     if faces_dir is not None:
-        import cv2
+        import cv2  # lazy: OpenCV is needed only to read real face images
 
         for sub in sorted(p for p in Path(faces_dir).iterdir() if p.is_dir()):
             for f in sorted(sub.glob("*.png"))[::2]:
@@ -90,8 +73,6 @@ def build_effect_recognizer(seed: int = 0, n_per_class: int = 20, faces_dir: Pat
 
 def dollar1_dataset(folder: Path, reps: int, speeds: tuple[str, ...], seed: int = 0) -> Dataset:
     """The $1 logs as relational concepts, ``reps`` repetitions per gesture, writer and speed (seeded pick)."""
-    from .dollar1 import load_dollar1
-
     demos = load_dollar1(folder, speeds=speeds)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0xD011]))
     groups: dict[tuple, list] = {}
@@ -107,8 +88,6 @@ def dollar1_dataset(folder: Path, reps: int, speeds: tuple[str, ...], seed: int 
 def _progress_factory(enabled: bool) -> tuple[Callable[[str, int, int], None] | None, Callable[[], None]]:
     if not enabled:
         return None, lambda: None
-    from tqdm.auto import tqdm
-
     state: dict[str, Any] = {"bar": None, "desc": None}
 
     def cb(desc: str, done: int, total: int) -> None:
@@ -131,9 +110,6 @@ def _progress_factory(enabled: bool) -> tuple[Callable[[str, int, int], None] | 
 
 def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
     """Scenario 1 (Sec. V): the sign concepts from visual, motor and (with FSDD) auditory perceptions."""
-    from .fsdd import load_fsdd, pair_with_gestures, select_paper_counts
-    from .signs import generate_signs
-
     # ---------------------------------------------------------------- Scenario 1 data
     t = time.perf_counter()
     signs = generate_signs(counts=cfg.sign_counts, seed=cfg.seed, with_motor=True)
@@ -161,7 +137,7 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
         log(f"Scenario 1, {m}: {cfg.k}-fold RBCIL" + (" with and without conceptual prototypes" if cfg.compare_without_cp else ""))
         rep.experiments[m] = run_experiment(
             f"{m}", ds1, m, k=cfg.k, seed=cfg.seed, features=feats[m], motor_programs=motor_programs,
-            settings=settings_for(m, **cfg.overrides),
+            settings=_settings(cfg, m),
             compare_without_cp=cfg.compare_without_cp, baselines=cfg.baselines, progress=cb,
         )
         close()
@@ -178,13 +154,10 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
     if cfg.finetune and "visual" in rep.experiments:
         t = time.perf_counter()
         try:
-            from .lightning import finetune_and_compare
+            from .finetune import finetune_and_compare  # lazy: imports lightning, needed only here
         except ImportError as exc:  # pragma: no cover - reported, not hidden
             rep.notes.append(f"Discriminative fine-tuning skipped: {exc}")
         else:
-            import logging
-            import warnings
-
             exp = rep.experiments["visual"]
             # Lightning's banner lines (GPU/TPU available, tips) once per fold would drown the run's own log
             logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
@@ -194,7 +167,7 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
                 # training targets: the concept each demonstration ended in (the learner's own records)
                 train = [exp.features[i] for i in fr.train_index]
                 test = ([exp.features[i] for i in fr.test_index], fr.test_true)
-                res = finetune_and_compare(fr.learner, train, test, concept_keys=fr.founders, seed=cfg.seed,
+                res = finetune_and_compare(fr.learner, train, test, concept_labels=fr.concept_labels, seed=cfg.seed,
                                            epochs=cfg.finetune_epochs)
                 keep = ("plain_accuracy", "finetuned_accuracy", "initial_ce", "final_ce", "n_prototypes")
                 rep.finetune.append({"fold": fr.fold, **{k: res[k] for k in keep}})
@@ -203,9 +176,6 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
 
 def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str], None] = print) -> Reproduction:
     """Run everything, write figures, ``report.md`` and ``metrics.json`` into ``cfg.out``."""
-    from .report import write_report
-    from .scenario2 import generate_scenario2
-
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     rep = Reproduction()
@@ -228,7 +198,7 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
                          f"{effect_acc:.3f}" + (f" (faces from {cfg.faces_dir})" if cfg.faces_dir else " (rendered faces)"))
         rep.experiments["scenario2"] = run_experiment(
             "scenario2", ds2, "motor", k=cfg.k, seed=cfg.seed, effect_recognizer=recognizer, baselines=cfg.baselines,
-            settings=settings_for("motor", **cfg.overrides),
+            settings=_settings(cfg, "motor"),
             progress=cb,
         )
         close()
@@ -245,13 +215,13 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
         f3 = features_for(ds3, "visual")
         rep.dollar1["writers_mixed"] = run_experiment(
             "dollar1 writers mixed", ds3, "visual", k=cfg.k, seed=cfg.seed, features=f3,
-            settings=settings_for("visual", **cfg.overrides),
+            settings=_settings(cfg, "visual"),
             compare_without_cp=False, baselines=cfg.baselines, progress=cb)
         close()
         n_groups = min(cfg.k, len(ds3.subjects))
         rep.dollar1["writers_left_out"] = run_experiment(
             "dollar1 writers left out", ds3, "visual", k=n_groups, seed=cfg.seed, features=f3,
-            settings=settings_for("visual", **cfg.overrides),
+            settings=_settings(cfg, "visual"),
             compare_without_cp=False, baselines=cfg.baselines, progress=cb,
             splits=ds3.split_by_subject(n_groups=n_groups, seed=cfg.seed))
         close()

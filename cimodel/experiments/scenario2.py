@@ -33,7 +33,10 @@ from typing import Sequence
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from modalities import emotion, tactile
+
 from .data import Demonstration, ar1_noise
+from .signs import canonical_path
 
 __all__ = [
     "JOINT_NAMES", "JOINT_LIMITS", "MAX_VELOCITY", "CONCEPT_ACTIONS", "ACTIONS", "EFFECT_LABELS", "FACE_EXPRESSIONS", "FPS",
@@ -62,8 +65,6 @@ _REST = (1.45, -0.15, 1.2, 0.45)  # arm hanging by the side, elbow slightly bent
 
 def _heart_keys() -> list[tuple[float, tuple[float, float, float, float]]]:
     """Sketching a heart with the extended arm: shoulder roll sweeps sideways, shoulder pitch up/down."""
-    from .signs import canonical_path
-
     path = canonical_path("Heart", "1", n=25)  # unit box, y up, from the top cusp
     keys = [(0.0, _REST)]
     for i, (x, y) in enumerate(path):
@@ -132,17 +133,11 @@ def _face_files(faces_dir: Path) -> dict[str, list[Path]]:
 def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list[Path]] | None = None) -> dict:
     """The effect perceived after an action: ``{"face": image}`` or ``{"touch": signal}`` (Section VI)."""
     if label == "caress":
-        try:
-            from modalities import tactile
-        except ImportError as exc:
-            raise ImportError("the Love effect needs modalities.tactile (caress_signal)") from exc
-        if not hasattr(tactile, "caress_signal"):
-            raise ImportError("modalities.tactile.caress_signal is not available")
         return {"touch": tactile.caress_signal(rng)}
     if label not in FACE_EXPRESSIONS:
         raise ValueError(f"unknown effect label {label!r}")
     if face_files is not None:
-        import cv2
+        import cv2  # lazy: OpenCV is needed only to read real face images
 
         files = face_files[label]
         path = files[int(rng.integers(len(files)))]
@@ -150,12 +145,6 @@ def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list
         if img is None:
             raise ValueError(f"cannot read face image {str(path)!r}")
         return {"face": img, "face_path": str(path)}
-    try:
-        from modalities import emotion
-    except ImportError as exc:
-        raise ImportError("rendering faces needs modalities.emotion (render_face)") from exc
-    if not hasattr(emotion, "render_face"):
-        raise ImportError("modalities.emotion.render_face is not available")
     return {"face": emotion.render_face(label, rng)}
 
 

@@ -38,7 +38,10 @@ from dataclasses import dataclass
 from typing import Callable, Mapping
 
 import numpy as np
+import torch
 from scipy.ndimage import gaussian_filter1d
+
+from modalities import visual
 
 from .data import Demonstration, ar1_noise
 
@@ -332,19 +335,10 @@ def generate_signs(
 
 
 def _robot_trajectory_to_motor() -> Callable:
-    """``robot.trajectory_to_motor`` (or ``robot.drawing.trajectory_to_motor``), imported lazily."""
-    try:
-        import robot
-    except ImportError as exc:  # pragma: no cover - robot/ ships with the package
-        raise ImportError("the motor modality needs the robot package (robot.trajectory_to_motor)") from exc
-    fn = getattr(robot, "trajectory_to_motor", None)
-    if fn is None:
-        try:
-            from robot.drawing import trajectory_to_motor as fn
-        except ImportError as exc:
-            raise ImportError("robot.trajectory_to_motor is not available "
-                              "(robot/ lacks the image-to-joint mapping)") from exc
-    return fn
+    """``robot.trajectory_to_motor``, imported on first use."""
+    import robot  # lazy: robot loads pytorch-kinematics and the Nao URDF (about a second); only motor data needs it
+
+    return robot.trajectory_to_motor
 
 
 def attach_motor(demos: list[Demonstration], batch_size: int = 64) -> list[Demonstration]:
@@ -354,8 +348,6 @@ def attach_motor(demos: list[Demonstration], batch_size: int = 64) -> list[Demon
     still), the batch goes through the IK in one call and each result is cut back to its own length. The IK
     is warm-started frame to frame, so the held frames after the end do not change the frames before it.
     """
-    import torch
-
     fn = _robot_trajectory_to_motor()
     todo = [d for d in demos if d.trajectory is not None]
     if len(todo) != len(demos):
@@ -379,13 +371,6 @@ def attach_motor(demos: list[Demonstration], batch_size: int = 64) -> list[Demon
 
 def render_demo_video(demo: Demonstration, **kwargs):
     """Render a demonstration's trajectory as video frames with ``modalities.visual.render_trajectory_video``."""
-    try:
-        from modalities import visual
-    except ImportError as exc:
-        raise ImportError("rendering needs modalities.visual (render_trajectory_video)") from exc
-    fn = getattr(visual, "render_trajectory_video", None)
-    if fn is None:
-        raise ImportError("modalities.visual.render_trajectory_video is not available")
     if demo.trajectory is None:
         raise ValueError("render_demo_video needs a demonstration with a trajectory")
-    return fn(demo.trajectory, **kwargs)
+    return visual.render_trajectory_video(demo.trajectory, **kwargs)

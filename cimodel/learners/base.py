@@ -1,7 +1,8 @@
 """Shared machinery of RBCIL and EBCIL (Sec. IV-B/C): New_W, New_L, New_C, the absorb-or-store step
 (Alg. 1 lines 6-17), Try_Clustering, recall, and save/load of the whole memory.
 
-Options for the points the paper leaves open (the first value is the paper's literal reading, the default):
+All settings are one :class:`~cimodel.config.LearnerConfig`. Options for the points the paper leaves open (the
+first value is the paper's literal reading, the default):
 
 * ``ll_min_mode``: ``"raw"`` log P(x|lambda) compared with the raw minimum over the prototype's sequences, or
   ``"per_frame"`` (both divided by their length).
@@ -21,82 +22,56 @@ Line 15 without any perceptual prototype of the rewarded concept (i' is Null) fo
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any, Callable, ClassVar, Hashable, Literal, Sequence
+from typing import Any, Callable, ClassVar, Hashable, NamedTuple, Sequence
 
 import torch
 
 from cimodel.clustering import plan_clusters
+from cimodel.config import LearnerConfig
 from cimodel.distance import symmetric_distance_matrix
-from cimodel.hmm.serialization import CheckpointError, atomic_save, load_checked
-from cimodel.learners.records import StepRecord
-from cimodel.memory import Concept, ConceptMemory, Exemplar, ModelRef, Prototype
-from cimodel.recall import RecallMode, Recognition, Regeneration, recognize_batch, regenerate
+from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
+from cimodel.hmm.serialization import atomic_save, load_checked
+from cimodel.learners.records import StepOutcome, StepRecord
+from cimodel.memory import Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype
+from cimodel.recall import RecallMode, Recognition, Regeneration, best_per_concept, recognize_batch, regenerate
 
-__all__ = ["LearnerConfig", "ConceptLearner", "MemoryFileError"]
+__all__ = ["ConceptLearner", "RankedConcept", "MemoryFileError", "LEARNER_FORMAT", "LEARNER_VERSION"]
 
 LEARNER_FORMAT = "cimodel.learner"
 LEARNER_VERSION = 1
 
-_DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
+class RankedConcept(NamedTuple):
+    """One entry of Algorithm 1's line-1 order (eqs. 16-17).
 
-class MemoryFileError(CheckpointError):
-    """A learner memory file cannot be read (corrupt, truncated, wrong format or version, malformed contents).
-
-    A :class:`cimodel.hmm.CheckpointError` (and so a ``ValueError``): HMM and learner files share one error type.
+    Attributes:
+        concept: the concept id.
+        model: its best-scoring model (None for a concept without a scored model, tried after the others).
+        log_likelihood: log P(x | model) (``-inf`` when ``model`` is None).
     """
 
+    concept: int
+    model: ModelRef | None
+    log_likelihood: float
 
-@dataclass
-class LearnerConfig:
-    """All knobs of a learner (defaults: Sec. V-A, K_cutoff 0.5, Num_th 3, 10 states)."""
 
-    n_features: int
-    n_states: int = 10
-    k_cutoff: float = 0.5
-    num_th: int = 3
-    min_cluster_exemplars: int = 3
-    covariance_type: Literal["diag", "full"] = "diag"
-    topology: Literal["left-right", "ergodic"] = "left-right"
-    max_jump: int = 1
-    min_covar: float = 1e-3
-    n_iter: int = 20
-    conceptual_prototypes: bool = True
-    update_mode: Literal["overweight", "retrain"] = "overweight"
-    ll_min_mode: Literal["raw", "per_frame"] = "raw"
-    conceptual_update: Literal["new_exemplars", "all"] = "new_exemplars"
-    untried_order: Literal["creation", "exemplars"] = "creation"
-    distance_source: Literal["generated", "training"] = "generated"
-    n_distance_samples: int = 5
-    distance_length: int | None = None
-    seed: int = 0
-    dtype: str = "float64"
-
-    def check(self) -> None:
-        choices = {
-            "covariance_type": ("diag", "full"), "topology": ("left-right", "ergodic"),
-            "update_mode": ("overweight", "retrain"), "ll_min_mode": ("raw", "per_frame"),
-            "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
-            "distance_source": ("generated", "training"), "dtype": tuple(_DTYPES),
-        }
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {allowed}")
-        for name in ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive int, got {v!r}")
-        if isinstance(self.num_th, bool) or not isinstance(self.num_th, int) or self.num_th < 0:
-            raise ValueError(f"num_th must be an int >= 0, got {self.num_th!r}")
-        if self.distance_length is not None and (not isinstance(self.distance_length, int) or self.distance_length < 2):
-            raise ValueError(f"distance_length must be None or an int >= 2, got {self.distance_length!r}")
-        if not isinstance(self.k_cutoff, (int, float)) or not torch.isfinite(torch.tensor(float(self.k_cutoff))):
-            raise ValueError(f"k_cutoff must be a finite number, got {self.k_cutoff!r}")
+Scores = dict[ModelRef, tuple[int, float]]
 
 
 class ConceptLearner:
-    """Base of :class:`RBCIL` / :class:`EBCIL`: owns :attr:`memory` (WM, LTM, Q, a_y) and :attr:`history`."""
+    """Base of :class:`RBCIL` / :class:`EBCIL`: owns :attr:`memory` (WM, LTM, Q, a_y) and :attr:`history`.
+
+    Args:
+        config: the settings (a :class:`~cimodel.config.LearnerConfig`, or ``n_features`` as an int; a
+            modality's settings: ``modalities.get(name).config()``).
+        motor_inverse: optional ``x -> m*`` giving the motor program stored with a new concept (Alg. 1 line 22)
+            when ``observe`` gets no action.
+        **overrides: settings over ``config``, e.g. ``RBCIL(n_features=2, k_cutoff=0.9)``.
+
+    Raises:
+        TypeError: an override names no setting.
+        ValueError: a setting is out of range.
+    """
 
     registry: ClassVar[dict[str, type["ConceptLearner"]]] = {}
 
@@ -104,61 +79,36 @@ class ConceptLearner:
         super().__init_subclass__(**kw)
         ConceptLearner.registry[cls.__name__] = cls
 
-    def __init__(
-        self,
-        n_features: int,
-        n_states: int = 10,
-        k_cutoff: float = 0.5,
-        num_th: int = 3,
-        covariance_type: str = "diag",
-        topology: str = "left-right",
-        conceptual_prototypes: bool = True,
-        update_mode: str = "overweight",
-        ll_min_mode: str = "raw",
-        conceptual_update: str = "new_exemplars",
-        untried_order: str = "creation",
-        distance_source: str = "generated",
-        n_distance_samples: int = 5,
-        distance_length: int | None = None,
-        min_cluster_exemplars: int = 3,
-        max_jump: int = 1,
-        min_covar: float = 1e-3,
-        n_iter: int = 20,
-        motor_inverse: Callable[[torch.Tensor], torch.Tensor] | None = None,
-        seed: int = 0,
-        dtype: torch.dtype | str = torch.float64,
-    ) -> None:
-        dname = dtype if isinstance(dtype, str) else str(dtype).replace("torch.", "")
-        self.config = LearnerConfig(
-            n_features=n_features, n_states=n_states, k_cutoff=k_cutoff, num_th=num_th,
-            min_cluster_exemplars=min_cluster_exemplars, covariance_type=covariance_type, topology=topology,
-            max_jump=max_jump, min_covar=min_covar, n_iter=n_iter, conceptual_prototypes=bool(conceptual_prototypes),
-            update_mode=update_mode, ll_min_mode=ll_min_mode, conceptual_update=conceptual_update,
-            untried_order=untried_order, distance_source=distance_source, n_distance_samples=n_distance_samples,
-            distance_length=distance_length, seed=int(seed), dtype=dname)
-        self.config.check()
+    def __init__(self, config: LearnerConfig | int | None = None, *,
+                 motor_inverse: Callable[[torch.Tensor], torch.Tensor] | None = None, **overrides: Any) -> None:
+        self.config = LearnerConfig.build(config, **overrides)
         self.motor_inverse = motor_inverse
         self.memory = ConceptMemory()
         self.history: list[StepRecord] = []
         self._seed_counter = 0
-        self._bank_cache: tuple[int, str, Any] | None = None
+        self._bank_cache: tuple[int, str, HMMBank] | None = None
 
     # ------------------------------------------------------------------ small helpers
     @property
     def n_features(self) -> int:
+        """Frame dimension D of the demonstrations."""
         return self.config.n_features
 
     @property
     def dtype(self) -> torch.dtype:
-        return _DTYPES[self.config.dtype]
+        """dtype of every HMM of the memory."""
+        return self.config.torch_dtype
 
     def _next_seed(self) -> int:
         self._seed_counter += 1
         return (self.config.seed * 1_000_003 + self._seed_counter * 7_919) % (2**31 - 1)
 
-    def _validate(self, x: Any) -> torch.Tensor:
-        from cimodel.hmm import validate_sequences
+    def validate(self, x: Any) -> torch.Tensor:
+        """Check one demonstration and return it as a ``[T, n_features]`` tensor of :attr:`dtype` (a copy).
 
+        Raises:
+            ValueError: not a 2-D tensor, fewer than 2 frames, another feature dimension, NaN/Inf.
+        """
         if not isinstance(x, torch.Tensor):
             raise ValueError(f"observation must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
         if x.dim() != 2:
@@ -177,20 +127,13 @@ class ConceptLearner:
             raise ValueError(f"{what} contains NaN/Inf")
         return a.detach().clone()
 
-    def _new_hmm(self):
-        from cimodel.hmm import GaussianHMM
+    def _new_hmm(self) -> GaussianHMM:
+        return GaussianHMM(**self.config.hmm_kwargs(), seed=self._next_seed())
 
-        c = self.config
-        return GaussianHMM(n_states=c.n_states, n_features=c.n_features, covariance_type=c.covariance_type,
-                           topology=c.topology, max_jump=c.max_jump, min_covar=c.min_covar, n_iter=c.n_iter,
-                           dtype=self.dtype, seed=self._next_seed())
-
-    def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]]) -> list:
+    def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]]) -> list[GaussianHMM]:
         """Train one fresh HMM per group of sequences in ONE batched ``fit_models`` call (Baum-Welch)."""
         if not groups:
             return []
-        from cimodel.hmm import fit_models
-
         models = [self._new_hmm() for _ in groups]
         return list(fit_models(models, [list(g) for g in groups]))
 
@@ -210,8 +153,6 @@ class ConceptLearner:
             if len(protos) == 1:
                 ll = protos[0].model.log_likelihood(flat).to(torch.float64).unsqueeze(1)
             else:
-                from cimodel.hmm import HMMBank
-
                 ll = HMMBank([p.model for p in protos]).log_likelihood(flat).to(torch.float64)
         vals: list[list[float]] = [[] for _ in protos]
         for r, (k, s) in enumerate(zip(owner, flat)):
@@ -244,7 +185,7 @@ class ConceptLearner:
                     if e.concept not in with_proto]
         return out
 
-    def _score(self, x: torch.Tensor) -> dict[ModelRef, tuple[int, float]]:
+    def _score(self, x: torch.Tensor) -> Scores:
         """ref -> (concept, log P(x|lambda)) for the line-1 models, in ONE HMMBank call (bank cached)."""
         refs = self._scored_refs()
         if not refs:
@@ -253,27 +194,45 @@ class ConceptLearner:
         if self._bank_cache is not None and self._bank_cache[:2] == key:
             bank = self._bank_cache[2]
         else:
-            from cimodel.hmm import HMMBank
-
             bank = HMMBank([r[2] for r in refs])
             self._bank_cache = (*key, bank)
         with torch.no_grad():
             ll = bank.log_likelihood([x]).to(torch.float64)[0]
         return {r[0]: (r[1], float(v)) for r, v in zip(refs, ll.tolist())}
 
-    def _ranking(self, scores: dict[ModelRef, tuple[int, float]]) -> list[tuple[int, ModelRef | None, float]]:
+    def _ranking(self, scores: Scores) -> list[RankedConcept]:
         """Concepts in the order Alg. 1 line 1 (repeated via line 19) tries them: by their best model's
-        log-likelihood (ties: lower concept id); then prototype-less concepts in creation order (variant)."""
-        best: dict[int, tuple[float, ModelRef]] = {}
-        for ref, (y, ll) in scores.items():
-            if y not in best or ll > best[y][0]:
-                best[y] = (ll, ref)
-        order = sorted(best.items(), key=lambda kv: (-kv[1][0], kv[0]))
-        ranking: list[tuple[int, ModelRef | None, float]] = [(y, ref, ll) for y, (ll, ref) in order]
-        for y in sorted(self.memory.concepts):
-            if y not in best:
-                ranking.append((y, None, float("-inf")))
+        log-likelihood (eq. 2; ties: lower concept id); then prototype-less concepts in creation order (variant)."""
+        ranking: list[RankedConcept] = []
+        if scores:
+            refs = list(scores)
+            concepts = sorted({y for y, _ in scores.values()})
+            col = {y: k for k, y in enumerate(concepts)}
+            ll = torch.tensor([[v for _, v in scores.values()]], dtype=torch.float64)
+            values, best = best_per_concept(ll, torch.tensor([col[y] for y, _ in scores.values()]), len(concepts))
+            ranked = sorted(((float(values[0, k]), y, refs[int(best[0, k])]) for y, k in col.items()),
+                            key=lambda t: (-t[0], t[1]))
+            ranking = [RankedConcept(y, ref, v) for v, y, ref in ranked]
+        scored = {r.concept for r in ranking}
+        ranking += [RankedConcept(y, None, float("-inf")) for y in sorted(self.memory.concepts) if y not in scored]
         return ranking
+
+    def _line1(self, x: torch.Tensor) -> tuple[Scores, list[RankedConcept]]:
+        """Scores of the line-1 models and the line-1 order for a validated ``x``."""
+        scores = self._score(x)
+        return scores, self._ranking(scores)
+
+    def rank_concepts(self, x: torch.Tensor) -> list[RankedConcept]:
+        """Algorithm 1 line 1: the concepts in the order the learner would perform them for demonstration ``x``.
+
+        Every concept of the memory appears once: first those with a scored model, by their best model's
+        log-likelihood (eqs. 16-17; ties: lower concept id), then the others in creation order. Nothing is
+        learnt. Lines 3-5 and 19 perform them in this order until the teacher rewards one.
+
+        Raises:
+            ValueError: ``x`` is not a valid demonstration (see :meth:`validate`).
+        """
+        return self._line1(self.validate(x))[1]
 
     # ------------------------------------------------------------------ Algorithm 1 pieces
     def _new_concept(self, x: torch.Tensor, motor: torch.Tensor, step: int, label: Hashable = None) -> int:
@@ -288,8 +247,7 @@ class ConceptLearner:
         mem.touch()
         return y
 
-    def _learn(self, x: torch.Tensor, y: int, winner: ModelRef | None,
-               scores: dict[ModelRef, tuple[int, float]], step: int) -> dict[str, Any]:
+    def _learn(self, x: torch.Tensor, y: int, winner: ModelRef | None, scores: Scores, step: int) -> StepOutcome:
         """Lines 6-17 for the rewarded (RBCIL) or recognised-effect (EBCIL) concept y.
 
         The candidate is the winner if perceptual (line 6), else (line 15) y's best perceptual prototype.
@@ -303,7 +261,6 @@ class ConceptLearner:
             if percs:
                 cand = mem.ltm[max(percs, key=lambda t: (t[0], -t[1].id))[1].id]
         conceptual = mem.ltm.conceptual(y) if self.config.conceptual_prototypes else None
-        out = {"branch": "exemplar", "created": 0, "updated": 0, "merged": 0, "consumed": 0, "clustered": False}
         if cand is not None:
             ll = scores[cand.ref][1]
             if cand.ll_min is not None and self._ll_value(ll, int(x.shape[0])) >= cand.ll_min:  # line 7
@@ -311,21 +268,19 @@ class ConceptLearner:
                 if conceptual is not None and self.config.conceptual_update == "all":
                     updates.append((conceptual, [x]))
                 self._update(updates)
-                out["branch"] = "absorbed"
-                return out
+                return StepOutcome("absorbed")
         # lines 10-12
         mem.wm.add(Exemplar(mem.new_model_id(), y, self._fit_groups([[x]])[0], x, step))
         mem.touch()
         if conceptual is not None:
             self._update([(conceptual, [x])])
-        out.update(self._try_clustering(y, step))
-        return out
+        return self._try_clustering(y, step)
 
-    def _try_clustering(self, y: int, step: int) -> dict[str, Any]:
+    def _try_clustering(self, y: int, step: int) -> StepOutcome:
         """Try_Clustering(q_y): if y has more than Num_th exemplars, complete-link cluster its exemplars and
         perceptual prototypes (eqs. 18-20) and make / update / merge perceptual prototypes."""
         mem, c = self.memory, self.config
-        res = {"created": 0, "updated": 0, "merged": 0, "consumed": 0, "clustered": False}
+        res = StepOutcome("exemplar")
         exemplars = sorted(mem.wm.of_concept(y), key=lambda e: e.id)
         if len(exemplars) <= c.num_th:
             return res
@@ -340,26 +295,26 @@ class ConceptLearner:
                                          sequences=seqs)
         plan = plan_clusters(dist, [isinstance(el, Prototype) for el in elements], c.k_cutoff,
                              c.min_cluster_exemplars)
-        res["clustered"] = True
+        res.clustered = True
         new_groups: list[list[torch.Tensor]] = []
         updates: list[tuple[Prototype, list[torch.Tensor]]] = []
         for cl in plan.qualifying:
             ex_seqs = [elements[i].sequence for i in cl.exemplars]
             if cl.action == "new":
                 new_groups.append(ex_seqs)
-                res["created"] += 1
+                res.created += 1
             elif cl.action == "update":
                 updates.append((elements[cl.prototypes[0]], ex_seqs))
-                res["updated"] += 1
+                res.updated += 1
             else:  # merge: New_L over all the cluster's elements, the old prototypes leave LTM
                 merged = [s for i in cl.prototypes for s in elements[i].sequences] + ex_seqs
                 for i in cl.prototypes:
                     mem.ltm.remove(elements[i].id)
                 new_groups.append(merged)
-                res["merged"] += 1
+                res.merged += 1
             for i in cl.exemplars:
                 mem.wm.remove(elements[i].id)
-                res["consumed"] += 1
+                res.consumed += 1
         if self.config.update_mode == "retrain":
             # every (re)training of this clustering in one batched fit_models call
             for p, s in updates:
@@ -383,15 +338,14 @@ class ConceptLearner:
         return res
 
     def _record(self, step: int, y: int, created: bool, first_reward: int, tried: list[int],
-                winner: ModelRef | None, out: dict[str, Any]) -> StepRecord:
+                winner: ModelRef | None, out: StepOutcome) -> StepRecord:
         mem = self.memory
         rec = StepRecord(
             step=step, concept=y, created_concept=created, first_reward=int(first_reward), n_tries=len(tried),
-            branch=out.get("branch", "new_concept"), wm_size=mem.wm_size, ltm_size=mem.ltm_size,
+            branch=out.branch, wm_size=mem.wm_size, ltm_size=mem.ltm_size,
             n_concepts=mem.n_concepts, n_perceptual=mem.n_perceptual,
-            prototypes_created=out.get("created", 0), prototypes_updated=out.get("updated", 0),
-            prototypes_merged=out.get("merged", 0), exemplars_consumed=out.get("consumed", 0),
-            clustered=out.get("clustered", False),
+            prototypes_created=out.created, prototypes_updated=out.updated,
+            prototypes_merged=out.merged, exemplars_consumed=out.consumed, clustered=out.clustered,
             winning_model=None if winner is None else f"{winner.kind}:{winner.id}", tried=list(tried))
         self.history.append(rec)
         return rec
@@ -406,14 +360,20 @@ class ConceptLearner:
 
     # ------------------------------------------------------------------ recall (Sec. IV-D)
     def recognize(self, x: torch.Tensor, using: RecallMode = "prototypes") -> Recognition:
-        """Eqs. 2-3 for one [T, D] sequence."""
+        """Eqs. 2-3 for one ``[T, D]`` sequence.
+
+        Args:
+            x: the demonstration.
+            using: the models that recognise: ``"prototypes"`` (all LTM prototypes, the paper's choice),
+                ``"perceptual"`` or ``"prototypes+exemplars"``.
+        """
         return self.recognize_batch([x], using=using)[0]
 
     def recognize_batch(self, sequences: Sequence[torch.Tensor], using: RecallMode = "prototypes") -> list[Recognition]:
         """Eqs. 2-3 for many sequences with ONE batched HMMBank call."""
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("recognize_batch expects a list of [T, D] sequences; use recognize() for one")
-        seqs = [self._validate(s) for s in sequences]
+        seqs = [self.validate(s) for s in sequences]
         if not seqs:
             return []
         return recognize_batch(self.memory, seqs, using=using)
@@ -434,15 +394,23 @@ class ConceptLearner:
         a save that fails half-way leaves an existing file at ``path`` unchanged."""
         payload = {
             "format": LEARNER_FORMAT, "version": LEARNER_VERSION, "class": type(self).__name__,
-            "config": asdict(self.config), "memory": self.memory.to_dict(), "seed_counter": self._seed_counter,
+            "config": self.config.to_dict(), "memory": self.memory.to_dict(), "seed_counter": self._seed_counter,
             "history": [r.to_dict() for r in self.history], "extra": self._extra_state(),
         }
         atomic_save(payload, path)
 
     @classmethod
     def load(cls, path: str, motor_inverse: Callable | None = None, **kwargs: Any) -> "ConceptLearner":
-        """Load a learner saved by :meth:`save` (``torch.load(weights_only=True)``); raises
-        :class:`MemoryFileError` for a corrupt / foreign / newer file."""
+        """Load a learner saved by :meth:`save` through the one checked loader (``torch.load(weights_only=True)``).
+
+        Args:
+            path: the file (or a binary file object).
+            motor_inverse: as in the constructor (functions are not stored).
+            **kwargs: other constructor arguments that are not stored (e.g. EBCIL's ``effect_recognizer``).
+
+        Raises:
+            MemoryFileError: a corrupt, truncated, foreign or newer file, or malformed contents.
+        """
         payload = load_checked(path, format=LEARNER_FORMAT, version=LEARNER_VERSION, what="learner memory",
                                error=MemoryFileError)
         name = payload.get("class")
@@ -450,14 +418,14 @@ class ConceptLearner:
         if klass is None or not issubclass(klass, cls):
             raise MemoryFileError(f"{path!r} holds a {name!r} learner, not a {cls.__name__}")
         try:
-            cfg = dict(payload["config"])
-            learner = klass(motor_inverse=motor_inverse, **kwargs, **cfg)
+            config = LearnerConfig(**dict(payload["config"]))
+            learner = klass(config, motor_inverse=motor_inverse, **kwargs)
             learner.memory = ConceptMemory.from_dict(payload["memory"])
             learner._seed_counter = int(payload["seed_counter"])
             learner.history = [StepRecord.from_dict(d) for d in payload["history"]]
             learner._load_extra_state(payload["extra"])
-        except MemoryFileError:
-            raise
+        except MemoryFileError as exc:
+            raise MemoryFileError(f"{path!r}: {exc}") from None
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{path!r}: malformed learner payload: {exc}") from exc
         return learner

@@ -6,7 +6,7 @@ from typing import Callable
 import torch
 
 from cimodel.learners.base import ConceptLearner
-from cimodel.learners.records import StepRecord
+from cimodel.learners.records import StepOutcome, StepRecord
 from cimodel.learners.teachers import TeacherError, check_reinforcement
 
 __all__ = ["RBCIL"]
@@ -24,8 +24,21 @@ class RBCIL(ConceptLearner):
     """
 
     def observe(self, x: torch.Tensor, teacher: Callable[[int], int], action: torch.Tensor | None = None) -> StepRecord:
-        """One Algorithm 1 cycle; returns the :class:`StepRecord`. Bad input raises before memory changes."""
-        x = self._validate(x)
+        """One Algorithm 1 cycle for demonstration ``x``.
+
+        Args:
+            x: the demonstration, ``[T, n_features]``.
+            teacher: ``teacher(concept_id) -> +1 | -1`` (optionally with ``on_new_concept`` / ``bind_learner``).
+            action: the motor program m* to store if ``x`` founds a concept (default: ``motor_inverse(x)``, else x).
+
+        Returns:
+            The step's :class:`StepRecord`.
+
+        Raises:
+            ValueError: bad input (nothing changes).
+            TeacherError: a teacher answer other than +1 / -1.
+        """
+        x = self.validate(x)
         if not callable(teacher):
             raise TeacherError(f"teacher must be callable concept_id -> +1/-1, got {type(teacher).__name__}")
         if action is not None:
@@ -34,10 +47,10 @@ class RBCIL(ConceptLearner):
         if callable(bind):
             bind(self)
         step = len(self.history)
-        scores = self._score(x)
+        scores, ranking = self._line1(x)
         tried: list[int] = []
         first_reward: int | None = None
-        for y, winner, _ll in self._ranking(scores):  # lines 1-5, repeated by line 19
+        for y, winner, _ll in ranking:  # lines 1-5, repeated by line 19
             r = check_reinforcement(teacher(y), y)
             tried.append(y)
             if first_reward is None:
@@ -52,4 +65,4 @@ class RBCIL(ConceptLearner):
         if callable(hook):
             hook(y)
         return self._record(step, y, True, -1 if first_reward is None else first_reward, tried, None,
-                            {"branch": "new_concept"})
+                            StepOutcome("new_concept"))

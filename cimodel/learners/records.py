@@ -6,7 +6,26 @@ from typing import Any, Literal
 
 Branch = Literal["absorbed", "exemplar", "new_concept"]
 
-__all__ = ["Branch", "StepRecord"]
+__all__ = ["Branch", "StepOutcome", "StepRecord"]
+
+
+@dataclass
+class StepOutcome:
+    """What the learning part of one step did (Alg. 1 lines 6-17 or 22-24), before it is recorded.
+
+    Attributes:
+        branch: ``"absorbed"``, ``"exemplar"`` or ``"new_concept"``.
+        created, updated, merged: perceptual prototypes made, updated, merged by Try_Clustering.
+        consumed: exemplars that left WM into those prototypes.
+        clustered: whether Try_Clustering ran (the concept had more than Num_th exemplars).
+    """
+
+    branch: Branch
+    created: int = 0
+    updated: int = 0
+    merged: int = 0
+    consumed: int = 0
+    clustered: bool = False
 
 
 @dataclass

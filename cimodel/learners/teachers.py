@@ -38,26 +38,30 @@ class _Judgement:
         self.teacher, self.label = teacher, label
 
     def __call__(self, concept_id: int) -> int:
-        founders = self.teacher.founders
-        if concept_id not in founders:
+        labels = self.teacher.concept_labels
+        if concept_id not in labels:
             raise TeacherError(f"SimulatedTeacher: concept {concept_id} was never founded in front of this teacher")
-        return 1 if founders[concept_id] == self.label else -1
+        return 1 if labels[concept_id] == self.label else -1
 
     def on_new_concept(self, concept_id: int) -> None:
-        self.teacher.founders[int(concept_id)] = self.label
+        self.teacher.concept_labels[int(concept_id)] = self.label
 
 
 class SimulatedTeacher:
     """Judges a performed concept by the label of the demonstration that founded it.
 
-    ``for x, y in stream: learner.observe(x, teacher.judging(y))``. The founders map is learnt through
-    ``on_new_concept``; ``founders`` may also be given (e.g. after loading a learner).
+    ``for x, y in stream: learner.observe(x, teacher.judging(y))``.
+
+    Args:
+        concept_labels: concept id -> label, learnt through ``on_new_concept`` (the label of the demonstration
+            that founded the concept); may be given, e.g. after loading a learner.
     """
 
-    def __init__(self, founders: dict[int, Hashable] | None = None) -> None:
-        self.founders: dict[int, Hashable] = dict(founders or {})
+    def __init__(self, concept_labels: dict[int, Hashable] | None = None) -> None:
+        self.concept_labels: dict[int, Hashable] = dict(concept_labels or {})
 
     def judging(self, label: Hashable) -> _Judgement:
+        """The teacher's judgement of the concepts performed for one demonstration of concept ``label``."""
         return _Judgement(self, label)
 
 
