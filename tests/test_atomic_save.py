@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from cimodel.hmm import CheckpointError, GaussianHMM
+import cimodel.hmm.serialization as ser
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners import RBCIL, MemoryFileError, SimulatedTeacher
 
