@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import numbers
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -34,7 +35,8 @@ def as_float_tensor(x, what: str = "input", dtype: torch.dtype | None = None) ->
         raise TypeError(f"{what} must be real numbers (a tensor, array or nested list of floats), "
                         f"got {type(x).__name__} {x!r:.40}")
     try:
-        t = torch.as_tensor(x)
+        # Python floats become float64 (torch.as_tensor alone would round them to float32 first)
+        t = x if isinstance(x, Tensor) else torch.as_tensor(np.asarray(x))
     except (TypeError, ValueError, RuntimeError) as exc:
         raise TypeError(f"{what} must be real numbers (a tensor, array or nested list of floats), "
                         f"got {type(x).__name__}: {exc}") from None

@@ -531,3 +531,16 @@ def test_custom_plane_is_tracked_from_its_own_rest_pose():
                                atol=0.01)
     with pytest.raises(UnreachableTargetError):
         arm.rest_pose((0.6, 0.0, 0.0))
+
+
+def test_python_floats_keep_float64_precision():
+    """Tuples of Python floats (e.g. DEFAULT_CENTER) must not pass through float32 on their way to float64:
+    the cached rest pose must equal the one solved from the exact centre."""
+    from robot.checks import as_float_tensor
+    from robot.ik import solve_rest_pose
+    from robot.nao import DEFAULT_CENTER, NaoRightArm
+
+    assert as_float_tensor((0.17, -0.11), dtype=torch.float64).tolist() == [0.17, -0.11]
+    arm = NaoRightArm(torch.float64)
+    exact = solve_rest_pose(arm, torch.tensor(DEFAULT_CENTER, dtype=torch.float64))
+    assert torch.equal(arm.rest_pose(), exact)
