@@ -12,11 +12,13 @@ learner file (``ConceptLearner.save``), whose one checked loader gives every pro
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Hashable, Iterator, Literal
 
 import torch
 
+from cimodel.config import LearnerConfig
 from cimodel.hmm import CheckpointError, GaussianHMM
 
 ModelKind = Literal["exemplar", "conceptual", "perceptual"]
@@ -24,7 +26,8 @@ PrototypeKind = Literal["conceptual", "perceptual"]
 
 __all__ = [
     "ModelKind", "PrototypeKind", "ModelRef", "Exemplar", "Prototype", "Concept",
-    "WorkingMemory", "LongTermMemory", "ConceptMemory", "MemoryCheckpoint", "MemoryFileError",
+    "WorkingMemory", "LongTermMemory", "ConceptMemory", "MemoryCheckpoint", "MemoryFileError", "check_memory",
+    "element_problem",
 ]
 
 
@@ -204,6 +207,36 @@ class ConceptMemory:
     def touch(self) -> None:
         self.version += 1
 
+    # ---- transactions --------------------------------------------------------------------------------
+    def checkpoint(self) -> "MemoryCheckpoint":
+        """What :meth:`restore` needs to undo every change a learning step can make (references, no copies:
+        a step replaces models, lists and dict entries but never changes an existing model in place)."""
+        return MemoryCheckpoint(
+            exemplars=dict(self.wm.exemplars), prototypes=dict(self.ltm.prototypes), concepts=dict(self.concepts),
+            next_ids=(self._next_model_id, self._next_concept_id), version=self.version,
+            prototype_state={p.id: (p.model, list(p.sequences), p.ll_min) for p in self.ltm})
+
+    def restore(self, cp: "MemoryCheckpoint") -> None:
+        """Put the memory back to ``cp`` exactly (ids, models, sequences, ll_min, version)."""
+        self.wm.exemplars = dict(cp.exemplars)
+        self.ltm.prototypes = dict(cp.prototypes)
+        self.concepts = dict(cp.concepts)
+        self._next_model_id, self._next_concept_id = cp.next_ids
+        self.version = cp.version
+        for pid, (model, sequences, ll_min) in cp.prototype_state.items():
+            p = cp.prototypes[pid]
+            p.model, p.sequences, p.ll_min = model, list(sequences), ll_min
+
+    def new_since(self, cp: "MemoryCheckpoint") -> list[tuple[str, Exemplar | Prototype]]:
+        """``(name, element)`` of the exemplars and prototypes whose model or ll_min changed since ``cp``."""
+        old = {id(m) for m, _, _ in cp.prototype_state.values()} | {id(e.model) for e in cp.exemplars.values()}
+        out: list[tuple[str, Exemplar | Prototype]] = [(f"exemplar {e.id}", e) for e in self.wm if id(e.model) not in old]
+        for p in self.ltm:
+            before = cp.prototype_state.get(p.id)
+            if before is None or before[0] is not p.model or before[2] != p.ll_min:
+                out.append((f"prototype {p.id}", p))
+        return out
+
     # ---- views ---------------------------------------------------------------------------------------
     @property
     def c_W(self) -> dict[int, int]:
@@ -286,43 +319,148 @@ class ConceptMemory:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ConceptMemory":
-        """Rebuild from :meth:`to_dict`.
+    def from_dict(cls, d: dict[str, Any], config: LearnerConfig | None = None) -> "ConceptMemory":
+        """Rebuild from :meth:`to_dict` and check the WHOLE memory (:func:`check_memory`, against ``config``).
 
         Raises:
-            MemoryFileError: naming what is malformed.
+            MemoryFileError: naming the first thing that is malformed.
         """
         if not isinstance(d, dict):
             raise MemoryFileError(f"malformed memory: expected a dict, got {type(d).__name__}")
         mem = cls()
+        exemplars, prototypes = [], []
         try:
-            mem._next_model_id = int(d["next_model_id"])
-            mem._next_concept_id = int(d["next_concept_id"])
+            mem._next_model_id = _integer(d["next_model_id"], "next_model_id")
+            mem._next_concept_id = _integer(d["next_concept_id"], "next_concept_id")
             for c in d["concepts"]:
-                if not isinstance(c["motor_program"], torch.Tensor):
-                    raise TypeError("motor_program is not a tensor")
-                mem.concepts[int(c["id"])] = Concept(int(c["id"]), c["motor_program"], c["label"], int(c["step"]))
+                cid = _integer(c["id"], "concept id")
+                if cid in mem.concepts:
+                    raise ValueError(f"concept id {cid} appears twice")
+                mem.concepts[cid] = Concept(cid, c["motor_program"], c["label"], _integer(c["step"], "step"))
             for e in d["exemplars"]:
-                if not isinstance(e["sequence"], torch.Tensor):
-                    raise TypeError("exemplar sequence is not a tensor")
-                mem.wm.add(Exemplar(int(e["id"]), int(e["concept"]), GaussianHMM.from_dict(e["model"]),
-                                    e["sequence"], int(e["step"])))
+                exemplars.append(Exemplar(_integer(e["id"], "exemplar id"), _integer(e["concept"], "concept"),
+                                          GaussianHMM.from_dict(e["model"]), e["sequence"],
+                                          _integer(e["step"], "step")))
             for p in d["prototypes"]:
                 if p["kind"] not in ("conceptual", "perceptual"):
                     raise ValueError(f"unknown prototype kind {p['kind']!r}")
-                if not all(isinstance(s, torch.Tensor) for s in p["sequences"]):
-                    raise TypeError("prototype sequence is not a tensor")
                 ll_min = None if p["ll_min"] is None else float(p["ll_min"])
-                mem.ltm.add(Prototype(int(p["id"]), int(p["concept"]), p["kind"], GaussianHMM.from_dict(p["model"]),
-                                      list(p["sequences"]), ll_min, int(p["step"])))
+                prototypes.append(Prototype(_integer(p["id"], "prototype id"), _integer(p["concept"], "concept"),
+                                            p["kind"], GaussianHMM.from_dict(p["model"]), list(p["sequences"]),
+                                            ll_min, _integer(p["step"], "step")))
         except CheckpointError as exc:
             raise MemoryFileError(f"malformed memory: {exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise MemoryFileError(f"malformed memory: {type(exc).__name__}: {exc}") from None
-        for e in mem.wm:
-            if e.concept not in mem.concepts:
-                raise MemoryFileError(f"malformed memory: exemplar {e.id} links to unknown concept {e.concept}")
-        for p in mem.ltm:
-            if p.concept not in mem.concepts:
-                raise MemoryFileError(f"malformed memory: prototype {p.id} links to unknown concept {p.concept}")
+        ids = [el.id for el in (*exemplars, *prototypes)]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise MemoryFileError(f"malformed memory: model id {dup[0]} appears twice (ids are unique over WM and LTM)")
+        for e in exemplars:
+            mem.wm.add(e)
+        for p in prototypes:
+            mem.ltm.add(p)
+        check_memory(mem, config)
         return mem
+
+
+def _integer(v: Any, what: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise TypeError(f"{what} must be an int, got {v!r}")
+    return v
+
+
+def _sequence_problem(s: Any, n_features: int | None) -> str | None:
+    if not isinstance(s, torch.Tensor) or not s.is_floating_point() or s.dim() != 2:
+        return "is not a [T, D] floating-point tensor"
+    if n_features is not None and s.shape[1] != n_features:
+        return f"has {s.shape[1]} features, the learner {n_features}"
+    if s.shape[0] < 2:
+        return f"has {s.shape[0]} frame(s)"
+    if not torch.isfinite(s).all():
+        return "contains NaN/Inf"
+    return None
+
+
+def _model_problem(m: Any, config: LearnerConfig | None) -> str | None:
+    if not isinstance(m, GaussianHMM):
+        return f"is a {type(m).__name__}, not a GaussianHMM"
+    if config is not None:
+        for name in ("n_features", "n_states", "covariance_type", "topology", "max_jump"):
+            if getattr(m, name) != getattr(config, name):
+                return f"has {name}={getattr(m, name)!r}, the learner's config {getattr(config, name)!r}"
+    if not all(torch.isfinite(t).all() for t in m.parameters()):
+        return "has NaN/Inf parameters"
+    if not (math.isfinite(m.n_sequences_) and m.n_sequences_ >= 0):
+        return f"has n_sequences {m.n_sequences_!r}"
+    stats = m.statistics_
+    if stats is not None and not all(torch.isfinite(v).all() for v in stats.to_dict().values()):
+        return "has NaN/Inf sufficient statistics"
+    return None
+
+
+def element_problem(el: Exemplar | Prototype, config: LearnerConfig | None = None) -> str | None:
+    """The first problem of an exemplar or prototype's own contents (sequences, HMM, ll_min), or None."""
+    if not el.sequences:
+        return "encodes no sequence"
+    for k, s in enumerate(el.sequences):
+        problem = _sequence_problem(s, None if config is None else config.n_features)
+        if problem:
+            return f"sequence {k} {problem}"
+    problem = _model_problem(el.model, config)
+    if problem:
+        return f"its HMM {problem}"
+    if isinstance(el, Prototype):
+        if el.ll_min is None and el.kind == "perceptual":
+            return "is perceptual but has no ll_min"
+        if el.ll_min is not None and not math.isfinite(el.ll_min):
+            return f"has ll_min {el.ll_min!r}"
+    return None
+
+
+def check_memory(mem: ConceptMemory, config: LearnerConfig | None = None) -> None:
+    """Check a whole memory: links, ids, sequences, ll_min and every HMM (against ``config`` when given).
+
+    Raises:
+        MemoryFileError: naming the first problem.
+    """
+    def fail(msg: str) -> None:
+        raise MemoryFileError(f"malformed memory: {msg}")
+
+    for c in mem.concepts.values():
+        if not 0 <= c.id < mem._next_concept_id:
+            fail(f"concept id {c.id} is not below next_concept_id {mem._next_concept_id}")
+        if not isinstance(c.motor_program, torch.Tensor) or c.motor_program.numel() == 0:
+            fail(f"the motor program of concept {c.id} is not a non-empty tensor")
+        if c.motor_program.is_floating_point() and not torch.isfinite(c.motor_program).all():
+            fail(f"the motor program of concept {c.id} contains NaN/Inf")
+        if c.label is not None and (isinstance(c.label, bool) or not isinstance(c.label, (str, int))):
+            fail(f"concept {c.id} has label {c.label!r} (str, int or None)")
+    conceptual: set[int] = set()
+    for el in (*mem.wm, *mem.ltm):
+        what = f"{'exemplar' if isinstance(el, Exemplar) else 'prototype'} {el.id}"
+        if not 0 <= el.id < mem._next_model_id:
+            fail(f"{what}: id not below next_model_id {mem._next_model_id}")
+        if el.concept not in mem.concepts:
+            fail(f"{what} links to unknown concept {el.concept}")
+        if el.step < 0:
+            fail(f"{what} has step {el.step}")
+        problem = element_problem(el, config)
+        if problem:
+            fail(f"{what}: {problem}")
+        if isinstance(el, Prototype) and el.kind == "conceptual":
+            if el.concept in conceptual:
+                fail(f"concept {el.concept} has two conceptual prototypes")
+            conceptual.add(el.concept)
+
+
+@dataclass(frozen=True)
+class MemoryCheckpoint:
+    """A :class:`ConceptMemory`'s state before a learning step (:meth:`ConceptMemory.checkpoint`)."""
+
+    exemplars: dict[int, Exemplar]
+    prototypes: dict[int, Prototype]
+    concepts: dict[int, Concept]
+    next_ids: tuple[int, int]
+    version: int
+    prototype_state: dict[int, tuple[Any, list[torch.Tensor], float | None]]

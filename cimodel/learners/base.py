@@ -22,7 +22,9 @@ Line 15 without any perceptual prototype of the rewarded concept (i' is Null) fo
 """
 from __future__ import annotations
 
-from typing import Any, Callable, ClassVar, Hashable, NamedTuple, Sequence
+import math
+from contextlib import contextmanager
+from typing import Any, Callable, ClassVar, Hashable, Iterator, NamedTuple, Sequence
 
 import torch
 
@@ -32,7 +34,8 @@ from cimodel.distance import symmetric_distance_matrix
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners.records import StepOutcome, StepRecord
-from cimodel.memory import Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype
+from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
+                            element_problem)
 from cimodel.recall import RecallMode, Recognition, Regeneration, best_per_concept, recognize_batch, regenerate
 
 __all__ = ["ConceptLearner", "RankedConcept", "MemoryFileError", "LEARNER_FORMAT", "LEARNER_VERSION"]
@@ -103,11 +106,17 @@ class ConceptLearner:
         self._seed_counter += 1
         return (self.config.seed * 1_000_003 + self._seed_counter * 7_919) % (2**31 - 1)
 
+    def max_abs_value(self, n_frames: int) -> float:
+        """The largest magnitude a demonstration of ``n_frames`` frames may hold: its squares, summed over all
+        frames and features, must stay representable in :attr:`dtype` (the Gaussian densities need them)."""
+        return math.sqrt(torch.finfo(self.dtype).max / (max(1, n_frames) * self.n_features))
+
     def validate(self, x: Any) -> torch.Tensor:
         """Check one demonstration and return it as a ``[T, n_features]`` tensor of :attr:`dtype` (a copy).
 
         Raises:
-            ValueError: not a 2-D tensor, fewer than 2 frames, another feature dimension, NaN/Inf.
+            ValueError: not a 2-D tensor, fewer than 2 frames, another feature dimension, NaN/Inf, or values too
+                large to be learnt in :attr:`dtype` (:meth:`max_abs_value`).
         """
         if not isinstance(x, torch.Tensor):
             raise ValueError(f"observation must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
@@ -116,7 +125,40 @@ class ConceptLearner:
         if x.shape[0] < 2:
             raise ValueError(f"observation has {x.shape[0]} frame(s); a demonstration needs at least 2")
         seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=2)[0]
+        largest, limit = float(seq.abs().max()), self.max_abs_value(int(seq.shape[0]))
+        if largest > limit:
+            raise ValueError(f"observation values up to {largest:.3g} are too large to be learnt in "
+                             f"{self.config.dtype} (the limit for {seq.shape[0]} frames is {limit:.3g}); rescale it")
         return seq.clone()
+
+    @contextmanager
+    def _step(self) -> Iterator[None]:
+        """One learning step as a transaction: if anything raises inside (a teacher hook, an interrupt, a
+        numerical failure) the memory, history, RNG counter and scoring cache are put back exactly as they were.
+        A step whose new or updated models are not finite is undone and raises ``ValueError``: no NaN is ever
+        kept in memory."""
+        mem = self.memory
+        saved = (mem.checkpoint(), len(self.history), self._seed_counter, self._bank_cache)
+
+        def undo() -> None:
+            mem.restore(saved[0])
+            del self.history[saved[1]:]
+            self._seed_counter, self._bank_cache = saved[2], saved[3]
+
+        try:
+            yield
+            for what, el in mem.new_since(saved[0]):
+                problem = element_problem(el, self.config)
+                if problem:
+                    raise ValueError(f"learning this demonstration made {what} invalid ({problem}); the values may "
+                                     "be too large or degenerate for the HMMs; nothing was learnt")
+        except torch.linalg.LinAlgError as exc:
+            undo()
+            raise ValueError(f"learning this demonstration failed numerically ({str(exc).splitlines()[0]}); "
+                             "nothing was learnt") from exc
+        except BaseException:
+            undo()
+            raise
 
     def _validate_action(self, a: Any, what: str) -> torch.Tensor:
         if not isinstance(a, torch.Tensor):
@@ -165,8 +207,8 @@ class ConceptLearner:
         pending = []
         for p, seqs in protos_and_seqs:
             p.sequences.extend(seqs)
-            if self.config.update_mode == "overweight":
-                p.model = p.model.absorb(list(seqs)) or p.model
+            if self.config.update_mode == "overweight":  # into a copy: a failed step restores the old model
+                p.model = p.model.clone().absorb(list(seqs))
             else:
                 pending.append(p)
         for p, m in zip(pending, self._fit_groups([p.sequences for p in pending])):
@@ -420,8 +462,10 @@ class ConceptLearner:
         try:
             config = LearnerConfig(**dict(payload["config"]))
             learner = klass(config, motor_inverse=motor_inverse, **kwargs)
-            learner.memory = ConceptMemory.from_dict(payload["memory"])
+            learner.memory = ConceptMemory.from_dict(payload["memory"], config)
             learner._seed_counter = int(payload["seed_counter"])
+            if learner._seed_counter < 0:
+                raise ValueError(f"seed_counter {learner._seed_counter} < 0")
             learner.history = [StepRecord.from_dict(d) for d in payload["history"]]
             learner._load_extra_state(payload["extra"])
         except MemoryFileError as exc:

@@ -61,24 +61,26 @@ class EBCIL(ConceptLearner):
             The step's :class:`StepRecord`.
 
         Raises:
-            ValueError: bad input or an effect label that is not a str or int (nothing changes).
+            ValueError: bad input, an effect label that is not a str or int, or a step that could not be learnt
+                (nothing changes; a step that raises anything leaves the learner exactly as it was).
         """
         x = self.validate(x)
         if action is not None:
             action = self._validate_action(action, "action")
         label = self._check_label(self.effect_recognizer(effect) if self.effect_recognizer is not None else effect)
-        step = len(self.history)
-        scores = self._score(x)
-        ranking = self._ranking_without_exemplars(scores)
-        predicted = ranking[0].concept if ranking and ranking[0].model is not None else None
-        y = self._concept_of_label(label)
-        score = 1 if (y is not None and predicted == y) else -1
-        if y is None:
-            y = self._new_concept(x, self._motor_program(x, action), step, label=label)
-            return self._record(step, y, True, score, [], None, StepOutcome("new_concept"))
-        winner = next((ref for c, ref, _ in ranking if c == y), None)
-        out = self._learn(x, y, winner, scores, step)
-        return self._record(step, y, False, score, [], winner, out)
+        with self._step():
+            step = len(self.history)
+            scores = self._score(x)
+            ranking = self._ranking_without_exemplars(scores)
+            predicted = ranking[0].concept if ranking and ranking[0].model is not None else None
+            y = self._concept_of_label(label)
+            score = 1 if (y is not None and predicted == y) else -1
+            if y is None:
+                y = self._new_concept(x, self._motor_program(x, action), step, label=label)
+                return self._record(step, y, True, score, [], None, StepOutcome("new_concept"))
+            winner = next((ref for c, ref, _ in ranking if c == y), None)
+            out = self._learn(x, y, winner, scores, step)
+            return self._record(step, y, False, score, [], winner, out)
 
     @classmethod
     def load(cls, path: str, motor_inverse: Callable | None = None, effect_recognizer: Callable | None = None,

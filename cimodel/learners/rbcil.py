@@ -35,34 +35,38 @@ class RBCIL(ConceptLearner):
             The step's :class:`StepRecord`.
 
         Raises:
-            ValueError: bad input (nothing changes).
+            ValueError: bad input, or a step that could not be learnt (nothing changes).
             TeacherError: a teacher answer other than +1 / -1.
+
+        A step that raises anything (a teacher or its ``on_new_concept`` hook, an interrupt) leaves the learner
+        exactly as it was: memory, history, RNG counter and caches.
         """
         x = self.validate(x)
         if not callable(teacher):
             raise TeacherError(f"teacher must be callable concept_id -> +1/-1, got {type(teacher).__name__}")
         if action is not None:
             action = self._validate_action(action, "action")
-        bind = getattr(teacher, "bind_learner", None)
-        if callable(bind):
-            bind(self)
-        step = len(self.history)
-        scores, ranking = self._line1(x)
-        tried: list[int] = []
-        first_reward: int | None = None
-        for y, winner, _ll in ranking:  # lines 1-5, repeated by line 19
-            r = check_reinforcement(teacher(y), y)
-            tried.append(y)
-            if first_reward is None:
-                first_reward = r
-            if r > 0:
-                out = self._learn(x, y, winner, scores, step)  # lines 6-17
-                return self._record(step, y, False, first_reward, tried, winner, out)
-        # lines 21-24: no (untried) concept left
-        motor = self._motor_program(x, action)
-        y = self._new_concept(x, motor, step)
-        hook = getattr(teacher, "on_new_concept", None)
-        if callable(hook):
-            hook(y)
-        return self._record(step, y, True, -1 if first_reward is None else first_reward, tried, None,
-                            StepOutcome("new_concept"))
+        with self._step():
+            bind = getattr(teacher, "bind_learner", None)
+            if callable(bind):
+                bind(self)
+            step = len(self.history)
+            scores, ranking = self._line1(x)
+            tried: list[int] = []
+            first_reward: int | None = None
+            for y, winner, _ll in ranking:  # lines 1-5, repeated by line 19
+                r = check_reinforcement(teacher(y), y)
+                tried.append(y)
+                if first_reward is None:
+                    first_reward = r
+                if r > 0:
+                    out = self._learn(x, y, winner, scores, step)  # lines 6-17
+                    return self._record(step, y, False, first_reward, tried, winner, out)
+            # lines 21-24: no (untried) concept left
+            motor = self._motor_program(x, action)
+            y = self._new_concept(x, motor, step)
+            hook = getattr(teacher, "on_new_concept", None)
+            if callable(hook):
+                hook(y)
+            return self._record(step, y, True, -1 if first_reward is None else first_reward, tried, None,
+                                StepOutcome("new_concept"))
