@@ -17,6 +17,7 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
 
 from __future__ import annotations
 
+import numbers
 import os
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,14 @@ from scipy.io import wavfile
 
 from ._checks import as_float_array
 
-__all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract"]
+__all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS"]
+
+MIN_SAMPLE_RATE = 4000
+"""Hz. Below it the spectrum ends under 2 kHz, short of the first two formants that tell speech sounds apart, and
+the mel filters of a 25 ms frame hold (almost) no FFT bins: the MFCCs would be zeros. FSDD is recorded at 8 kHz."""
+MIN_SPEECH_DBFS = -80.0
+"""dB full scale. A waveform whose level, once its mean (DC) is removed, is below this holds no speech energy
+(a constant or near-constant signal); its MFCCs would be numerical noise."""
 
 
 def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
@@ -60,9 +68,13 @@ def _check_waveform(waveform: Any, sample_rate: Any) -> tuple[np.ndarray, int]:
         x = x.reshape(-1)
     if x.ndim != 1:
         raise ValueError(f"waveform: expected a mono 1-D signal, got shape {x.shape}")
-    if isinstance(sample_rate, bool) or not np.isfinite(sample_rate) or int(sample_rate) != sample_rate \
-            or sample_rate <= 0:
-        raise ValueError(f"sample_rate must be a positive integer, got {sample_rate!r}")
+    if isinstance(sample_rate, bool) or not isinstance(sample_rate, numbers.Real) or not np.isfinite(sample_rate) \
+            or int(sample_rate) != sample_rate or sample_rate <= 0:
+        raise ValueError(f"sample_rate must be a positive whole number of Hz, got {sample_rate!r} "
+                         f"({type(sample_rate).__name__})")
+    if sample_rate < MIN_SAMPLE_RATE:
+        raise ValueError(f"sample_rate {sample_rate:g} Hz is below the {MIN_SAMPLE_RATE} Hz a speech recording needs "
+                         "(wrong rate passed, or not audio?)")
     return x, int(sample_rate)
 
 
@@ -120,6 +132,10 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = 4, frame
     if x.size < win + hop:
         raise ValueError(f"waveform gives fewer than 2 frames of {frame_ms} ms every {hop_ms} ms "
                          f"({x.size} samples at {sr} Hz)")
+    level = 20.0 * np.log10(max(float(np.std(x)), 1e-300))
+    if level < MIN_SPEECH_DBFS:
+        raise ValueError(f"waveform has no speech energy: {level:.0f} dBFS once its mean (DC) is removed, below "
+                         f"{MIN_SPEECH_DBFS:.0f} dBFS (a constant signal?)")
     f_max = sr / 2.0 if f_max is None else float(f_max)
     if not (0 <= f_min < f_max <= sr / 2.0):
         raise ValueError(f"need 0 <= f_min < f_max <= sample_rate/2, got f_min={f_min}, f_max={f_max}, sr={sr}")

@@ -424,6 +424,17 @@ def test_auditory_bad_input(tmp_path):
     with pytest.raises(ValueError, match="keep"):
         auditory.mfcc(np.ones(4000), 8000, keep=14)
     (tmp_path / "bad.wav").write_bytes(b"RIFF0000WAVEjunk")
+    tone = np.sin(2 * np.pi * 440 * np.arange(8000) / 8000)
+    for rate in ("8000", None, b"8000", [8000], 8000.5, True):
+        with pytest.raises(ValueError, match="sample_rate"):
+            modalities.get("auditory").extract((tone, rate))
+    assert modalities.get("auditory").extract((tone, 8000.0)).shape[1] == 4  # a whole number of Hz is fine
+    with pytest.raises(ValueError, match=r"sample_rate 100 Hz is below"):
+        auditory.mfcc(np.random.default_rng(0).standard_normal(7000), 100)
+    with pytest.raises(ValueError, match="no speech energy"):
+        modalities.get("auditory").extract((np.full(8000, 0.5), 8000))  # DC only
+    with pytest.raises(ValueError, match="no speech energy"):
+        auditory.mfcc(0.5 + 1e-9 * np.random.default_rng(0).standard_normal(8000), 8000)
     with pytest.raises(ValueError, match="cannot read WAV"):
         modalities.get("auditory").extract(tmp_path / "bad.wav")
     with pytest.raises(ValueError, match="not found"):
