@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Callable, NoReturn
 
 import torch
 
 from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
-from cimodel.experiments.reproduction import ReproduceConfig
+from cimodel.experiments.reproduction import ReproduceConfig, ReproduceConfigError
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
 
@@ -68,6 +69,8 @@ def _run(args: argparse.Namespace) -> int:
     """One scenario (or one modality of Scenario 1, or the $1 experiment) with its own report folder."""
     if args.what == "scenario1":
         mods = ("visual", "motor", "auditory") if args.modality == "all" else (args.modality,)
+        if args.modality == "auditory" and args.fsdd is None:
+            raise ReproduceConfigError("run scenario1 --modality auditory needs an FSDD folder (--fsdd FOLDER)")
         cfg = _config(args, scenario1=mods, scenario2=False)
         cfg.dollar1 = None
     elif args.what == "scenario2":
@@ -75,10 +78,11 @@ def _run(args: argparse.Namespace) -> int:
         cfg.dollar1 = None
     else:
         if args.dollar1 in (None, "none"):
-            raise SystemExit("cimodel run dollar1 needs --dollar1 FOLDER (or 'auto')")
+            raise ReproduceConfigError("run dollar1 needs --dollar1 FOLDER (or 'auto')")
         cfg = _config(args, scenario1=None, scenario2=False)
         if cfg.dollar1 is None:
-            raise SystemExit("cimodel: no $1 unistroke folder found; pass --dollar1 FOLDER")
+            raise ReproduceConfigError("no $1 unistroke folder found at ../shared/data/dollar1_unistroke; "
+                                       "pass --dollar1 FOLDER")
     return _run_and_report(cfg, args.quiet)
 
 
@@ -87,15 +91,41 @@ def _folder(value: str | None, what: str) -> Path | None:
         return None
     p = Path(value)
     if not p.is_dir():
-        raise SystemExit(f"cimodel: the {what} folder {value!r} does not exist")
+        raise ReproduceConfigError(f"the {what} folder {value!r} does not exist")
     return p
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with every error as ONE line ``cimodel: error: ...`` and exit status 2 (usage: ``--help``)."""
+
+    def error(self, message: str) -> NoReturn:
+        _fail(f"{message} (see cimodel --help)")
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"cimodel: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+    parse.__name__ = f"int >= {low}"
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cimodel", description="Conceptual imitation learning toolkit")
+    """The ``cimodel`` argument parser (``demo``, ``reproduce``, ``run``)."""
+    p = _Parser(prog="cimodel", description="Conceptual imitation learning toolkit")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fit, score and sample small HMMs on generated data")
-    d.add_argument("--states", type=int, default=10)
+    d.add_argument("--states", type=_int_at_least(1), default=10)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios and write the report (figures, tables, metrics.json)")
@@ -114,13 +144,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="report folder to write")
+    p.add_argument("--out", required=True, help="report folder to write (a finished run replaces the previous "
+                   "run's report.md, metrics.json, timings.json and figures/ at once; other files stay)")
     p.add_argument("--fsdd", default=None, help="FSDD-format folder of spoken digits ({digit}_{speaker}_{index}.wav): "
                    "adds the auditory modality")
     p.add_argument("--faces", default=None, help="real face images faces/<angry|unhappy|happy|neutral>/*.png for Scenario 2")
-    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (paper: 5)")
+    p.add_argument("--folds", type=_int_at_least(2), default=5, help="cross-validation folds (paper: 5)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadier for these small HMMs)")
+    p.add_argument("--threads", type=_int_at_least(1), default=1,
+                   help="torch threads (1 is steadier for these small HMMs)")
     p.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
     p.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
     p.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")
@@ -128,8 +160,16 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    """Run the command; a user mistake ends as one line ``cimodel: error: ...`` with status 2, Ctrl-C as one
+    line with status 130."""
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except ReproduceConfigError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        print("cimodel: interrupted (nothing of this run was kept)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ from .data import Demonstration
 
 __all__ = [
     "DOLLAR1_GESTURES", "DOLLAR1_CONCEPTS", "DOLLAR1_CONCEPT_NAMES", "DOLLAR1_SPEEDS", "DOLLAR1_SCREEN",
-    "read_dollar1_xml", "load_dollar1", "default_dollar1_folder", "to_image_frame",
+    "read_dollar1_xml", "load_dollar1", "dollar1_subject_folders", "default_dollar1_folder", "to_image_frame",
 ]
 
 DOLLAR1_GESTURES: tuple[str, ...] = (
@@ -128,15 +128,9 @@ def load_dollar1(
         gesture name, ``subject`` the writer (``"s02"``), ``trajectory`` [T, 2], ``timestamps_ms`` [T] from 0
         (irregular sampling), ``meta`` = {speed, rep, gesture, path, frame}.
     """
-    folder = Path(folder)
-    logs = folder / "xml_logs" if (folder / "xml_logs").is_dir() else folder
-    if not logs.is_dir():
-        raise ValueError(f"$1 folder {str(folder)!r} does not exist")
+    logs, subject_dirs = dollar1_subject_folders(folder)
     want_g = _check_filter("gestures", gestures, DOLLAR1_GESTURES)
     want_v = _check_filter("speeds", speeds, DOLLAR1_SPEEDS)
-    subject_dirs = sorted(p for p in logs.iterdir() if p.is_dir() and _SUBJECT.match(p.name))
-    if not subject_dirs:
-        raise ValueError(f"no subject folders (sNN) in {str(logs)!r}: not a $1 xml_logs folder")
     want_s = _check_filter("subjects", subjects, [p.name for p in subject_dirs])
     demos: list[Demonstration] = []
     for sdir in subject_dirs:
@@ -169,6 +163,22 @@ def load_dollar1(
                          f"(gestures={gestures}, subjects={subjects}, speeds={speeds})")
     demos.sort(key=lambda d: (d.subject, DOLLAR1_SPEEDS.index(d.meta["speed"]), d.variant, d.meta["rep"]))
     return demos
+
+
+def dollar1_subject_folders(folder: str | Path) -> tuple[Path, list[Path]]:
+    """The ``xml_logs`` folder of a $1 data folder (or that folder itself) and its writer folders ``sNN``.
+
+    Raises:
+        ValueError: the folder does not exist or holds no writer folder.
+    """
+    folder = Path(folder)
+    logs = folder / "xml_logs" if (folder / "xml_logs").is_dir() else folder
+    if not logs.is_dir():
+        raise ValueError(f"$1 folder {str(folder)!r} does not exist")
+    subject_dirs = sorted(p for p in logs.iterdir() if p.is_dir() and _SUBJECT.match(p.name))
+    if not subject_dirs:
+        raise ValueError(f"no subject folders (sNN) in {str(logs)!r}: not a $1 xml_logs folder")
+    return logs, subject_dirs
 
 
 def default_dollar1_folder() -> Path | None:

@@ -298,8 +298,9 @@ class ConceptLearningModule(L.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         if "cimodel_learner" in checkpoint:
             self.learner = type(self.learner).load(io.BytesIO(checkpoint["cimodel_learner"]))
-        if "cimodel_concept_labels" in checkpoint:
-            self.teacher = SimulatedTeacher(checkpoint["cimodel_concept_labels"])
+        labels = checkpoint.get("cimodel_concept_labels", checkpoint.get("cimodel_founders"))  # (earlier key)
+        if labels is not None:
+            self.teacher = SimulatedTeacher(labels)
 
 
 def fold_trainer(save_dir: str | os.PathLike | None = None, *, name: str = "cimodel", version: Any = None,

@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -32,11 +35,12 @@ from .dollar1 import load_dollar1
 from .fsdd import load_fsdd, pair_with_gestures, select_paper_counts
 from .protocol import features_for, run_experiment, run_fusion
 from .report import write_report
-from .reproduction import ReproduceConfig, Reproduction
+from .reproduction import ReproduceConfig, ReproduceConfigError, Reproduction
 from .scenario2 import generate_scenario2
 from .signs import generate_signs
 
-__all__ = ["ReproduceConfig", "Reproduction", "reproduce", "build_effect_recognizer", "dollar1_dataset"]
+__all__ = ["ReproduceConfig", "ReproduceConfigError", "Reproduction", "reproduce", "build_effect_recognizer",
+           "dollar1_dataset", "scenario1_dataset"]
 
 
 def _settings(cfg: ReproduceConfig, modality: str) -> LearnerConfig:
@@ -108,22 +112,29 @@ def _progress_factory(enabled: bool) -> tuple[Callable[[str, int, int], None] | 
     return cb, close
 
 
+def scenario1_dataset(seed: int = 0, fsdd: Path | None = None,
+                      sign_counts: dict[tuple[str, str], int] | None = None) -> Dataset:
+    """Scenario 1's demonstrations (Sec. V): generated signs with their motor signals (robot IK), and with an
+    FSDD folder each spoken digit paired with a gesture of its concept's variant (Sec. V-B)."""
+    signs = generate_signs(counts=sign_counts, seed=seed, with_motor=True)
+    if fsdd is None:
+        return Dataset(signs, "scenario1")
+    audio = select_paper_counts(load_fsdd(fsdd), seed=seed)
+    return Dataset(pair_with_gestures(audio, signs, seed=seed), "scenario1+fsdd")
+
+
 def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
     """Scenario 1 (Sec. V): the sign concepts from visual, motor and (with FSDD) auditory perceptions."""
     # ---------------------------------------------------------------- Scenario 1 data
     t = time.perf_counter()
-    signs = generate_signs(counts=cfg.sign_counts, seed=cfg.seed, with_motor=True)
     wanted = list(cfg.scenario1)
     modalities_used = [m for m in ("visual", "motor") if m in wanted]
-    if "auditory" in wanted and cfg.fsdd is None and wanted == ["auditory"]:
-        raise ValueError("the auditory modality needs an FSDD folder (--fsdd FOLDER)")
-    if cfg.fsdd is not None and "auditory" in wanted:
-        audio = select_paper_counts(load_fsdd(cfg.fsdd), seed=cfg.seed)
-        ds1 = Dataset(pair_with_gestures(audio, signs, seed=cfg.seed), "scenario1+fsdd")
+    with_audio = cfg.fsdd is not None and "auditory" in wanted
+    ds1 = scenario1_dataset(cfg.seed, cfg.fsdd if with_audio else None, cfg.sign_counts)
+    if with_audio:
         modalities_used.append("auditory")
-        log(f"auditory modality: {len(audio)} FSDD recordings from {cfg.fsdd}, paired with the generated gestures")
+        log(f"auditory modality: {len(ds1)} FSDD recordings from {cfg.fsdd}, paired with the generated gestures")
     else:
-        ds1 = Dataset(signs, "scenario1")
         if "auditory" in wanted:
             rep.notes.append("No FSDD folder given (--fsdd): Scenario 1 ran without the auditory modality.")
             log("no FSDD folder given: Scenario 1 runs without the auditory modality (use --fsdd FOLDER)")
@@ -174,10 +185,69 @@ def _scenario1(cfg: ReproduceConfig, rep: Reproduction, cb, close, log) -> None:
         rep.timings["finetune_visual"] = time.perf_counter() - t
 
 
+_OUTPUTS = ("report.md", "metrics.json", "timings.json", "figures")
+"""What a run writes into its report folder; ``report.md`` and ``metrics.json`` make it look finished."""
+
+
+def _open_work_folder(out: Path) -> Path:
+    """Make ``out`` and a hidden work folder ``out/.partial-*`` in it: the run writes there, then publishes.
+
+    Raises:
+        ReproduceConfigError: ``out`` cannot be made or written (checked before anything is computed).
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
+        (work / ".writable").write_bytes(b"")
+        (work / ".writable").unlink()
+    except OSError as exc:
+        raise ReproduceConfigError(f"the report folder {str(out)!r} is not writable: {exc.strerror or exc}") from None
+    return work
+
+
+def _publish(work: Path, out: Path, rep: Reproduction) -> None:
+    """Replace the previous run's outputs in ``out`` with the finished ones in ``work``.
+
+    The old ``report.md`` and ``metrics.json`` go first and the new ones come last, so at no moment does ``out``
+    look finished while holding a mix of two runs; files that are not a run's output are left alone.
+    """
+    for name in _OUTPUTS:
+        old = out / name
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old)
+        elif old.exists() or old.is_symlink():
+            old.unlink()
+    for name in reversed(_OUTPUTS):  # figures, timings, then metrics.json, report.md last
+        if (work / name).exists():
+            os.replace(work / name, out / name)
+    rep.figures = [str(out / Path(f).relative_to(work)) for f in rep.figures]
+    shutil.rmtree(work)
+
+
 def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str], None] = print) -> Reproduction:
-    """Run everything, write figures, ``report.md`` and ``metrics.json`` into ``cfg.out``."""
+    """Run everything and write figures, ``report.md``, ``metrics.json`` and ``timings.json`` into ``cfg.out``.
+
+    The run checks ``cfg`` (:meth:`ReproduceConfig.check`) and that ``cfg.out`` is writable before computing,
+    works in a hidden ``cfg.out/.partial-*`` folder and publishes its outputs only when everything is written: a
+    run that fails or is interrupted leaves the previous run's outputs as they were and no trace of its own.
+
+    Raises:
+        ReproduceConfigError: a mistake in ``cfg`` or an unwritable report folder (nothing was computed).
+    """
+    cfg.check()
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    work = _open_work_folder(out)
+    try:
+        rep = _run(cfg, work, progress, log)
+        _publish(work, out, rep)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return rep
+
+
+def _run(cfg: ReproduceConfig, out: Path, progress: bool, log: Callable[[str], None]) -> Reproduction:
+    """All of the run, written into ``out`` (the work folder)."""
     rep = Reproduction()
     cb, close = _progress_factory(progress)
     t_all = time.perf_counter()

@@ -1,7 +1,8 @@
 """What a reproduction run is asked to do (:class:`ReproduceConfig`) and what it produced (:class:`Reproduction`).
 
 Its own small module so that :mod:`.reproduce` (which runs) and :mod:`.report` (which writes) both use these
-types without importing each other.
+types without importing each other. :meth:`ReproduceConfig.check` finds the user's mistakes (a report folder
+that is a file, too few folds, a data folder that is missing or holds no data) before anything is computed.
 """
 
 from __future__ import annotations
@@ -10,9 +11,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .dollar1 import dollar1_subject_folders
+from .fsdd import scan_fsdd
 from .protocol import ExperimentResult, FusionResult
 
-__all__ = ["ReproduceConfig", "Reproduction"]
+__all__ = ["ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
+
+SCENARIO1_MODALITIES = ("visual", "motor", "auditory")
+
+
+class ReproduceConfigError(ValueError):
+    """A reproduction cannot run as asked (a user mistake): the message says what to change."""
 
 
 @dataclass
@@ -39,6 +48,30 @@ class ReproduceConfig:
     sign_counts: dict[tuple[str, str], int] | None = None  # None: the paper's 210 (Sec. V-A)
     scenario2_per_action: int = 15  # Sec. VI: 15 demonstrations per action
     overrides: dict[str, Any] = field(default_factory=dict)  # LearnerConfig settings over the paper's values
+
+    def check(self) -> None:
+        """Raise :class:`ReproduceConfigError` naming the first mistake; reads folder listings only."""
+        if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 2:
+            raise ReproduceConfigError(f"the number of folds must be an int >= 2, got {self.k!r}")
+        out = Path(self.out)
+        for p in (out, *out.parents):
+            if p.exists() and not p.is_dir():
+                raise ReproduceConfigError(f"the report folder {str(out)!r} cannot be made: {str(p)!r} is a file")
+        wanted = tuple(self.scenario1 or ())
+        unknown = [m for m in wanted if m not in SCENARIO1_MODALITIES]
+        if unknown:
+            raise ReproduceConfigError(f"unknown Scenario 1 modalities {unknown}; choose from {SCENARIO1_MODALITIES}")
+        if wanted == ("auditory",) and self.fsdd is None:
+            raise ReproduceConfigError("the auditory modality needs an FSDD folder (--fsdd FOLDER)")
+        try:
+            if self.fsdd is not None:
+                scan_fsdd(self.fsdd)
+            if self.dollar1 is not None:
+                dollar1_subject_folders(self.dollar1)
+        except ValueError as exc:
+            raise ReproduceConfigError(str(exc)) from None
+        if self.faces_dir is not None and not Path(self.faces_dir).is_dir():
+            raise ReproduceConfigError(f"the faces folder {str(self.faces_dir)!r} does not exist")
 
 
 @dataclass
