@@ -9,22 +9,37 @@ Eq. 24: ``log P(x_1..x_L | q_y) = sum_l max_{lambda in q_y, modality l} log P(x_
 eq. 25: ``y* = argmax_y``; eq. 26: the confidence, the mean over test items of
 ``(1/L) (log P(.. | q_true) - max_{y != true} log P(.. | q_y))``.
 
-Choice where the paper is silent: a modality in which a concept has no prototype is skipped for that
-concept (its term is omitted from the sum, not counted as -inf), so that concepts learned from fewer
-modalities stay recognisable; a concept none of the perceived modalities knows is not a candidate.
+Choice where the paper is silent: the max of eq. 24 over a concept's prototypes in a modality where the concept
+has none. Read literally it is -inf, so a concept missing from one perceived modality could never win.
+``missing`` chooses (:data:`MISSING_RULES`):
+
+* ``"worst"`` (default): the missing term is the modality's worst per-frame score among the concepts it knows
+  for that item. A missing term is then never worth more than a present one, and a concept learned from fewer
+  modalities stays recognisable;
+* ``"common"``: only concepts known in every perceived modality are candidates (the literal -inf reading);
+* ``"skip"``: the term is left out of the sum. This favours the concepts a modality never learned (an unknown
+  concept escapes that modality's, usually negative, term) and is kept only for comparison.
+
+A concept none of the perceived modalities knows is never a candidate. Measured on the FSDD fusion experiment
+(README "Choices"; ``benchmarks/vague_points.py --fusion``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
 
 from cimodel.recall import RecallMode, recognize_batch
 
-__all__ = ["FusedRecognition", "MultimodalRecognizer", "fuse_scores", "recognition_confidence"]
+__all__ = ["FusedRecognition", "MultimodalRecognizer", "fuse_scores", "recognition_confidence", "MISSING_RULES",
+           "MissingRule"]
+
+MissingRule = Literal["worst", "common", "skip"]
+MISSING_RULES: tuple[str, ...] = ("worst", "common", "skip")
 
 
 @dataclass
@@ -37,12 +52,36 @@ class FusedRecognition:
     per_modality: dict[str, dict[Hashable, float]]
 
 
-def fuse_scores(per_modality: Mapping[str, Mapping[Hashable, float]]) -> dict[Hashable, float]:
-    """Eq. 24 from per-modality, per-concept length-normalised log-likelihoods (missing terms skipped)."""
+def fuse_scores(per_modality: Mapping[str, Mapping[Hashable, float]],
+                missing: MissingRule = "worst") -> dict[Hashable, float]:
+    """Eq. 24 from per-modality, per-concept length-normalised log-likelihoods.
+
+    Args:
+        per_modality: modality -> {concept label: max over its prototypes of log P(x_l | lambda) / T_l}.
+        missing: what a concept without a term in a modality gets (see the module docstring); a modality that
+            knows no concept at all adds nothing.
+
+    Returns:
+        Concept label -> fused score, for the candidate concepts.
+
+    Raises:
+        ValueError: an unknown ``missing`` rule.
+    """
+    if missing not in MISSING_RULES:
+        raise ValueError(f"unknown missing-term rule {missing!r}; expected one of {MISSING_RULES}")
+    present = [terms for terms in per_modality.values() if terms]
+    keys = list(dict.fromkeys(k for terms in present for k in terms))
+    if missing == "common":
+        keys = [k for k in keys if all(k in terms for terms in present)]
     fused: dict[Hashable, float] = {}
-    for terms in per_modality.values():
-        for key, v in terms.items():
-            fused[key] = fused.get(key, 0.0) + float(v)
+    for key in keys:
+        total = 0.0
+        for terms in present:
+            if key in terms:
+                total += float(terms[key])
+            elif missing == "worst":
+                total += float(min(terms.values()))
+        fused[key] = total
     return fused
 
 
@@ -54,6 +93,7 @@ class MultimodalRecognizer:
         concept_labels: modality name -> {learner concept id -> shared concept label}. Missing modalities
             use each concept's ``label`` (an error if a concept has none).
         using: which of each memory's HMMs recognise (``"prototypes"``, the paper's default).
+        missing: the eq. 24 term of a concept a modality has no prototype of (:func:`fuse_scores`).
     """
 
     def __init__(
@@ -61,11 +101,15 @@ class MultimodalRecognizer:
         learners: Mapping[str, object],
         concept_labels: Mapping[str, Mapping[int, Hashable]] | None = None,
         using: RecallMode = "prototypes",
+        missing: MissingRule = "worst",
     ) -> None:
         if not learners:
             raise ValueError("MultimodalRecognizer needs at least one modality's learner")
+        if missing not in MISSING_RULES:
+            raise ValueError(f"unknown missing-term rule {missing!r}; expected one of {MISSING_RULES}")
         self.learners = dict(learners)
         self.using = using
+        self.missing = missing
         self.concept_labels: dict[str, dict[int, Hashable]] = {}
         for name, learner in self.learners.items():
             given = None if concept_labels is None else concept_labels.get(name)
@@ -128,7 +172,7 @@ class MultimodalRecognizer:
         out = []
         for i in range(len(perceptions)):
             per = {n: terms[n][i] for n in names}
-            fused = fuse_scores(per)
+            fused = fuse_scores(per, self.missing)
             best = max(fused, key=fused.get) if fused else None
             out.append(FusedRecognition(best, fused, per))
         return out

@@ -80,11 +80,42 @@ def test_fused_score_is_sum_of_per_frame_terms_and_confidence(trained):
     assert conf_a < 0.2 * conf_fused and conf_fused > 0.5
 
 
+def test_missing_term_is_never_worth_more_than_a_present_one():
+    # issue 11, item 10: modality b knows only Arc; an Arc demonstration, noise in b
+    terms = {"a": {"Arc": -3.67, "Eight": -7.41}, "b": {"Arc": -16.26}}
+    fused = fuse_scores(terms)  # default: the modality's worst per-frame score for a missing term
+    assert fused == pytest.approx({"Arc": -19.93, "Eight": -7.41 - 16.26})
+    assert max(fused, key=fused.get) == "Arc"
+    assert fuse_scores(terms, missing="common") == pytest.approx({"Arc": -19.93})  # only concepts known everywhere
+    assert fuse_scores(terms, missing="skip") == pytest.approx({"Arc": -19.93, "Eight": -7.41})  # the old rule
+    assert fuse_scores({"a": {"A": -1.0, "B": -2.0}, "b": {"A": -0.5}}) == {"A": -1.5, "B": -2.5}
+    # no concept known in every modality: no candidate under "common"; each one with the other's worst term
+    assert fuse_scores({"a": {"A": -1.0}, "b": {"B": -2.0}}, missing="common") == {}
+    assert fuse_scores({"a": {"A": -1.0}, "b": {"B": -2.0}}) == {"A": -3.0, "B": -3.0}
+    with pytest.raises(ValueError, match="missing"):
+        fuse_scores(terms, missing="zero")
+
+
+def test_concept_unknown_to_a_modality_does_not_win_on_its_noise():
+    rng = np.random.default_rng(3)
+    stream = [c for _ in range(6) for c in "AB"]
+    a, b = RBCIL(2, n_states=3, seed=1), RBCIL(2, n_states=3, seed=1)
+    ta, tb = SimulatedTeacher(), SimulatedTeacher()
+    for c in stream:
+        a.observe(demo("a", "A" if c == "A" else "C", rng), ta.judging(c))  # a tells A from B
+    for _ in range(6):
+        b.observe(demo("b", "A", rng), tb.judging("A"))  # b only ever saw A
+    labels = {"a": ta.concept_labels, "b": tb.concept_labels}
+    items = [{"a": demo("a", "A", rng), "b": torch.tensor(rng.normal(scale=3.0, size=(16, 2)))} for _ in range(10)]
+    fused = MultimodalRecognizer({"a": a, "b": b}, concept_labels=labels).recognize_batch(items)
+    assert all(r.concept == "A" for r in fused)
+    skip = MultimodalRecognizer({"a": a, "b": b}, concept_labels=labels, missing="skip").recognize_batch(items)
+    assert any(r.concept == "B" for r in skip)  # the rule this replaces: B wins on the missing b term
+
+
 def test_skipped_modality_and_errors(trained):
     learners, keys, test = trained
     rec = MultimodalRecognizer(learners, concept_labels=keys)
-    # a concept without prototypes in a modality is skipped, not -inf
-    assert fuse_scores({"a": {"A": -1.0, "B": -2.0}, "b": {"A": -0.5}}) == {"A": -1.5, "B": -2.0}
     with pytest.raises(ValueError, match="unknown modalities"):
         rec.recognize({"a": test[0][1]["a"], "sound": test[0][1]["b"]})
     with pytest.raises(ValueError, match="feature dimension|dimension"):

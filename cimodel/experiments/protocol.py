@@ -28,7 +28,7 @@ import torch
 import modalities
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
 from cimodel.config import LearnerConfig
-from cimodel.fusion import MultimodalRecognizer, recognition_confidence
+from cimodel.fusion import MissingRule, MultimodalRecognizer, recognition_confidence
 from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, StepRecord
 from cimodel.recall import RECALL_MODES, candidates
 
@@ -493,11 +493,13 @@ class FusionResult:
         return out
 
 
-def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequence[str]] | None = None) -> FusionResult:
+def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequence[str]] | None = None, *,
+               using: str = "prototypes", missing: MissingRule = "worst") -> FusionResult:
     """Recognise the test demonstrations of every fold with eqs. 24-25 over modality combinations.
 
     The experiments must come from the same dataset and folds (they do when :func:`run_experiment` ran on
     one :class:`Dataset` with one seed): the same test demonstration is then perceived in every modality.
+    ``using`` and ``missing`` are :class:`~cimodel.fusion.MultimodalRecognizer`'s.
     """
     names = list(experiments)
     if combos is None:
@@ -517,7 +519,8 @@ def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequen
         truth = folds[names[0]].test_true
         for c in combos:
             rec = MultimodalRecognizer({m: folds[m].learner for m in c},
-                                       concept_labels={m: folds[m].concept_labels for m in c})
+                                       concept_labels={m: folds[m].concept_labels for m in c}, using=using,
+                                       missing=missing)
             out = rec.recognize_batch([{m: experiments[m].features[i] for m in c} for i in test_idx])
             key = "+".join(c)
             acc[key].append(float(np.mean([o.concept == y for o, y in zip(out, truth)])))
