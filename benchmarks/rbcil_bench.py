@@ -10,11 +10,17 @@ leaves open on the same stream (see benchmarks/README_learners.md).
 from __future__ import annotations
 
 import argparse
+import cProfile
 import math
+import pstats
 import time
 from collections import Counter, defaultdict
 
 import torch
+
+import cimodel.learners.base as base
+from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
+from cimodel.learners import RBCIL, SimulatedTeacher
 
 # (concept, variant, count) as in Sec. V-A: 43 Heart (22+21), 23 Rectangle, 20 Infinity, 42 Tick, 42 Arc, 40 Eight
 PAPER_COUNTS = [("heart", 0, 22), ("heart", 1, 21), ("rectangle", 0, 23), ("infinity", 0, 20), ("tick", 0, 21),
@@ -119,9 +125,6 @@ class Timers:
 
 
 def run(stream, timers: Timers | None = None, **kw):
-    from cimodel.learners import RBCIL, SimulatedTeacher
-    import cimodel.learners.base as base
-
     learner = RBCIL(2, **kw)
     patched = {}
     if timers is not None:
@@ -214,7 +217,6 @@ def main() -> None:
     test = make_stream(args.seed + 1000, counts=[(c, v, 10) for c, v, _ in PAPER_COUNTS])
     timers = Timers()
     if args.profile:
-        import cProfile, pstats
         prof = cProfile.Profile(); prof.enable()
     learner, teacher, wall = run(stream, timers, seed=args.seed)
     if args.profile:
@@ -230,8 +232,6 @@ def main() -> None:
           f"perceptual {recall_accuracy(learner, teacher, test, 'perceptual'):.3f}, "
           f"prototypes+exemplars {recall_accuracy(learner, teacher, test, 'prototypes+exemplars'):.3f}")
     if args.variants:
-        from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
-
         for cls in (BatchConceptual, BatchPerceptual, BatchBoth):
             t0 = time.perf_counter()
             b = cls(2, seed=args.seed).fit([x for x, _, _ in stream], [c for _, c, _ in stream], [v for _, _, v in stream])
