@@ -24,7 +24,17 @@ from torch import Tensor, nn
 
 from . import inference as inf
 from . import interop
-from .em import SufficientStatistics, e_step, fit_models, m_step
+from .em import (
+    WORK_DTYPE,
+    SufficientStatistics,
+    check_finite,
+    check_magnitude,
+    e_step,
+    fit_models,
+    frame_centers,
+    m_step,
+)
+from .em import absorb as em_absorb
 from .emissions import log_emission_diag, log_emission_full
 from .params import (
     StackedParams,
@@ -37,7 +47,9 @@ from .params import (
     stack_parameters,
 )
 from .sampling import default_generator, sample_stacked
+from .trajectory import generalized_trajectory
 from .sequences import pad_sequences, sequence_weights, validate_sequences
+from .records import check_gaussian_record
 from .serialization import CheckpointError, atomic_save, load_checked
 
 CovarianceType = Literal["diag", "full"]
@@ -46,7 +58,8 @@ Topology = Literal["left-right", "ergodic"]
 __all__ = ["GaussianHMM", "FORMAT", "VERSION"]
 
 FORMAT = "cimodel.GaussianHMM"  # the file format of GaussianHMM.save
-VERSION = 1
+VERSION = 2  # 2: statistics carry the centre of their moments; version-1 records (moments about 0) still load
+READS = (1, 2)
 
 
 class GaussianHMM(nn.Module):
@@ -233,11 +246,20 @@ class GaussianHMM(nn.Module):
         Returns:
             ``[N]``, differentiable in the parameters.
         """
-        seqs = self.validate(sequences)
-        X, lengths = pad_sequences(seqs)
-        return inf.forward_loglik(
-            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
-        )
+        X, lengths = pad_sequences(self.validate(sequences))
+        ls, lt, lb, le = self._log_terms(X)
+        return inf.forward_loglik(ls, lt, lb, lengths, le, self.band).to(self.dtype)
+
+    def _log_terms(self, X: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+        """log pi, log A, log b(X) and the end constraint for the exact recursions, in float64 whatever the
+        model's dtype (a float32 forward pass drifts by nats over 10^4 frames); differentiable."""
+        means = self.means.to(WORK_DTYPE)
+        cov = (self.variances() if self.covariance_type == "diag" else self.scale_tril()).to(WORK_DTYPE)
+        X = X.to(WORK_DTYPE)
+        log_b = log_emission_diag(X, means, cov) if self.covariance_type == "diag" else log_emission_full(X, means, cov)
+        end = self.log_endprob()
+        return (self.log_startprob().to(WORK_DTYPE), self.log_transmat().to(WORK_DTYPE), log_b,
+                None if end is None else end.to(WORK_DTYPE))
 
     def forward(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:  # nn.Module entry point
         return self.log_likelihood(sequences)
@@ -254,22 +276,18 @@ class GaussianHMM(nn.Module):
     @torch.no_grad()
     def decode(self, x: Tensor | np.ndarray) -> tuple[Tensor, float]:
         """Viterbi path and its log-probability for one sequence."""
-        (seq,) = self.validate([torch.as_tensor(x)])
-        X, lengths = pad_sequences([seq])
-        path, score = inf.viterbi(
-            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
-        )
+        X, lengths = pad_sequences(self.validate([torch.as_tensor(x)]))
+        ls, lt, lb, le = self._log_terms(X)
+        path, score = inf.viterbi(ls, lt, lb, lengths, le, self.band)
         return path[0], float(score[0])
 
     @torch.no_grad()
     def predict_proba(self, x: Tensor | np.ndarray) -> Tensor:
         """State posteriors ``[T, K]`` of one sequence."""
-        (seq,) = self.validate([torch.as_tensor(x)])
-        X, lengths = pad_sequences([seq])
-        gamma, _, _ = inf.posteriors(
-            self.log_startprob(), self.log_transmat(), self.log_emission(X), lengths, self.log_endprob(), self.band
-        )
-        return gamma[0]
+        X, lengths = pad_sequences(self.validate([torch.as_tensor(x)]))
+        ls, lt, lb, le = self._log_terms(X)
+        gamma, _, _ = inf.posteriors(ls, lt, lb, lengths, le, self.band)
+        return gamma[0].to(self.dtype)
 
     # ------------------------------------------------------------------ fitting
     def fit(
@@ -297,21 +315,40 @@ class GaussianHMM(nn.Module):
         fit_models([self], [sequences], None if weights is None else [weights], n_iter=n_iter, tol=tol, init=init)
         return self
 
+    def _padded(self, sequences: Sequence[Tensor] | Tensor, weights: Sequence[float] | Tensor | None
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        seqs = self.validate(sequences)
+        X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])
+        return X, lengths, sequence_weights(weights, len(seqs), WORK_DTYPE, self.device)
+
+    @torch.no_grad()
     def summarize(
         self, sequences: Sequence[Tensor] | Tensor, weights: Sequence[float] | Tensor | None = None
     ) -> SufficientStatistics:
-        """Expected sufficient statistics of ``sequences`` under the current parameters (E-step)."""
-        seqs = self.validate(sequences)
-        X, lengths = pad_sequences(seqs)
-        w = sequence_weights(weights, len(seqs), self.dtype, self.device)
-        owner = torch.zeros(len(seqs), dtype=torch.long, device=self.device)
-        with torch.no_grad():
-            return e_step(self.stacked(), X, lengths, owner, w, 1)
+        """Expected sufficient statistics of ``sequences`` under the current parameters (E-step).
+
+        Moments are taken about the centre of the model's own statistics if it has them, else about the
+        sequences' mean frame. Computed in float64, returned in the model's dtype.
+        """
+        X, lengths, w = self._padded(sequences, weights)
+        owner = torch.zeros(X.shape[0], dtype=torch.long, device=self.device)
+        if self._stats is not None and self._stats.center is not None:
+            center = self._stats.center.to(WORK_DTYPE)
+        else:
+            center = frame_centers(X, lengths, owner, w, 1)
+        check_magnitude(X, lengths, owner, center, self.dtype, self.min_covar)
+        return e_step(self.stacked().to(WORK_DTYPE), X, lengths, owner, w, 1, center).to(self.dtype)
 
     @torch.no_grad()
     def from_summaries(self, stats: SufficientStatistics) -> "GaussianHMM":
-        """Re-estimate the parameters from sufficient statistics (M-step) and keep them."""
-        new = m_step(stats, self.stacked(), self.start_mask[None], self.trans_mask[None], self.min_covar)
+        """Re-estimate the parameters from sufficient statistics (M-step, eq. 9) and keep them.
+
+        Raises:
+            ValueError: the statistics give non-finite parameters (the model is left unchanged).
+        """
+        new = m_step(stats.to(WORK_DTYPE), self.stacked().to(WORK_DTYPE), self.start_mask[None],
+                     self.trans_mask[None], self.min_covar)
+        check_finite(new, stats)
         self.load_stacked_(new)
         self._stats = stats
         self.n_sequences_ = float(stats.weight.sum())
@@ -334,20 +371,25 @@ class GaussianHMM(nn.Module):
 
         The paper's over-weighting re-estimation (Sec. IV-B): the statistics of the sequences
         already encoded (kept from the last fit/absorb, not the sequences themselves) are pooled
-        with the new sequence's expected counts and the parameters re-estimated. ``n_iter > 1``
-        repeats the new sequence's E-step under the updated parameters.
+        with the new sequence's expected counts and the parameters re-estimated
+        (:func:`cimodel.hmm.em.absorb`). ``n_iter > 1`` repeats the new sequence's E-step under the updated
+        parameters.
+
+        Raises:
+            ValueError: no statistics, a non-positive weight, bad sequences, or data out of the covariances'
+                reach; the model is then unchanged.
         """
         if self._stats is None:
             raise ValueError("this model has no sufficient statistics to absorb into: fit it first")
-        if weight <= 0:
-            raise ValueError(f"weight must be positive, got {weight}")
-        seqs = self.validate(sequences)
-        past = self._stats
-        total = past
-        for _ in range(max(1, n_iter)):
-            new = self.summarize(seqs, [weight] * len(seqs))
-            total = past + new
-            self.from_summaries(total)
+        if not weight > 0 or not math.isfinite(weight):
+            raise ValueError(f"weight must be positive and finite, got {weight}")
+        X, lengths, _ = self._padded(sequences, None)
+        w = torch.full((X.shape[0],), float(weight), dtype=WORK_DTYPE, device=self.device)
+        params, total = em_absorb(self.stacked().to(WORK_DTYPE), self._stats, X, lengths, w, self.start_mask[None],
+                                  self.trans_mask[None], self.min_covar, n_iter)
+        self.load_stacked_(params)
+        self._stats = total.to(self.dtype)
+        self.n_sequences_ = float(total.weight.sum())
         return self
 
     @classmethod
@@ -368,44 +410,10 @@ class GaussianHMM(nn.Module):
         X, states = sample_stacked(self.stacked(), 1, T, generator or default_generator(self.seed))
         return X[0, 0], states[0, 0]
 
-    @torch.no_grad()
     def generalized_trajectory(self, T: int | None = None, *, interpolate: bool = False) -> Tensor:
-        """Deterministic generalised trajectory: the mean observation path under expected state durations.
-
-        States are visited along the most probable chain from the most probable start state
-        (``0, 1, ..., K-1`` for a left-right model), each for its expected duration
-        ``1 / (1 - a_kk)`` frames (the absorbing last state of a left-right model takes the mean
-        duration of the others). With ``T`` the durations are rescaled to ``T`` frames in total.
-        ``interpolate=True`` joins the state means linearly instead of holding them.
-        """
-        A = self.log_transmat().exp()
-        order = [int(self.log_startprob().argmax())]
-        while True:
-            row = A[order[-1]].clone()
-            row[order] = -1.0
-            nxt = int(row.argmax())
-            if row[nxt] <= 1e-12 or len(order) == self.n_states:
-                break
-            order.append(nxt)
-        stay = torch.stack([A[k, k] for k in order])
-        dur = 1.0 / (1.0 - stay).clamp_min(1e-3)
-        absorbing = stay > 1 - 1e-6
-        if absorbing.any():
-            fill = dur[~absorbing].mean() if (~absorbing).any() else torch.tensor(1.0, dtype=dur.dtype)
-            dur = torch.where(absorbing, fill, dur)
-        total = int(round(float(dur.sum()))) if T is None else int(T)
-        if total < 1:
-            raise ValueError(f"trajectory length must be >= 1, got {total}")
-        frames = _apportion(dur / dur.sum() * total, total)
-        means = self.means.detach()[order]
-        if not interpolate:
-            return torch.repeat_interleave(means, frames.to(means.device), dim=0)
-        centres = torch.cumsum(frames, 0).to(means.dtype) - frames.to(means.dtype) / 2.0
-        t = torch.arange(total, dtype=means.dtype) + 0.5
-        out = torch.empty(total, self.n_features, dtype=means.dtype)
-        for d in range(self.n_features):
-            out[:, d] = torch.from_numpy(np.interp(t.numpy(), centres.numpy(), means[:, d].cpu().numpy()))
-        return out.to(means.device)
+        """Deterministic generalised trajectory ``[T, D]`` for regeneration (see
+        :func:`cimodel.hmm.trajectory.generalized_trajectory`)."""
+        return generalized_trajectory(self.log_transmat(), self.log_startprob(), self.means, T, interpolate=interpolate)
 
     # ------------------------------------------------------------------ hmmlearn-style views
     @property
@@ -497,7 +505,7 @@ class GaussianHMM(nn.Module):
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The model as tensors and primitives (format ``cimodel.GaussianHMM``, version 1): config, dtype,
+        """The model as tensors and primitives (format ``cimodel.GaussianHMM``, version 2): config, dtype,
         parameters, ``n_sequences_``, ``monitor_`` and the sufficient statistics if any."""
         with torch.no_grad():
             d: dict[str, Any] = {
@@ -518,19 +526,22 @@ class GaussianHMM(nn.Module):
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "GaussianHMM":
-        """Rebuild a model from :meth:`to_dict`.
+        """Rebuild a model from :meth:`to_dict`, trusting nothing in it.
+
+        Every config value, tensor shape and number is checked (:func:`~cimodel.hmm.records.check_gaussian_record`)
+        before anything is allocated, so a tampered record cannot make the model allocate more than the
+        record's own tensors.
 
         Raises:
-            CheckpointError: another format or version, or a malformed record.
+            CheckpointError: another format or version, or a malformed record (naming the problem).
         """
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             found = d.get("format") if isinstance(d, dict) else type(d).__name__
             raise CheckpointError(f"not a {FORMAT} record (format={found!r})")
-        if d.get("version") != VERSION:
-            raise CheckpointError(f"unsupported {FORMAT} version {d.get('version')!r} (this cimodel reads {VERSION})")
+        if d.get("version") not in READS:
+            raise CheckpointError(f"unsupported {FORMAT} version {d.get('version')!r} (this cimodel reads {READS})")
+        cfg, dtype = check_gaussian_record(d, FORMAT)
         try:
-            cfg = dict(d["config"])
-            dtype = {"float32": torch.float32, "float64": torch.float64}[d["dtype"]]
             m = cls(**cfg, dtype=dtype)
             m.startprob_ = d["startprob"]
             m.transmat_ = d["transmat"]
@@ -560,7 +571,7 @@ class GaussianHMM(nn.Module):
             FileNotFoundError: no such file.
             CheckpointError: unreadable, truncated, another format or version, or malformed.
         """
-        m = cls.from_dict(load_checked(path, format=FORMAT, version=VERSION, map_location=map_location))
+        m = cls.from_dict(load_checked(path, format=FORMAT, version=READS, map_location=map_location))
         return m.to(map_location) if map_location not in (None, "cpu") else m
 
     def extra_repr(self) -> str:
@@ -571,17 +582,6 @@ class GaussianHMM(nn.Module):
 
 
 # ---------------------------------------------------------------------- helpers
-def _apportion(shares: Tensor, total: int) -> Tensor:
-    """Integer frame counts >= 1 summing to ``total`` (largest remainder); zero-length states allowed
-    only when ``total`` is smaller than the number of states."""
-    base = torch.floor(shares).long()
-    rem = total - int(base.sum())
-    if rem > 0:
-        order = torch.argsort(shares - base, descending=True)
-        base[order[:rem]] += 1
-    return base
-
-
 def _check_stochastic(P: Tensor, name: str) -> None:
     if bool((P < 0).any()):
         raise ValueError(f"{name} has negative probabilities")

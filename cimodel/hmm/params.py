@@ -115,6 +115,15 @@ class StackedParams:
         """``X [B, T, D]`` scored by the model each sequence belongs to (``owner [B]``) -> ``[B, T, K]``."""
         return log_emission_batched(X, self.means[owner], self.emission_covars()[owner])
 
+    def to(self, dtype: torch.dtype) -> "StackedParams":
+        """The same parameters in ``dtype``."""
+        def cast(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t.to(dtype)
+
+        return replace(self, log_startprob=cast(self.log_startprob), log_transmat=cast(self.log_transmat),
+                       means=cast(self.means), covars=cast(self.covars), log_endprob=cast(self.log_endprob),
+                       scale_tril=cast(self.scale_tril))
+
     def where(self, mask: Tensor, other: "StackedParams") -> "StackedParams":
         """Models where ``mask [M]`` is True from ``self``, the others from ``other``."""
         def pick(x: Tensor, y: Tensor) -> Tensor:

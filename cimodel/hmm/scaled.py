@@ -159,7 +159,7 @@ def forward_loglik_shared_gaussian(
         log_tot = torch.log((a if end is None else a * end).sum(1).clamp_min(tiny))  # [M, n]
         last = acc[:, cols] + log_tot
         ll = ll.index_copy(1, cols, log_scale[:, cols] + last)
-        flagged = flagged.index_copy(1, cols, peak[:, cols] - last > limit)
+        flagged = flagged.index_copy(1, cols, ~(peak[:, cols] - last <= limit))  # NaN (overflow) too
 
     b0, s = emission(0)
     alpha = start * b0

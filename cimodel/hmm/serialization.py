@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Collection
 from typing import Any, BinaryIO
 
 import torch
@@ -67,14 +68,15 @@ def _name(path: Any) -> str:
     return repr(os.fspath(path)) if isinstance(path, (str, os.PathLike)) else f"<{type(path).__name__}>"
 
 
-def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: int, what: str | None = None,
+def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: int | Collection[int],
+                 what: str | None = None,
                  error: type[CheckpointError] = CheckpointError, map_location: Any = "cpu") -> dict[str, Any]:
     """Read a payload written by :func:`atomic_save` and check its ``format`` and ``version`` keys.
 
     Args:
         path: the file.
         format: the expected ``payload["format"]``.
-        version: the expected ``payload["version"]``.
+        version: the expected ``payload["version"]`` (or the versions this reader accepts).
         what: how the messages name the file's kind (default: ``format``).
         error: the :class:`CheckpointError` subclass to raise.
         map_location: passed to ``torch.load``.
@@ -93,7 +95,9 @@ def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: in
     if not isinstance(payload, dict) or payload.get("format") != format:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise error(f"{_name(path)} is not a {what} file (format {found!r}, expected {format!r})")
-    if payload.get("version") != version:
+    accepted = (version,) if isinstance(version, int) else tuple(version)
+    if payload.get("version") not in accepted:
+        reads = accepted[0] if len(accepted) == 1 else ", ".join(map(str, accepted))
         raise error(f"{_name(path)}: unsupported {what} version {payload.get('version')!r} "
-                    f"(this cimodel reads {version})")
+                    f"(this cimodel reads {reads})")
     return payload

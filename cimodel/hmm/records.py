@@ -1,0 +1,150 @@
+"""Checks of a stored HMM record that trust nothing, run before anything is allocated.
+
+A record (``GaussianHMM.to_dict``, inside an HMM file or a learner's memory file) is read from disk and may
+have been tampered with: every config value is checked for its type and against sane bounds, and every
+stored tensor for its dtype, its shape (against the config) and finiteness, before a model is built. A model
+then allocates no more than the tensors the file already holds.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .serialization import CheckpointError
+
+__all__ = ["check_gaussian_record", "MAX_STATES", "MAX_FEATURES", "MAX_ITER", "DTYPES", "STATISTICS_KEYS"]
+
+MAX_STATES = 10_000  # bounds a tampered config cannot exceed (far above any model this engine is meant for)
+MAX_FEATURES = 10_000
+MAX_ITER = 10_000_000
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+STATISTICS_KEYS = ("start", "trans", "post", "obs", "obs2", "weight", "loglik")
+
+_INT_KEYS = ("n_states", "n_features", "max_jump", "n_iter", "seed")
+
+
+def _fail(what: str, message: str) -> CheckpointError:
+    return CheckpointError(f"corrupt {what} record: {message}")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _tensor(d: dict, key: str, shape: tuple[int, ...], what: str, where: str = "") -> Tensor:
+    t = d.get(key)
+    name = f"{where}{key}"
+    if not isinstance(t, Tensor) or not t.is_floating_point():
+        raise _fail(what, f"{name} is a {type(t).__name__}{'' if not isinstance(t, Tensor) else ' of ' + str(t.dtype)},"
+                          f" expected a floating-point tensor")
+    if tuple(t.shape) != shape:
+        raise _fail(what, f"{name} has shape {tuple(t.shape)}, the config implies {shape}")
+    if not bool(torch.isfinite(t).all()):
+        raise _fail(what, f"{name} contains NaN or Inf")
+    return t
+
+
+def check_config(cfg: Any, what: str, covariance_types: tuple[str, ...], extra_keys: tuple[str, ...] = ()
+                 ) -> dict[str, Any]:
+    """The config dict of a record, each value of the right type and within bounds.
+
+    Raises:
+        CheckpointError: naming the offending key.
+    """
+    if not isinstance(cfg, dict):
+        raise _fail(what, f"config is a {type(cfg).__name__}, not a dict")
+    known = {"n_states", "n_features", "covariance_type", "topology", "max_jump", "strict", "min_covar", "n_iter",
+             "tol", "seed", *extra_keys}
+    unknown = sorted(str(k) for k in cfg if k not in known)
+    if unknown:
+        raise _fail(what, f"unknown config keys {unknown}")
+    for key in ("n_states", "n_features"):
+        if key not in cfg:
+            raise _fail(what, f"config lacks {key}")
+    for key in _INT_KEYS:
+        if key in cfg and not _is_int(cfg[key]):
+            raise _fail(what, f"config {key} = {cfg[key]!r} is not an integer")
+    bounds = {"n_states": (1, MAX_STATES), "n_features": (1, MAX_FEATURES), "n_iter": (0, MAX_ITER),
+              "max_jump": (1, max(1, cfg["n_states"])), "seed": (-(2**63), 2**63 - 1)}
+    for key, (lo, hi) in bounds.items():
+        if key in cfg and not lo <= cfg[key] <= hi:
+            raise _fail(what, f"config {key} = {cfg[key]} is outside [{lo}, {hi}]")
+    if cfg.get("covariance_type", "diag") not in covariance_types:
+        raise _fail(what, f"config covariance_type = {cfg.get('covariance_type')!r} is not one of {covariance_types}")
+    if cfg.get("topology", "left-right") not in ("left-right", "ergodic"):
+        raise _fail(what, f"config topology = {cfg.get('topology')!r} is not 'left-right' or 'ergodic'")
+    if "strict" in cfg and not isinstance(cfg["strict"], bool):
+        raise _fail(what, f"config strict = {cfg['strict']!r} is not a bool")
+    if "min_covar" in cfg and not (_is_real(cfg["min_covar"]) and 0 < cfg["min_covar"] < math.inf):
+        raise _fail(what, f"config min_covar = {cfg['min_covar']!r} is not a positive finite number")
+    if "tol" in cfg and not (_is_real(cfg["tol"]) and not math.isnan(cfg["tol"])):
+        raise _fail(what, f"config tol = {cfg['tol']!r} is not a number")
+    return dict(cfg)
+
+
+def check_statistics(stats: Any, K: int, D: int, full: bool, what: str) -> dict[str, Tensor]:
+    """The stored sufficient statistics of one model: the expected keys, shapes, finite, counts >= 0.
+
+    Raises:
+        CheckpointError: naming the offending entry.
+    """
+    if not isinstance(stats, dict):
+        raise _fail(what, f"stats is a {type(stats).__name__}, not a dict")
+    extra = sorted(str(k) for k in stats if k not in (*STATISTICS_KEYS, "center"))
+    if extra:
+        raise _fail(what, f"unknown statistics {extra}")
+    shapes = {"start": (1, K), "trans": (1, K, K), "post": (1, K), "obs": (1, K, D),
+              "obs2": (1, K, D, D) if full else (1, K, D), "weight": (1,), "loglik": (1,)}
+    if "center" in stats:
+        shapes["center"] = (1, D)
+    out = {k: _tensor(stats, k, shape, what, "stats.") for k, shape in shapes.items()}
+    for k in ("start", "trans", "post", "weight"):
+        if bool((out[k] < 0).any()):
+            raise _fail(what, f"stats.{k} has negative expected counts")
+    if not float(out["weight"]) > 0:
+        raise _fail(what, "stats.weight is not positive")
+    return out
+
+
+def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
+                          covariance_types: tuple[str, ...] = ("diag", "full")) -> tuple[dict[str, Any], torch.dtype]:
+    """Check a ``GaussianHMM.to_dict`` record completely; return its config and dtype.
+
+    Format and version are the caller's (``GaussianHMM.from_dict``). Checked here: the config
+    (:func:`check_config`), ``dtype``, the parameter tensors against the config's shapes (finite; a stochastic
+    start vector and transition matrix are the setters' to check), ``n_sequences`` (finite, >= 0, equal to the
+    statistics' weight), ``monitor`` (finite numbers) and the statistics (:func:`check_statistics`).
+
+    Raises:
+        CheckpointError: naming the first problem found.
+    """
+    cfg = check_config(d.get("config"), what, covariance_types)
+    if d.get("dtype") not in DTYPES:
+        raise _fail(what, f"dtype {d.get('dtype')!r} is not one of {sorted(DTYPES)}")
+    K, D = cfg["n_states"], cfg["n_features"]
+    full = cfg.get("covariance_type", "diag") == "full"
+    _tensor(d, "startprob", (K,), what)
+    _tensor(d, "transmat", (K, K), what)
+    _tensor(d, "means", (K, D), what)
+    _tensor(d, "covars", (K, D, D) if full else (K, D), what)
+    n = d.get("n_sequences")
+    if not (_is_real(n) and math.isfinite(n) and n >= 0):
+        raise _fail(what, f"n_sequences = {n!r} is not a finite number >= 0")
+    monitor = d.get("monitor", [])
+    if not isinstance(monitor, list) or len(monitor) > MAX_ITER or not all(
+            _is_real(v) and math.isfinite(v) for v in monitor):
+        raise _fail(what, "monitor is not a list of finite numbers")
+    if "stats" in d:
+        stats = check_statistics(d["stats"], K, D, full, what)
+        w = float(stats["weight"])
+        if abs(w - n) > 1e-6 * max(1.0, w):
+            raise _fail(what, f"n_sequences = {n} disagrees with the statistics' weight {w}")
+    return cfg, DTYPES[d["dtype"]]
