@@ -96,6 +96,44 @@ def _folder(value: str | None, what: str):
     return p
 
 
+def _teach(args: argparse.Namespace) -> int:
+    """``cimodel teach``: the local web app (Algorithm 1 with a person as the teacher); needs the [app] extra."""
+    import socket
+
+    try:
+        import uvicorn
+
+        from cimodel.app.server import create_app
+    except ImportError as exc:  # the [app] extra is optional
+        print(f"cimodel: error: `cimodel teach` needs the app extra (pip install 'cimodel[app]'): {exc}",
+              file=sys.stderr)
+        return 2
+    from cimodel.app.session import SessionError, TeachingSession
+
+    if not 0 < args.port < 65536:
+        print(f"cimodel: error: --port must be in 1..65535, got {args.port}", file=sys.stderr)
+        return 2
+    try:
+        with socket.create_server((args.host, args.port)):
+            pass
+    except OSError as exc:
+        print(f"cimodel: error: cannot listen on {args.host}:{args.port}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(1)
+    try:
+        session = TeachingSession(args.modality, memory=args.memory)
+    except SessionError as exc:
+        print(f"cimodel: error: {exc}", file=sys.stderr)
+        return 2
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    steps = len(next(iter(session.learners.values())).history)
+    print(f"cimodel teach ({args.modality}): open http://{host}:{args.port}/ in a browser"
+          + (f"; memory {args.memory} ({steps} steps so far, autosaved)" if args.memory else "") + "; Ctrl-C stops")
+    uvicorn.run(create_app(session, allowed_hosts=[args.host, host]), host=args.host, port=args.port,
+                log_level="warning")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cimodel", description="Conceptual imitation learning toolkit")
     sub = p.add_subparsers(dest="command", required=True)
@@ -115,6 +153,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(u)
     u.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder for 'run dollar1' ('auto': ../shared/data)")
     u.set_defaults(func=_run)
+    t = sub.add_parser("teach", help="teach the robot yourself in a local web app (Algorithm 1 live; [app] extra)")
+    t.add_argument("--modality", default="visual", choices=["visual", "auditory", "both"],
+                   help="what a demonstration is: a drawn gesture, a spoken word, or both (fusion)")
+    t.add_argument("--memory", default=None, help="memory file: loaded when it exists, saved after every step")
+    t.add_argument("--host", default="127.0.0.1", help="address to bind (default: localhost only)")
+    t.add_argument("--port", type=int, default=8765)
+    t.set_defaults(func=_teach)
     return p
 
 
