@@ -108,7 +108,7 @@ def test_happy_path_matches_algorithm_1_run_directly(hearts, ticks):
     # the arm's hand, projected back to the image, draws the regenerated path (fitted to the drawing region)
     hand = np.asarray(arm["hand_xy"])
     path = np.asarray(perf["path"])
-    assert abs((hand.max(0) - hand.min(0)) / (path.max(0) - path.min(0)) - arm["scale"]).max() < 0.05  # 60 frames
+    assert abs((hand.max(0) - hand.min(0)) / (path.max(0) - path.min(0)) - arm["scale"]).max() < 0.06  # 40 frames
     second = c.post("/api/answer", json={"demo": r["demo"], "reward": 1}).json()["committed"]
     assert second["concept"] == 0 and not second["created"] and second["tries"] == 1
     assert second["first_reward"] == 1

@@ -9,7 +9,8 @@ plays, sent as the arm's shoulder/elbow/wrist/hand points from forward kinematic
 Choices (the paper does not cover a person drawing on a screen): a path larger than the arm's drawing region
 (+-160 x +-120 px around the image centre, about 9.6 x 7.2 cm in front of the chest) is scaled down about its
 centre to fit 95 % of it, and the arm follows at most :data:`ARM_FRAMES` frames of it (linearly resampled), so
-the IK of one answer stays well inside the 200 ms budget; the canvas path is drawn in full.
+the IK of one answer stays well inside the 200 ms budget (the page interpolates between the frames); the
+canvas path is drawn in full.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from cimodel.recall import Regeneration
 __all__ = ["ARM_FRAMES", "FRAME_RATE_HZ", "gesture_path", "arm_motion", "performance", "thumbnail"]
 
 #: The arm follows at most this many frames of a regenerated path.
-ARM_FRAMES = 60
+ARM_FRAMES = 40
 #: Frames per second of the visual perception sequence (the stroke is resampled at this rate).
 FRAME_RATE_HZ = modalities.visual.DEFAULT_RATE_HZ
 #: The fraction of the drawing region a large path is scaled to.

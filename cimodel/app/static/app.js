@@ -202,6 +202,7 @@ function demonstration() {
 
 async function send() {
   const body = demonstration();
+  $("name-form").hidden = true;
   stroke = null; wavBase64 = null; updateSendButton();
   try {
     if ($("recognise-only").checked) {
@@ -318,11 +319,18 @@ function mfccCurve(mfcc) {  // c0 over time, scaled into the canvas (auditory-on
   return c0.map((v, i) => [40 + 560 * i / Math.max(1, c0.length - 1), 400 - 320 * (v - lo) / span]);
 }
 
-const FRONT = {cx: 110, cy: 118, s: 900, u: (p) => -(p[1] + 0.11), v: (p) => -(p[2] - 0.09)};
-const SIDE = {cx: 250, cy: 118, s: 700, u: (p) => p[0], v: (p) => -(p[2] - 0.09)};
+// Two views of the torso-frame points (x forward, y left, z up; metres):
+// an oblique 3-D view of the whole arm, and the front view of the drawing as the robot sees it
+// (image right = -y, image down = -z), zoomed on the drawing region around (0.17, -0.11, 0.09).
+const AZ = 0.95, EL = 0.35;
+const VIEW3D = {s: 700, cx: 40, cy: 125,
+  u: (p) => p[0] * Math.sin(AZ) - p[1] * Math.cos(AZ),
+  v: (p) => -(p[2] * Math.cos(EL) - (p[0] * Math.cos(AZ) + p[1] * Math.sin(AZ)) * Math.sin(EL))};
+const VIEWFRONT = {s: 1700, cx: 110, cy: 120, u: (p) => -(p[1] + 0.11), v: (p) => -(p[2] - 0.09)};
 const project = (view, p) => [view.cx + view.s * view.u(p), view.cy + view.s * view.v(p)];
 
-function drawArm(group, view, frame, trace) {
+function drawArm(svg, view, frame, trace, showTorso) {
+  const group = svg.querySelector(".view");
   group.textContent = "";
   const add = (tag, attrs) => {
     const el = document.createElementNS(SVGNS, tag);
@@ -330,22 +338,30 @@ function drawArm(group, view, frame, trace) {
     group.appendChild(el);
     return el;
   };
-  const torso = [[0, 0.0, 0.1], [0, -0.098, 0.1]].map((p) => project(view, p));
-  add("line", {x1: torso[0][0], y1: torso[0][1], x2: torso[1][0], y2: torso[1][1], class: "bone", stroke: "#b8c0cc"});
+  const line = (a, b, cls) => add("line", {x1: a[0], y1: a[1], x2: b[0], y2: b[1], class: cls});
+  if (showTorso) {
+    const [neck, hip, shoulder] = [[0, 0, 0.1], [0, 0, -0.1], [0, -0.098, 0.1]].map((p) => project(view, p));
+    line(neck, hip, "torso"); line(neck, shoulder, "torso");
+  } else {  // the drawing region: +-4.8 x 3.6 cm around the plane's centre
+    const c = [[0.17, -0.062, 0.126], [0.17, -0.158, 0.054]].map((p) => project(view, p));
+    add("rect", {x: c[0][0], y: c[0][1], width: c[1][0] - c[0][0], height: c[1][1] - c[0][1], class: "region"});
+  }
   add("polyline", {points: polyPoints(trace.map((p) => project(view, p))), class: "trace"});
   const pts = frame.map((p) => project(view, p));
-  for (let i = 0; i + 1 < pts.length; i++) {
-    add("line", {x1: pts[i][0], y1: pts[i][1], x2: pts[i + 1][0], y2: pts[i + 1][1], class: "bone"});
-  }
+  for (let i = 0; i + 1 < pts.length; i++) line(pts[i], pts[i + 1], "bone");
   for (const p of pts) add("circle", {cx: p[0], cy: p[1], r: 4, class: "joint"});
 }
 
-function renderArmFrame(k) {
-  const frames = armMotion.points;
-  const trace = frames.slice(0, k + 1).map((f) => f[3]);
-  drawArm($("arm-front"), FRONT, frames[k], trace);
-  drawArm($("arm-side"), SIDE, frames[k], trace);
-  const h = armMotion.hand_xy[k];
+const lerp = (a, b, w) => a.map((v, i) => (Array.isArray(v) ? lerp(v, b[i], w) : v + (b[i] - v) * w));
+
+function renderArmFrame(k, w) {  // frame k, a fraction w of the way to frame k + 1
+  const frames = armMotion.points, last = frames.length - 1;
+  const next = Math.min(k + 1, last);
+  const frame = lerp(frames[k], frames[next], w);
+  const trace = frames.slice(0, k + 1).map((f) => f[3]).concat([frame[3]]);
+  drawArm($("arm-3d"), VIEW3D, frame, trace, true);
+  drawArm($("arm-front"), VIEWFRONT, frame, trace, false);
+  const h = lerp(armMotion.hand_xy[k], armMotion.hand_xy[next], w);
   $("hand-dot").setAttribute("cx", h[0]); $("hand-dot").setAttribute("cy", h[1]);
 }
 
@@ -356,8 +372,10 @@ function animate() {
     const t = (now - start) / 1000;
     let k = 0;
     while (k + 1 < times.length && times[k + 1] <= t) k++;
-    renderArmFrame(k);
-    animation = k + 1 < times.length ? requestAnimationFrame(step) : null;
+    const done = k + 1 >= times.length;
+    const w = done ? 0 : (t - times[k]) / Math.max(times[k + 1] - times[k], 1e-9);
+    renderArmFrame(k, Math.min(Math.max(w, 0), 1));
+    animation = done ? null : requestAnimationFrame(step);
   };
   animation = requestAnimationFrame(step);
 }
