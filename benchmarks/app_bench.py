@@ -69,7 +69,8 @@ def main() -> None:
     (learner, taught), t_build = timed(lambda: build_memory(args.min_prototypes))
     mem = learner.memory
     session = TeachingSession("visual", learner_factory=lambda m: learner)
-    held_out = generate_signs({k: 2 for k in PAPER_COUNTS}, seed=99, shuffle=True)[: args.answers]
+    per_variant = -(-args.answers // len(PAPER_COUNTS))
+    held_out = generate_signs({k: per_variant for k in PAPER_COUNTS}, seed=99, shuffle=True)[: args.answers]
     strokes = [stroke_of(d) for d in held_out]
     session.demonstrate({"visual": perception.stroke_sequence(strokes[0])})  # warm-up (arm, rest pose)
 
@@ -77,7 +78,7 @@ def main() -> None:
     for s in strokes:
         x, t = timed(lambda: perception.stroke_sequence(s))
         rows["extract"].append(t)
-        ranking, t = timed(lambda: session._ranking({"visual": learner._validate(x)}))
+        ranking, t = timed(lambda: learner.rank_concepts(x))
         rows["rank"].append(t)
         top = ranking[0]
         regen, t = timed(lambda: learner.regenerate(top.concept))

@@ -21,7 +21,7 @@ from scipy.io import wavfile  # noqa: E402
 from cimodel import cli  # noqa: E402
 from cimodel.app import perception  # noqa: E402
 from cimodel.app.server import MAX_BODY_BYTES, create_app  # noqa: E402
-from cimodel.app.session import ReplayTeacher, TeachingSession, memory_files  # noqa: E402
+from cimodel.app.session import ReplayTeacher, TeachingSession, default_learner, memory_files  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
 from cimodel.learners import RBCIL  # noqa: E402
 from cimodel.learners.teachers import ScriptedTeacher, TeacherError  # noqa: E402
@@ -126,7 +126,7 @@ def test_happy_path_matches_algorithm_1_run_directly(hearts, ticks):
     assert all(len(p["thumbnail"]) > 1 for x in state["concepts"] for p in x["prototypes"])
 
     # the same demonstrations and answers given to Algorithm 1 directly leave the same memory
-    ref = RBCIL(2, n_states=10, covariance_type="full", k_cutoff=0.5)
+    ref = default_learner("visual")
     for s, ans in ((hearts[0], []), (hearts[1], [1]), (ticks[0], [-1]), (hearts[2], [1])):
         ref.observe(perception.stroke_sequence(s), ScriptedTeacher(ans))
     app_learner = session.learners["visual"]

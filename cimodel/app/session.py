@@ -33,14 +33,14 @@ import torch
 
 from cimodel.app.performance import performance, thumbnail
 from cimodel.fusion import MultimodalRecognizer
-from cimodel.learners import RBCIL
+from cimodel.learners import RBCIL, RankedConcept
 from cimodel.learners.records import StepRecord
 from cimodel.learners.teachers import TeacherError
 from cimodel.memory import ModelRef
 from cimodel.recall import Recognition, regenerate
 
-__all__ = ["MODES", "MAX_NAME_LENGTH", "SessionError", "Proposal", "ReplayTeacher", "TeachingSession",
-           "memory_files"]
+__all__ = ["MODES", "MAX_NAME_LENGTH", "SessionError", "ReplayTeacher", "TeachingSession", "memory_files",
+           "default_learner"]
 
 #: ``--modality`` choices -> the modalities a demonstration carries.
 MODES: dict[str, tuple[str, ...]] = {"visual": ("visual",), "auditory": ("auditory",),
@@ -57,20 +57,10 @@ class SessionError(ValueError):
 
 
 @dataclass
-class Proposal:
-    """One concept of the line-1 ranking: its id, the model that ranked it (None for a fused ranking) and
-    its score (log-likelihood, or the fused eq. 24 score)."""
-
-    concept: int
-    model: ModelRef | None
-    score: float
-
-
-@dataclass
 class _Pending:
     id: int
     perception: dict[str, torch.Tensor]
-    ranking: list[Proposal]
+    ranking: list[RankedConcept]  # with both modalities: model None, the fused eq. 24 score
     punished: list[int] = field(default_factory=list)
     shown: dict[int, dict] = field(default_factory=dict)  # proposal index -> performance (cached)
 
@@ -119,19 +109,8 @@ def memory_files(path: str | Path | None, mode: str) -> dict[str, Path]:
 
 
 def default_learner(modality: str) -> RBCIL:
-    """A fresh RBCIL learner with the modality's defaults (Sec. V-A / V-B)."""
-    m = modalities.get(modality)
-    d = m.defaults
-    return RBCIL(m.n_features, n_states=d.n_states, covariance_type=d.covariance_type, k_cutoff=d.k_cutoff,
-                 topology=d.topology, max_jump=d.max_jump, num_th=d.num_th)
-
-
-def _rank(learner: RBCIL, x: torch.Tensor) -> list[Proposal]:
-    return [Proposal(y, ref, ll) for y, ref, ll in learner._ranking(learner._score(x))]
-
-
-def _validate(learner: RBCIL, x: torch.Tensor) -> torch.Tensor:
-    return learner._validate(x)
+    """A fresh RBCIL learner with the modality's settings (Sec. V-A / V-B)."""
+    return modalities.get(modality).learner(RBCIL)
 
 
 def _clean_name(name) -> str:
@@ -262,22 +241,24 @@ class TeachingSession:
         out = {}
         for m in self.modalities:
             try:
-                out[m] = _validate(self.learners[m], perception[m])
+                out[m] = self.learners[m].validate(perception[m])
             except ValueError as exc:
                 raise SessionError(f"{m} demonstration: {exc}", 422, "invalid_demonstration") from None
         return out
 
-    def _ranking(self, perception: dict[str, torch.Tensor]) -> list[Proposal]:
+    def _ranking(self, perception: dict[str, torch.Tensor]) -> list[RankedConcept]:
+        """Line 1: the learner's own ranking; with both modalities, the concepts by fused score (eqs. 24-25),
+        then those no modality can score, in creation order."""
         if len(self.modalities) == 1:
             m = self.modalities[0]
-            return _rank(self.learners[m], perception[m])
-        keys = {m: {c: c for c in lr.memory.concepts} for m, lr in self.learners.items()}
-        fused = MultimodalRecognizer(self.learners, concept_keys=keys).recognize(perception).scores
+            return self.learners[m].rank_concepts(perception[m])
+        labels = {m: {c: c for c in lr.memory.concepts} for m, lr in self.learners.items()}
+        fused = MultimodalRecognizer(self.learners, concept_labels=labels).recognize(perception).scores
         order = sorted(fused.items(), key=lambda kv: (-kv[1], kv[0]))
-        ranked = [Proposal(int(c), None, float(s)) for c, s in order]
+        ranked = [RankedConcept(int(c), None, float(s)) for c, s in order]
         seen = {p.concept for p in ranked}
         concepts = self.learners[self.display_modality].memory.concepts
-        return ranked + [Proposal(c, None, float("-inf")) for c in sorted(concepts) if c not in seen]
+        return ranked + [RankedConcept(c, None, float("-inf")) for c in sorted(concepts) if c not in seen]
 
     def _name(self, concept: int | None) -> str | None:
         if concept is None:
@@ -298,10 +279,10 @@ class TeachingSession:
         k = len(demo.punished)
         p = demo.ranking[k]
         if k not in demo.shown:
-            demo.shown[k] = self._performed(p.concept, p.model, p.score)
+            demo.shown[k] = self._performed(p.concept, p.model, p.log_likelihood)
         return {"demo": demo.id, "committed": None, "proposal": {
             "index": k, "of": len(demo.ranking), "concept": p.concept, "name": self._name(p.concept),
-            "score": p.score if p.score > float("-inf") else None, "performance": demo.shown[k]}}
+            "score": p.log_likelihood if p.log_likelihood > float("-inf") else None, "performance": demo.shown[k]}}
 
     def _pending_for(self, demo_id: int) -> _Pending:
         if self._pending is None or self._pending.id != demo_id:
@@ -415,10 +396,10 @@ class TeachingSession:
                 return {"concept": rec.concept, "name": self._name(rec.concept), "score": rec.score,
                         "performance": perf}
             ranking = self._ranking(x)
-            if not ranking or ranking[0].score == float("-inf"):
+            if not ranking or ranking[0].log_likelihood == float("-inf"):
                 return {"concept": None, "name": None, "score": None, "performance": None}
             best = ranking[0]
-            return {"concept": best.concept, "name": self._name(best.concept), "score": best.score,
+            return {"concept": best.concept, "name": self._name(best.concept), "score": best.log_likelihood,
                     "performance": self._performed(best.concept)}
 
     # ------------------------------------------------------------------ views
