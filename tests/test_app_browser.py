@@ -111,10 +111,10 @@ def test_teaching_two_concepts_in_a_real_browser(served, tmp_path):
             expect(page.locator("#concepts li .title")).to_have_text(["“heart”", "“tick”"])
             expect(page.locator("#history tbody tr")).to_have_count(3)
 
-            # recognise only: the tick drawn again is recognised (as one of the two: the stroke's timing follows
-            # the machine's load, so the exact sequence varies) and regenerated; the memory stays as it is
+            # recognise only: the first heart drawn again is recognised (as one of the two: the stroke's timing
+            # follows the machine's load, so the exact sequence varies) and regenerated; the memory stays as it is
             page.check("#recognise-only")
-            draw(page, ticks[0])
+            draw(page, hearts[0])
             expect(page.locator("#performs")).to_have_text(re.compile("Recognised: “(heart|tick)”"))
             expect(page.locator("#history tbody tr")).to_have_count(3)
             points = page.get_attribute("#regen-path", "points").split()
