@@ -120,6 +120,39 @@ def _int_at_least(low: int) -> Callable[[str], int]:
     return parse
 
 
+def _teach(args: argparse.Namespace) -> int:
+    """``cimodel teach``: the local web app (Algorithm 1 with a person as the teacher); needs the [app] extra."""
+    import socket
+
+    try:
+        import uvicorn
+
+        from cimodel.app.server import create_app
+    except ImportError as exc:  # the [app] extra is optional
+        _fail(f"`cimodel teach` needs the app extra (pip install 'cimodel[app]'): {exc}")
+    from cimodel.app.session import SessionError, TeachingSession
+
+    if not 0 < args.port < 65536:
+        _fail(f"--port must be in 1..65535, got {args.port}")
+    try:
+        with socket.create_server((args.host, args.port)):
+            pass
+    except OSError as exc:
+        _fail(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}")
+    torch.set_num_threads(1)
+    try:
+        session = TeachingSession(args.modality, memory=args.memory)
+    except SessionError as exc:
+        _fail(str(exc))
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    steps = len(next(iter(session.learners.values())).history)
+    print(f"cimodel teach ({args.modality}): open http://{host}:{args.port}/ in a browser"
+          + (f"; memory {args.memory} ({steps} steps so far, autosaved)" if args.memory else "") + "; Ctrl-C stops")
+    uvicorn.run(create_app(session, allowed_hosts=[args.host, host]), host=args.host, port=args.port,
+                log_level="warning")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``cimodel`` argument parser (``demo``, ``reproduce``, ``run``)."""
     p = _Parser(prog="cimodel", description="Conceptual imitation learning toolkit")
@@ -140,6 +173,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(u)
     u.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder for 'run dollar1' ('auto': ../shared/data)")
     u.set_defaults(func=_run)
+    t = sub.add_parser("teach", help="teach the robot yourself in a local web app (Algorithm 1 live; [app] extra)")
+    t.add_argument("--modality", default="visual", choices=["visual", "auditory", "both"],
+                   help="what a demonstration is: a drawn gesture, a spoken word, or both (fusion)")
+    t.add_argument("--memory", default=None, help="memory file: loaded when it exists, saved after every step")
+    t.add_argument("--host", default="127.0.0.1", help="address to bind (default: localhost only)")
+    t.add_argument("--port", type=int, default=8765)
+    t.set_defaults(func=_teach)
     return p
 
 
