@@ -1,6 +1,6 @@
 """HMM engine benchmark: cimodel against hmmlearn (and pomegranate if installed), measured in the same run.
 
-    python benchmarks/hmm_bench.py [--repeat 5]
+    python benchmarks/hmm_bench.py [--repeat 5] [--only a,b,c,d] [--device cuda]
 
 torch is pinned to ONE thread (small HMM workloads swing up to 10x with 2 threads on 2-core
 machines). Prints seconds and ratios (peer time / cimodel time; > 1 means cimodel is faster):
@@ -10,12 +10,20 @@ machines). Prints seconds and ratios (peer time / cimodel time; > 1 means cimode
 (b) one Baum-Welch fit, 10 states, 20 sequences, 20 iterations, from the same initial parameters (ergodic,
     hmmlearn's default, and left-right, ours; hmmlearn keeps the zeros of a left-right transmat): target no
     slower than hmmlearn-scaling;
-(c) 50 models fitted at once (``fit_models``) versus 50 separate ``fit`` calls.
+(c) 50 models fitted at once (``fit_models``) versus 50 separate ``fit`` calls;
+(d) long sequences (hmmlearn's ``test_criterion`` setup: 3-D data from a well-separated model, one sequence of
+    T = 2,000 and 10,000 frames, K = 2, 4, 10, diag and full, ergodic): ``score`` and a 10-model ``HMMBank``
+    against hmmlearn-scaling's ``score``, and Baum-Welch from the same initial parameters to convergence
+    (``n_iter=500``, ``tol=1e-2``, hmmlearn's rule and priors) per iteration, with both iteration counts;
+``--device cuda``: bank scoring of N=1e4 sequences x M=1e3 models (T=100, K=10) and a batched fit of 1e3
+    models on the GPU, with peak GPU memory, against the same work on the CPU (a tenth of it, scaled).
+Targets (issue 12): (a) >= 40x, (b) >= 1.5x, (c) >= 10x, (d) score >= 5x and fit >= 1x per iteration.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import platform
 import time
 
@@ -29,8 +37,10 @@ except ImportError:
     DenseHMM = None
 
 torch.set_num_threads(1)
+logging.getLogger("hmmlearn").setLevel(logging.ERROR)  # degenerate fits of the peer at K=10 would flood the table
+logging.getLogger("cimodel.hmm").setLevel(logging.ERROR)
 
-from cimodel.hmm import GaussianHMM, HMMBank, fit_models  # noqa: E402
+from cimodel.hmm import GaussianHMM, HMMBank, fit_models, kernels  # noqa: E402
 
 
 def best_of(fn, repeat: int) -> float:
@@ -100,7 +110,7 @@ def bench_scoring(repeat: int, topology: str) -> None:
     base = res["cimodel HMMBank float64"]
     for k, v in res.items():
         print(f"    {k:<40s} {v * 1e3:9.1f} ms   ratio vs cimodel float64: {v / base:6.2f}")
-    print(f"    -> cimodel float64 is {res['hmmlearn score() x50 (scaling)'] / base:.1f}x faster than hmmlearn-scaling (target >= 20x)")
+    print(f"    -> cimodel float64 is {res['hmmlearn score() x50 (scaling)'] / base:.1f}x faster than hmmlearn-scaling (target >= 40x)")
 
 
 def _pomegranate_scoring(models, X3: np.ndarray, repeat: int) -> dict[str, float]:
@@ -133,7 +143,7 @@ def bench_fit(repeat: int, topology: str) -> None:
 
     a, b = best_of(ours, repeat), best_of(peer, max(1, repeat // 2))
     print(f"(b) one Baum-Welch fit: {K} states ({topology}), {N} sequences of T={T}, {iters} iterations")
-    print(f"    cimodel fit {a * 1e3:9.1f} ms   hmmlearn-scaling {b * 1e3:9.1f} ms   ratio {b / a:5.2f} (target >= 1)")
+    print(f"    cimodel fit {a * 1e3:9.1f} ms   hmmlearn-scaling {b * 1e3:9.1f} ms   ratio {b / a:5.2f} (target >= 1.5)")
 
 
 def bench_many(repeat: int) -> None:
@@ -151,19 +161,117 @@ def bench_many(repeat: int) -> None:
 
     a, b = best_of(batched, max(1, repeat // 2)), best_of(separate, max(1, repeat // 2))
     print(f"(c) {M} left-right models ({K} states, {N} sequences of T={T} each, {iters} iterations)")
-    print(f"    fit_models (one batch) {a:7.2f} s   {M} separate fits {b:7.2f} s   ratio {b / a:5.2f}")
+    print(f"    fit_models (one batch) {a:7.2f} s   {M} separate fits {b:7.2f} s   ratio {b / a:5.2f} (target >= 10)")
+
+
+def _criterion_model(K: int, cov: str, seed: int = 10):
+    """hmmlearn's test_criterion generator: well-separated means (x10), 3-D, random chain (K states)."""
+    from hmmlearn import hmm as hl
+    from hmmlearn.tests import make_covar_matrix, normalized
+
+    prng = np.random.RandomState(seed)
+    g = hl.GaussianHMM(K, cov, init_params="")
+    g.startprob_ = normalized(prng.rand(K))
+    g.transmat_ = normalized(prng.rand(K, K), axis=1)
+    g.means_ = prng.randint(-20, 20, (K, 3)) * 10
+    g.covars_ = make_covar_matrix(cov, K, 3, random_state=prng)
+    return g
+
+
+def bench_long(repeat: int) -> None:
+    from hmmlearn import hmm as hl
+
+    print("(d) long sequences, 3-D, ergodic (hmmlearn's test_criterion data); ratios = hmmlearn-scaling / cimodel")
+    print(f"    {'cov':<5}{'T':>6}{'K':>4} | {'score ms':>9}{'hl ms':>8}{'ratio':>7} | {'bank10 ms':>10}{'ratio':>7} |"
+          f" {'fit ms/it':>10}{'hl ms/it':>9}{'ratio':>7}{'iters':>6}{'hl it':>6}")
+    for cov in ("diag", "full"):
+        for T in (2000, 10000):
+            for K in (2, 4, 10):
+                gen = _criterion_model(K, cov)
+                X, _ = gen.sample(T, random_state=np.random.RandomState(42))
+                x = torch.tensor(X)
+                h = gen.__class__(K, cov, init_params="", implementation="scaling")
+                h.startprob_, h.transmat_, h.means_, h.covars_ = gen.startprob_, gen.transmat_, gen.means_, gen._covars_
+                ours = GaussianHMM.from_hmmlearn(h, topology="ergodic")
+                bank = HMMBank([ours.clone() for _ in range(10)])
+                t_ours = best_of(lambda: ours.score(x), repeat)
+                t_hl = best_of(lambda: h.score(X), repeat)
+                with torch.no_grad():
+                    t_bank = best_of(lambda: bank.log_likelihood([x]), max(1, repeat // 2))
+                # Baum-Welch from the same start (hmmlearn's own initialisation, fixed seed), hmmlearn's priors
+                fit_data = _criterion_model(3, cov).sample(T, random_state=np.random.RandomState(42))[0]
+                init = hl.GaussianHMM(K, cov, random_state=np.random.RandomState(1))
+                init._init(fit_data, [T])
+                init._check()
+                ref = hl.GaussianHMM(K, cov, init_params="", n_iter=500, tol=1e-2, implementation="scaling")
+                ref.startprob_, ref.transmat_, ref.means_, ref.covars_ = init.startprob_, init.transmat_, init.means_, init._covars_
+                mine = GaussianHMM.from_hmmlearn(ref, topology="ergodic", min_covar=1e-9)
+                t0 = time.perf_counter()
+                with np.errstate(all="ignore"):
+                    ref.fit(fit_data)
+                t_hl_fit = time.perf_counter() - t0
+                hl_ok = np.isfinite(ref.monitor_.history[-1])
+                t0 = time.perf_counter()
+                mine.fit(torch.tensor(fit_data), init=False)
+                t_fit = time.perf_counter() - t0
+                it, hl_it = mine.monitor_.iter, ref.monitor_.iter
+                per, hl_per = t_fit / max(1, it), t_hl_fit / max(1, hl_it)
+                print(f"    {cov:<5}{T:>6}{K:>4} | {t_ours * 1e3:9.2f}{t_hl * 1e3:8.2f}{t_hl / t_ours:7.1f} | "
+                      f"{t_bank * 1e3:10.2f}{10 * t_hl / t_bank:7.1f} | {per * 1e3:10.2f}{hl_per * 1e3:9.2f}"
+                      f"{hl_per / per:7.2f}{it:6d}{hl_it:6d}{'' if hl_ok else '  (hmmlearn: NaN)'}", flush=True)
+
+
+def bench_device(repeat: int, device: str) -> None:
+    """Scoring N=1e4 x M=1e3 (T=100, K=10) and a batched fit of 1e3 models on ``device`` vs a tenth on the CPU."""
+    rng = np.random.default_rng(7)
+    K, D, T, M, N = 10, 4, 100, 1000, 10_000
+    if not torch.cuda.is_available() and device.startswith("cuda"):
+        print(f"({device}) no CUDA device here: skipped (the figures in benchmarks/README.md say where they came from)")
+        return
+    models = random_models(M, K, D, rng, topology="left-right")
+    seqs = torch.tensor(rng.normal(size=(N, T, D)))
+    for dev, m_, n_ in ((device, M, N), ("cpu", M // 10, N // 10)):
+        bank = HMMBank([m.clone().to(dev) for m in models[:m_]])
+        xs = seqs[:n_].to(dev)
+        if dev.startswith("cuda"):
+            torch.cuda.reset_peak_memory_stats()
+            torch.cuda.synchronize()
+        with torch.no_grad():
+            t = best_of(lambda: (bank.log_likelihood(xs), torch.cuda.synchronize() if dev.startswith("cuda") else None),
+                        max(1, repeat // 2))
+        peak = torch.cuda.max_memory_allocated() / 2**20 if dev.startswith("cuda") else float("nan")
+        print(f"    ({dev}) score {n_} x {m_} (T={T}, K={K}): {t:8.2f} s  {n_ * m_ * T / t:.3g} pair-frames/s"
+              f"  peak GPU memory {peak:.0f} MiB")
+        groups = [[s] for s in seqs[:m_].to(dev).unbind(0)]
+        fresh = [GaussianHMM(K, D, device=dev) for _ in range(m_)]
+        t0 = time.perf_counter()
+        fit_models(fresh, groups, n_iter=10, tol=-np.inf)
+        if dev.startswith("cuda"):
+            torch.cuda.synchronize()
+        print(f"    ({dev}) fit {m_} models (1 sequence of T={T} each, 10 iterations): {time.perf_counter() - t0:8.2f} s")
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--only", default="a,b,c,d", help="comma-separated parts to run (a, b, c, d)")
+    p.add_argument("--device", default=None, help="also run the GPU benchmark on this device, e.g. cuda")
     args = p.parse_args()
-    print(f"machine: {cpu_name()}, {torch.get_num_threads()} torch thread(s), torch {torch.__version__}")
-    bench_scoring(args.repeat, "left-right")
-    bench_scoring(args.repeat, "ergodic")
-    bench_fit(args.repeat, "ergodic")
-    bench_fit(args.repeat, "left-right")
-    bench_many(args.repeat)
+    parts = set(args.only.split(","))
+    print(f"machine: {cpu_name()}, {torch.get_num_threads()} torch thread(s), torch {torch.__version__}, "
+          f"compiled kernels: {kernels.available()}")
+    if "a" in parts:
+        bench_scoring(args.repeat, "left-right")
+        bench_scoring(args.repeat, "ergodic")
+    if "b" in parts:
+        bench_fit(args.repeat, "ergodic")
+        bench_fit(args.repeat, "left-right")
+    if "c" in parts:
+        bench_many(args.repeat)
+    if "d" in parts:
+        bench_long(args.repeat)
+    if args.device:
+        bench_device(args.repeat, args.device)
 
 
 if __name__ == "__main__":

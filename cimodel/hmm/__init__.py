@@ -1,26 +1,34 @@
-"""Batched, differentiable Gaussian HMMs: the engine under every exemplar and prototype.
+"""Batched, differentiable HMMs: the engine under every exemplar and prototype (a batched hmmlearn).
 
-Rooms: :mod:`.sequences` (checks, padding), :mod:`.emissions` (Gaussian log-densities), :mod:`.params` (the
-stacked parameter form), :mod:`.inference` (exact log-space recursions), :mod:`.scaled` (the fast scaled
-recursions and their exactness bound), :mod:`.em` (batched Baum-Welch), :mod:`.sampling`, :mod:`.gaussian`
-(``GaussianHMM``), :mod:`.bank` (``HMMBank``), :mod:`.serialization` (checked, atomic files).
+Rooms: :mod:`.sequences` (checks, padding), :mod:`.emissions` (Gaussian log-densities), :mod:`.covariance`
+(the four covariance types), :mod:`.params` (the stacked parameter form), :mod:`.inference` (exact log-space
+recursions), :mod:`.scaled` (the fast recursions, their exactness bound, the compiled :mod:`.kernels`),
+:mod:`.statistics`, :mod:`.init`, :mod:`.mstep`, :mod:`.em` (batched Baum-Welch), :mod:`.monitor`,
+:mod:`.sampling`, :mod:`.base` (what every HMM shares), :mod:`.gaussian` (``GaussianHMM``), :mod:`.gmm`
+(``GMMHMM``), :mod:`.bank` (``HMMBank``), :mod:`.selection` (number of states by BIC), :mod:`.records` and
+:mod:`.serialization` (checked, atomic files).
 """
 
-from . import emissions, inference, scaled
+from . import emissions, inference, kernels, scaled
 from .bank import HMMBank
-from .em import SufficientStatistics, fit_models
+from .em import fit_models
 from .gaussian import GaussianHMM
+from .gmm import GMMHMM
+from .monitor import ConvergenceMonitor
 from .params import StackedParams, stack_parameters
 from .sequences import validate_sequences
 from .serialization import CheckpointError
+from .statistics import SufficientStatistics
 
 __all__ = [
     "GaussianHMM",
+    "GMMHMM",
     "HMMBank",
     "fit_models",
     "stack_parameters",
     "StackedParams",
     "SufficientStatistics",
+    "ConvergenceMonitor",
     "validate_sequences",
     "CheckpointError",
     "inference",

@@ -18,8 +18,8 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["log_emission_diag", "log_emission_full", "log_emission_batched", "expanded_gaussian",
-           "quadratic_features"]
+__all__ = ["log_emission_diag", "log_emission_full", "log_emission_batched", "log_emission_cross",
+           "expanded_gaussian", "quadratic_features"]
 
 
 def log_emission_diag(X: Tensor, means: Tensor, variances: Tensor) -> Tensor:
@@ -118,3 +118,22 @@ def log_emission_batched(X: Tensor, means: Tensor, covars: Tensor) -> Tensor:
     feats = torch.cat([quadratic_features(Xc, pairs), Xc], dim=-1)  # [B, T, F]
     w = torch.cat([quad, -2.0 * lin], dim=-1).transpose(-1, -2)  # [B, F, K]
     return -0.5 * (torch.baddbmm(const.unsqueeze(-2), feats, w))
+
+
+def log_emission_cross(X: Tensor, means: Tensor, covars: Tensor) -> Tensor:
+    """Gaussian log densities of every sequence under every model: ``X [N, T, D]`` against ``means [M, K, D]``
+    and variances ``[M, K, D]`` or Cholesky factors ``[M, K, D, D]`` -> ``[M, N, T, K]``.
+
+    One ``[M K, F] @ [F, N T]`` product of the expanded form; data and means are centred on the mean of all
+    means first (cancellation at the rounding level of the distances).
+    """
+    N, T, D = X.shape
+    M, K, _ = means.shape
+    center = means.reshape(-1, D).mean(0)
+    quad, lin, mu_l_mu, log_det, pairs = expanded_gaussian(means - center, covars)
+    const = mu_l_mu + log_det + D * math.log(2 * math.pi)  # [M, K]
+    Xc = (X - center).reshape(N * T, D)
+    feats = torch.cat([quadratic_features(Xc, pairs), Xc], dim=-1)  # [N T, F]
+    w = torch.cat([quad, -2.0 * lin], dim=-1).reshape(M * K, -1)  # [M K, F]
+    out = torch.addmm(const.reshape(M * K, 1), w, feats.T).mul_(-0.5)  # [M K, N T]
+    return out.reshape(M, K, N, T).permute(0, 2, 3, 1)

@@ -1,84 +1,59 @@
 """``GaussianHMM``: a differentiable Gaussian hidden Markov model as a ``torch.nn.Module`` (one model's face).
 
-The surface follows hmmlearn (``fit``, ``score``, ``predict``, ``sample``; ``startprob_``, ``transmat_``,
-``means_``, ``covars_`` views) while parameters live in unconstrained ``nn.Parameter`` tensors, so
-``log_likelihood`` can be minimised by gradient descent too (pomegranate 1.x style). The work is done
-elsewhere: parameters in their stacked form (:mod:`.params`), exact recursions (:mod:`.inference`),
-Baum-Welch batched over sequences and models (:mod:`.em`), sampling (:mod:`.sampling`), checked atomic
-files (:mod:`.serialization`). A fitted model keeps its sufficient statistics, so it can absorb one more
+hmmlearn's ``GaussianHMM`` with its four covariance types, ``params``/``init_params``, MAP priors and
+``ConvergenceMonitor`` (see :class:`~cimodel.hmm.base.BaseHMM` for the shared surface), batched like
+everything in the engine. A fitted model keeps its sufficient statistics, so it can absorb one more
 demonstration with weight 1 against its own weight ``n`` — the "over-weighting" re-estimation of the paper's
 Section IV-B — without storing past sequences.
 """
 
 from __future__ import annotations
 
-import copy
-import math
-import os
 from collections.abc import Sequence
-from typing import Any, BinaryIO, Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from . import inference as inf
+from . import covariance as cov
 from . import interop
-from .em import (
-    WORK_DTYPE,
-    SufficientStatistics,
-    check_finite,
-    check_magnitude,
-    e_step,
-    fit_models,
-    frame_centers,
-    m_step,
-)
-from .em import absorb as em_absorb
+from .base import BaseHMM, _plain
 from .emissions import log_emission_diag, log_emission_full
-from .params import (
-    StackedParams,
-    bakis_masks,
-    check_compatible,
-    masked_log_softmax,
-    min_length,
-    raw_from_scale_tril,
-    scale_tril_from_raw,
-    stack_parameters,
-)
-from .sampling import default_generator, sample_stacked
-from .trajectory import generalized_trajectory
-from .sequences import pad_sequences, sequence_weights, validate_sequences
+from .init import initialise_gaussian
+from .params import StackedParams, stack_parameters, stack_priors
 from .records import check_gaussian_record
-from .serialization import CheckpointError, atomic_save, load_checked
+from .trajectory import generalized_trajectory
 
-CovarianceType = Literal["diag", "full"]
+CovarianceType = Literal["spherical", "diag", "full", "tied"]
 Topology = Literal["left-right", "ergodic"]
 
 __all__ = ["GaussianHMM", "FORMAT", "VERSION"]
 
 FORMAT = "cimodel.GaussianHMM"  # the file format of GaussianHMM.save
 VERSION = 2  # 2: statistics carry the centre of their moments; version-1 records (moments about 0) still load
-READS = (1, 2)
 
 
-class GaussianHMM(nn.Module):
+class GaussianHMM(BaseHMM):
     """Gaussian HMM with ``n_states`` states over ``n_features``-dimensional frames.
 
     Args:
         n_states: number of hidden states ``K`` (the paper uses 10 for visual/motor data, 5 for audio).
         n_features: frame dimension ``D``.
-        covariance_type: ``"diag"`` or ``"full"``.
-        topology: ``"left-right"`` (Bakis: start in state 0, jumps of ``0..max_jump`` states) or
-            ``"ergodic"``. Structural zeros of a left-right model stay exactly zero through fitting.
-        max_jump: largest forward jump of a left-right model.
-        strict: if True a left-right model must end in its last state, so a sequence needs at
-            least ``ceil((K - 1) / max_jump) + 1`` frames; shorter ones raise ``ValueError``.
-        min_covar: covariance floor applied at initialisation and at every M-step.
-        n_iter, tol: Baum-Welch defaults (stop when the log-likelihood gain is below ``tol``).
-        dtype, device: of all parameters; inputs are converted to them.
-        seed: seeds k-means initialisation (ergodic) and default sampling.
+        covariance_type: ``"spherical"``, ``"diag"``, ``"full"`` or ``"tied"`` (hmmlearn's).
+        topology, max_jump, strict, min_covar, n_iter, tol, verbose, params, init_params, startprob_prior,
+            transmat_prior, algorithm, dtype, device, seed: see :class:`~cimodel.hmm.base.BaseHMM`
+            (``params``/``init_params`` letters ``s t m c``).
+        means_prior, means_weight: mean and precision of the normal prior of the means (hmmlearn's).
+        covars_prior, covars_weight: the inverse-gamma (spherical, diag) or inverse-Wishart (full, tied) prior
+            of the covariances, as hmmlearn uses them. The default ``covars_prior=0`` is plain maximum
+            likelihood with the ``min_covar`` floor; hmmlearn's default is ``1e-2``.
     """
+
+    FORMAT = FORMAT
+    VERSION = VERSION
+    READS = (1, 2)
+    LETTERS = "stmc"
 
     def __init__(
         self,
@@ -91,324 +66,105 @@ class GaussianHMM(nn.Module):
         strict: bool = False,
         min_covar: float = 1e-3,
         n_iter: int = 20,
-        tol: float = 1e-4,
+        tol: float = 1e-2,
+        verbose: bool = False,
+        params: str | None = None,
+        init_params: str | None = None,
+        startprob_prior: Any = 1.0,
+        transmat_prior: Any = 1.0,
+        means_prior: Any = 0.0,
+        means_weight: Any = 0.0,
+        covars_prior: Any = 0.0,
+        covars_weight: Any = 1.0,
+        algorithm: str = "viterbi",
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
         seed: int = 0,
     ) -> None:
-        super().__init__()
-        if n_states < 1 or n_features < 1:
-            raise ValueError(f"n_states and n_features must be >= 1, got {n_states}, {n_features}")
-        if covariance_type not in ("diag", "full"):
-            raise ValueError(f"covariance_type must be 'diag' or 'full', got {covariance_type!r}")
-        if strict and topology != "left-right":
-            raise ValueError("strict=True (end in the last state) needs topology='left-right'")
-        if min_covar <= 0:
-            raise ValueError(f"min_covar must be positive, got {min_covar}")
-        self.n_states = int(n_states)
-        self.n_features = int(n_features)
+        cov.check_type(covariance_type)
+        super().__init__(n_states, n_features, topology, max_jump=max_jump, strict=strict, min_covar=min_covar,
+                         n_iter=n_iter, tol=tol, verbose=verbose, params=params, init_params=init_params,
+                         startprob_prior=startprob_prior, transmat_prior=transmat_prior, algorithm=algorithm,
+                         dtype=dtype, device=device, seed=seed)
         self.covariance_type = covariance_type
-        self.topology = topology
-        self.max_jump = int(max_jump)
-        self.strict = bool(strict)
-        self.min_covar = float(min_covar)
-        self.n_iter = int(n_iter)
-        self.tol = float(tol)
-        self.seed = int(seed)
-        start_mask, trans_mask = bakis_masks(self.n_states, topology, self.max_jump)
-        self.register_buffer("start_mask", start_mask.to(device))
-        self.register_buffer("trans_mask", trans_mask.to(device))
+        self.means_prior, self.means_weight = means_prior, means_weight
+        self.covars_prior, self.covars_weight = covars_prior, covars_weight
         K, D = self.n_states, self.n_features
         fk = dict(dtype=dtype, device=device)
-        self.start_logits = nn.Parameter(torch.zeros(K, **fk))
-        tm = trans_mask.to(dtype=dtype, device=device)
-        self.trans_logits = nn.Parameter(torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4))
         self.means = nn.Parameter(torch.zeros(K, D, **fk))
-        if covariance_type == "diag":
-            self.cov_raw = nn.Parameter(torch.zeros(K, D, **fk))  # log variances
-        else:
-            self.cov_raw = nn.Parameter(torch.zeros(K, D, D, **fk))  # Cholesky factor, log diagonal
-        self.n_sequences_: float = 0.0
-        self.monitor_: list[float] = []
-        self.converged_: bool = False
-        self._stats: SufficientStatistics | None = None
+        # log variances (spherical, diag) or a Cholesky factor with log diagonal (full, tied)
+        self.cov_raw = nn.Parameter(torch.zeros(cov.raw_shape(covariance_type, K, D), **fk))
 
-    # ------------------------------------------------------------------ derived parameters
-    @property
-    def dtype(self) -> torch.dtype:
-        return self.means.dtype
+    # ------------------------------------------------------------------ the family's batched hooks
+    def stack_family(self) -> tuple:
+        return ("GaussianHMM", self.covariance_type, self.n_features)
 
-    @property
-    def device(self) -> torch.device:
-        return self.means.device
+    @classmethod
+    def stack(cls, models: Sequence["GaussianHMM"], *, differentiable: bool = False, n_states: int | None = None
+              ) -> StackedParams:
+        return stack_parameters(models, differentiable=differentiable, n_states=n_states)
 
-    @property
-    def min_length(self) -> int:
-        """Shortest sequence the model can explain (> 1 only for ``strict`` left-right models)."""
-        return min_length(self.n_states, self.max_jump, self.strict)
+    @classmethod
+    def initialise(cls, models: Sequence["GaussianHMM"], X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor,
+                   center: Tensor, K: int) -> StackedParams:
+        return initialise_gaussian(models, X, lengths, owner, w, center, K)
 
-    @property
-    def band(self) -> int | None:
-        """Maximum forward jump of a left-right model (selects the exact banded recursions), else None."""
-        return self.max_jump if self.topology == "left-right" else None
+    @classmethod
+    def stack_priors(cls, models: Sequence["GaussianHMM"], K: int, dtype: torch.dtype, device: Any):
+        return stack_priors(models, K, dtype, device)
 
-    def log_startprob(self) -> Tensor:
-        return masked_log_softmax(self.start_logits, self.start_mask)
-
-    def log_transmat(self) -> Tensor:
-        return masked_log_softmax(self.trans_logits, self.trans_mask)
-
-    def log_endprob(self) -> Tensor | None:
-        if not self.strict:
-            return None
-        end = torch.full((self.n_states,), float("-inf"), dtype=self.dtype, device=self.device)
-        end[-1] = 0.0
-        return end
+    # ------------------------------------------------------------------ emissions
+    def _canonical(self) -> tuple[Tensor, Tensor | None]:
+        covars, tril = cov.canonical(self.cov_raw[None], self.covariance_type, self.n_states, self.n_features)
+        return covars[0], None if tril is None else tril[0]
 
     def variances(self) -> Tensor:
-        """Diagonal variances ``[K, D]`` (diag models only)."""
-        if self.covariance_type != "diag":
-            raise AttributeError("variances() is for diag models; use covariance_matrices()")
-        return torch.exp(self.cov_raw)
+        """Variances ``[K, D]`` (spherical and diag models)."""
+        if cov.is_full(self.covariance_type):
+            raise AttributeError("variances() is for spherical/diag models; use covariance_matrices()")
+        return self._canonical()[0]
 
     def scale_tril(self) -> Tensor:
         """Cholesky factors ``[K, D, D]`` of the state covariances."""
-        if self.covariance_type == "diag":
-            return torch.diag_embed(torch.exp(0.5 * self.cov_raw))
-        return scale_tril_from_raw(self.cov_raw)
+        covars, tril = self._canonical()
+        return tril if tril is not None else torch.diag_embed(torch.sqrt(covars))
 
     def covariance_matrices(self) -> Tensor:
-        """Full covariance matrices ``[K, D, D]`` for either covariance type."""
-        if self.covariance_type == "diag":
-            return torch.diag_embed(self.variances())
-        L = self.scale_tril()
-        return L @ L.transpose(-1, -2)
+        """Full covariance matrices ``[K, D, D]`` for every covariance type."""
+        covars, tril = self._canonical()
+        return covars if tril is not None else torch.diag_embed(covars)
 
     def log_emission(self, X: Tensor) -> Tensor:
-        """``log b_k(x_t)`` for a padded batch ``X [..., T, D]`` -> ``[..., T, K]``."""
-        if self.covariance_type == "diag":
-            return log_emission_diag(X, self.means, self.variances())
-        return log_emission_full(X, self.means, self.scale_tril())
+        """``log b_k(x_t)`` for a padded batch ``X [..., T, D]`` -> ``[..., T, K]`` (model dtype)."""
+        covars, tril = self._canonical()
+        return log_emission_diag(X, self.means, covars) if tril is None else log_emission_full(X, self.means, tril)
 
-    # ------------------------------------------------------------------ stacking
-    def stacked(self) -> StackedParams:
-        """This model's parameters (detached) as a stack of one: :func:`~cimodel.hmm.stack_parameters`."""
-        return stack_parameters([self])
-
-    @torch.no_grad()
-    def load_stacked_(self, params: StackedParams, index: int = 0) -> "GaussianHMM":
-        """Set the parameters in place to those of model ``index`` of a stack (e.g. after a batched M-step)."""
-        self.start_logits.copy_(params.log_startprob[index].clamp_min(-1e4))
-        self.trans_logits.copy_(params.log_transmat[index].clamp_min(-1e4))
-        self.means.copy_(params.means[index])
-        if self.covariance_type == "diag":
-            self.cov_raw.copy_(torch.log(params.covars[index]))
-        else:
-            self.cov_raw.copy_(raw_from_scale_tril(params.cholesky()[index]))
-        return self
-
-    @torch.no_grad()
-    def _set_cov(self, cov: Tensor) -> None:
-        if self.covariance_type == "diag":
-            self.cov_raw.copy_(torch.log(cov))
-        else:
-            self.cov_raw.copy_(raw_from_scale_tril(torch.linalg.cholesky(cov)))
+    def emission_log_density(self, X: Tensor) -> Tensor:
+        covars, tril = self._canonical()
+        means = self.means.to(X.dtype)
+        if tril is None:
+            return log_emission_diag(X, means, covars.to(X.dtype))
+        return log_emission_full(X, means, tril.to(X.dtype))
 
     @torch.no_grad()
     def apply_covariance_floor_(self) -> None:
-        """Clamp the covariance parameters in place so that every variance (diag) or every diagonal entry of
-        the Cholesky factor squared (full) is at least ``min_covar``: the floor EM keeps, restored after a
-        gradient step (e.g. discriminative fine-tuning)."""
-        floor = math.log(self.min_covar)
-        if self.covariance_type == "diag":
-            self.cov_raw.clamp_(min=floor)
-        else:
-            torch.diagonal(self.cov_raw, dim1=-2, dim2=-1).clamp_(min=0.5 * floor)
+        """Clamp the covariance parameters in place so that every variance (spherical/diag) or every diagonal
+        entry of the Cholesky factor squared (full/tied) is at least ``min_covar``: the floor EM keeps,
+        restored after a gradient step (e.g. discriminative fine-tuning)."""
+        cov.apply_floor_(self.cov_raw, self.covariance_type, self.min_covar)
 
-    # ------------------------------------------------------------------ validation
-    def validate(self, sequences: Sequence[Tensor] | Tensor) -> list[Tensor]:
-        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`).
-
-        Raises:
-            ValueError: naming the problem (empty, wrong feature dimension, NaN/Inf, too short).
-        """
-        return validate_sequences(
-            sequences, self.n_features, dtype=self.dtype, device=self.device, min_length=self.min_length
-        )
-
-    # ------------------------------------------------------------------ scoring
-    def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:
-        """``log P(x_n | lambda)`` of each sequence (the likelihood of eqs. 1 and 16), exact log-space forward.
-
-        Args:
-            sequences: ``[T, D]`` tensors/arrays, or a ``[N, T, D]`` tensor.
-
-        Returns:
-            ``[N]``, differentiable in the parameters.
-        """
-        X, lengths = pad_sequences(self.validate(sequences))
-        ls, lt, lb, le = self._log_terms(X)
-        return inf.forward_loglik(ls, lt, lb, lengths, le, self.band).to(self.dtype)
-
-    def _log_terms(self, X: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
-        """log pi, log A, log b(X) and the end constraint for the exact recursions, in float64 whatever the
-        model's dtype (a float32 forward pass drifts by nats over 10^4 frames); differentiable."""
-        means = self.means.to(WORK_DTYPE)
-        cov = (self.variances() if self.covariance_type == "diag" else self.scale_tril()).to(WORK_DTYPE)
-        X = X.to(WORK_DTYPE)
-        log_b = log_emission_diag(X, means, cov) if self.covariance_type == "diag" else log_emission_full(X, means, cov)
-        end = self.log_endprob()
-        return (self.log_startprob().to(WORK_DTYPE), self.log_transmat().to(WORK_DTYPE), log_b,
-                None if end is None else end.to(WORK_DTYPE))
-
-    def forward(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:  # nn.Module entry point
-        return self.log_likelihood(sequences)
-
-    def score(self, x: Tensor | np.ndarray) -> float:
-        """Log-likelihood of one ``[T, D]`` sequence as a float (hmmlearn's ``score``)."""
-        with torch.no_grad():
-            return float(self.log_likelihood([torch.as_tensor(x)])[0])
-
-    def predict(self, x: Tensor | np.ndarray) -> Tensor:
-        """Viterbi state path ``[T]`` of one sequence."""
-        return self.decode(x)[0]
+    def _n_emission_parameters(self, letters: str) -> int:
+        K, D = self.n_states, self.n_features
+        return (K * D if "m" in letters else 0) + (cov.n_parameters(self.covariance_type, K, D) if "c" in letters else 0)
 
     @torch.no_grad()
-    def decode(self, x: Tensor | np.ndarray) -> tuple[Tensor, float]:
-        """Viterbi path and its log-probability for one sequence."""
-        X, lengths = pad_sequences(self.validate([torch.as_tensor(x)]))
-        ls, lt, lb, le = self._log_terms(X)
-        path, score = inf.viterbi(ls, lt, lb, lengths, le, self.band)
-        return path[0], float(score[0])
-
-    @torch.no_grad()
-    def predict_proba(self, x: Tensor | np.ndarray) -> Tensor:
-        """State posteriors ``[T, K]`` of one sequence."""
-        X, lengths = pad_sequences(self.validate([torch.as_tensor(x)]))
-        ls, lt, lb, le = self._log_terms(X)
-        gamma, _, _ = inf.posteriors(ls, lt, lb, lengths, le, self.band)
-        return gamma[0].to(self.dtype)
-
-    # ------------------------------------------------------------------ fitting
-    def fit(
-        self,
-        sequences: Sequence[Tensor] | Tensor,
-        weights: Sequence[float] | Tensor | None = None,
-        n_iter: int | None = None,
-        tol: float | None = None,
-        *,
-        init: bool = True,
-    ) -> "GaussianHMM":
-        """Maximum-likelihood parameters by Baum-Welch (eq. 9), over variable-length, optionally weighted sequences.
-
-        Args:
-            sequences: the training sequences.
-            weights: per-sequence weights (a sequence of weight 2 counts as two copies).
-            n_iter, tol: override the model's ``n_iter`` / ``tol``.
-            init: first initialise by uniform segmentation along time (left-right) or k-means (ergodic);
-                ``False`` starts from the current parameters.
-
-        Returns:
-            ``self``. The log-likelihood of each iteration (before its M-step, as hmmlearn) is kept in
-            ``monitor_``; it never decreases.
-        """
-        fit_models([self], [sequences], None if weights is None else [weights], n_iter=n_iter, tol=tol, init=init)
-        return self
-
-    def _padded(self, sequences: Sequence[Tensor] | Tensor, weights: Sequence[float] | Tensor | None
-                ) -> tuple[Tensor, Tensor, Tensor]:
-        seqs = self.validate(sequences)
-        X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])
-        return X, lengths, sequence_weights(weights, len(seqs), WORK_DTYPE, self.device)
-
-    @torch.no_grad()
-    def summarize(
-        self, sequences: Sequence[Tensor] | Tensor, weights: Sequence[float] | Tensor | None = None
-    ) -> SufficientStatistics:
-        """Expected sufficient statistics of ``sequences`` under the current parameters (E-step).
-
-        Moments are taken about the centre of the model's own statistics if it has them, else about the
-        sequences' mean frame. Computed in float64, returned in the model's dtype.
-        """
-        X, lengths, w = self._padded(sequences, weights)
-        owner = torch.zeros(X.shape[0], dtype=torch.long, device=self.device)
-        if self._stats is not None and self._stats.center is not None:
-            center = self._stats.center.to(WORK_DTYPE)
-        else:
-            center = frame_centers(X, lengths, owner, w, 1)
-        check_magnitude(X, lengths, owner, center, self.dtype, self.min_covar)
-        return e_step(self.stacked().to(WORK_DTYPE), X, lengths, owner, w, 1, center).to(self.dtype)
-
-    @torch.no_grad()
-    def from_summaries(self, stats: SufficientStatistics) -> "GaussianHMM":
-        """Re-estimate the parameters from sufficient statistics (M-step, eq. 9) and keep them.
-
-        Raises:
-            ValueError: the statistics give non-finite parameters (the model is left unchanged).
-        """
-        new = m_step(stats.to(WORK_DTYPE), self.stacked().to(WORK_DTYPE), self.start_mask[None],
-                     self.trans_mask[None], self.min_covar)
-        check_finite(new, stats)
-        self.load_stacked_(new)
-        self._stats = stats
-        self.n_sequences_ = float(stats.weight.sum())
-        return self
-
-    @property
-    def statistics_(self) -> SufficientStatistics | None:
-        """Sufficient statistics behind the current parameters (``None`` before fitting)."""
-        return self._stats
-
-    @statistics_.setter
-    def statistics_(self, stats: SufficientStatistics | None) -> None:
-        self._stats = stats
-
-    @torch.no_grad()
-    def absorb(
-        self, sequences: Sequence[Tensor] | Tensor, weight: float = 1.0, n_iter: int = 1
-    ) -> "GaussianHMM":
-        """Absorb new sequence(s) with ``weight`` each against the model's own weight ``n_sequences_``.
-
-        The paper's over-weighting re-estimation (Sec. IV-B): the statistics of the sequences
-        already encoded (kept from the last fit/absorb, not the sequences themselves) are pooled
-        with the new sequence's expected counts and the parameters re-estimated
-        (:func:`cimodel.hmm.em.absorb`). ``n_iter > 1`` repeats the new sequence's E-step under the updated
-        parameters.
-
-        Raises:
-            ValueError: no statistics, a non-positive weight, bad sequences, or data out of the covariances'
-                reach; the model is then unchanged.
-        """
-        if self._stats is None:
-            raise ValueError("this model has no sufficient statistics to absorb into: fit it first")
-        if not weight > 0 or not math.isfinite(weight):
-            raise ValueError(f"weight must be positive and finite, got {weight}")
-        X, lengths, _ = self._padded(sequences, None)
-        w = torch.full((X.shape[0],), float(weight), dtype=WORK_DTYPE, device=self.device)
-        params, total = em_absorb(self.stacked().to(WORK_DTYPE), self._stats, X, lengths, w, self.start_mask[None],
-                                  self.trans_mask[None], self.min_covar, n_iter)
-        self.load_stacked_(params)
-        self._stats = total.to(self.dtype)
-        self.n_sequences_ = float(total.weight.sum())
-        return self
-
-    @classmethod
-    @torch.no_grad()
-    def merged(cls, a: "GaussianHMM", b: "GaussianHMM") -> "GaussianHMM":
-        """A model re-estimated from the pooled statistics of two fitted models (prototype merge)."""
-        if a._stats is None or b._stats is None:
-            raise ValueError("both models must have sufficient statistics (fit them first)")
-        check_compatible([a, b])
-        out = a.clone()
-        out.from_summaries(a._stats + b._stats)
-        return out
-
-    # ------------------------------------------------------------------ generation
-    @torch.no_grad()
-    def sample(self, T: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """Draw one sequence of ``T`` frames: ``(X [T, D], states [T])``; reproducible with ``generator``."""
-        X, states = sample_stacked(self.stacked(), 1, T, generator or default_generator(self.seed))
-        return X[0, 0], states[0, 0]
+    def _load_emissions_(self, params: StackedParams, index: int, letters: str) -> None:
+        K = self.n_states
+        if "m" in letters:
+            self.means.copy_(params.means[index, :K])
+        if "c" in letters:
+            tril = params.cholesky()[index, :K] if cov.is_full(self.covariance_type) else None
+            self.cov_raw.copy_(cov.raw_from_canonical(params.covars[index, :K], tril, self.covariance_type))
 
     def generalized_trajectory(self, T: int | None = None, *, interpolate: bool = False) -> Tensor:
         """Deterministic generalised trajectory ``[T, D]`` for regeneration (see
@@ -416,32 +172,6 @@ class GaussianHMM(nn.Module):
         return generalized_trajectory(self.log_transmat(), self.log_startprob(), self.means, T, interpolate=interpolate)
 
     # ------------------------------------------------------------------ hmmlearn-style views
-    @property
-    def startprob_(self) -> np.ndarray:
-        return self.log_startprob().detach().exp().cpu().numpy()
-
-    @startprob_.setter
-    def startprob_(self, value: np.ndarray | Tensor) -> None:
-        p = self._as_param_tensor(value, (self.n_states,), "startprob_")
-        _check_stochastic(p[None], "startprob_")
-        if bool((p[~self.start_mask] > 0).any()):
-            raise ValueError("startprob_ puts mass on states a left-right model cannot start in")
-        with torch.no_grad():
-            self.start_logits.copy_(torch.log(p).clamp_min(-1e4))
-
-    @property
-    def transmat_(self) -> np.ndarray:
-        return self.log_transmat().detach().exp().cpu().numpy()
-
-    @transmat_.setter
-    def transmat_(self, value: np.ndarray | Tensor) -> None:
-        A = self._as_param_tensor(value, (self.n_states, self.n_states), "transmat_")
-        _check_stochastic(A, "transmat_")
-        if bool((A[~self.trans_mask] > 0).any()):
-            raise ValueError("transmat_ has mass on transitions outside the left-right band (structural zeros)")
-        with torch.no_grad():
-            self.trans_logits.copy_(torch.log(A).clamp_min(-1e4))
-
     @property
     def means_(self) -> np.ndarray:
         return self.means.detach().cpu().numpy().copy()
@@ -451,77 +181,45 @@ class GaussianHMM(nn.Module):
         m = self._as_param_tensor(value, (self.n_states, self.n_features), "means_")
         with torch.no_grad():
             self.means.copy_(m)
+        self._set.add("m")
 
     @property
     def covars_(self) -> np.ndarray:
-        """``[K, D]`` variances for ``"diag"``, ``[K, D, D]`` matrices for ``"full"`` (hmmlearn's setter shapes)."""
+        """hmmlearn's setter shapes: ``[K]`` (spherical), ``[K, D]`` (diag), ``[K, D, D]`` (full), ``[D, D]``
+        (tied). (hmmlearn's getter returns full matrices; :meth:`covariance_matrices` does.)"""
         with torch.no_grad():
-            c = self.variances() if self.covariance_type == "diag" else self.covariance_matrices()
-        return c.cpu().numpy().copy()
+            return cov.as_numpy_view(self._canonical()[0], self.covariance_type)
 
     @covars_.setter
     def covars_(self, value: np.ndarray | Tensor) -> None:
-        K, D = self.n_states, self.n_features
-        if self.covariance_type == "diag":
-            c = self._as_param_tensor(value, (K, D), "covars_")
-            if bool((c <= 0).any()):
-                raise ValueError("covars_ (diag) must be strictly positive")
-        else:
-            c = self._as_param_tensor(value, (K, D, D), "covars_")
-            if not torch.allclose(c, c.transpose(-1, -2), atol=1e-8, rtol=1e-6):
-                raise ValueError("covars_ (full) must be symmetric")
-            _, info = torch.linalg.cholesky_ex(c)
-            if bool((info != 0).any()):
-                raise ValueError(f"covars_ (full) of states {info.nonzero().flatten().tolist()} are not positive definite")
-        self._set_cov(c)
+        c = self._as_param_tensor(value, None, "covars_")
+        canon = cov.from_view(c, self.covariance_type, self.n_states, self.n_features)
+        with torch.no_grad():
+            self.cov_raw.copy_(cov.raw_from_canonical(canon, None, self.covariance_type))
+        self._set.add("c")
 
-    def _as_param_tensor(self, value: np.ndarray | Tensor, shape: tuple[int, ...], name: str) -> Tensor:
-        t = torch.as_tensor(np.array(value)) if not isinstance(value, Tensor) else value.detach().clone()
-        t = t.to(dtype=self.dtype, device=self.device)
-        if tuple(t.shape) != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
-        if not torch.isfinite(t).all():
-            raise ValueError(f"{name} contains NaN or Inf")
-        return t
-
-    # ------------------------------------------------------------------ interop and copies
+    # ------------------------------------------------------------------ interop, files
     @classmethod
     def from_hmmlearn(cls, hm: Any, **kwargs: Any) -> "GaussianHMM":
         """Build from a fitted ``hmmlearn.hmm.GaussianHMM`` (see :func:`~cimodel.hmm.interop.from_hmmlearn`)."""
         return interop.from_hmmlearn(cls, hm, **kwargs)
 
     def to_hmmlearn(self) -> Any:
-        """An ``hmmlearn.hmm.GaussianHMM`` with the same parameters (needs hmmlearn installed)."""
+        """An ``hmmlearn.hmm.GaussianHMM`` with the same parameters and priors (needs hmmlearn installed)."""
         return interop.to_hmmlearn(self)
 
-    def clone(self) -> "GaussianHMM":
-        return copy.deepcopy(self)
-
-    def config(self) -> dict:
-        return dict(
-            n_states=self.n_states, n_features=self.n_features, covariance_type=self.covariance_type,
-            topology=self.topology, max_jump=self.max_jump, strict=self.strict, min_covar=self.min_covar,
-            n_iter=self.n_iter, tol=self.tol, seed=self.seed,
-        )
+    def config(self) -> dict[str, Any]:
+        return dict(super().config(), covariance_type=self.covariance_type, means_prior=_plain(self.means_prior),
+                    means_weight=_plain(self.means_weight), covars_prior=_plain(self.covars_prior),
+                    covars_weight=_plain(self.covars_weight))
 
     def to_dict(self) -> dict[str, Any]:
         """The model as tensors and primitives (format ``cimodel.GaussianHMM``, version 2): config, dtype,
-        parameters, ``n_sequences_``, ``monitor_`` and the sufficient statistics if any."""
+        parameters, ``n_sequences_``, the monitor's history and the sufficient statistics if any."""
+        d = self._record()
         with torch.no_grad():
-            d: dict[str, Any] = {
-                "format": FORMAT,
-                "version": VERSION,
-                "config": self.config(),
-                "dtype": str(self.dtype).replace("torch.", ""),
-                "startprob": self.log_startprob().exp().detach().cpu(),
-                "transmat": self.log_transmat().exp().detach().cpu(),
-                "means": self.means.detach().cpu().clone(),
-                "covars": torch.as_tensor(self.covars_),
-                "n_sequences": float(self.n_sequences_),
-                "monitor": [float(v) for v in self.monitor_],
-            }
-            if self._stats is not None:
-                d["stats"] = {k: v.detach().cpu() for k, v in self._stats.to_dict().items()}
+            d["means"] = self.means.detach().cpu().clone()
+            d["covars"] = torch.as_tensor(self.covars_)
         return d
 
     @classmethod
@@ -529,62 +227,16 @@ class GaussianHMM(nn.Module):
         """Rebuild a model from :meth:`to_dict`, trusting nothing in it.
 
         Every config value, tensor shape and number is checked (:func:`~cimodel.hmm.records.check_gaussian_record`)
-        before anything is allocated, so a tampered record cannot make the model allocate more than the
-        record's own tensors.
+        before anything is allocated, so a tampered record cannot make the model allocate more than the record's
+        own tensors.
 
         Raises:
             CheckpointError: another format or version, or a malformed record (naming the problem).
         """
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            found = d.get("format") if isinstance(d, dict) else type(d).__name__
-            raise CheckpointError(f"not a {FORMAT} record (format={found!r})")
-        if d.get("version") not in READS:
-            raise CheckpointError(f"unsupported {FORMAT} version {d.get('version')!r} (this cimodel reads {READS})")
+        cls._check_format(d)
         cfg, dtype = check_gaussian_record(d, FORMAT)
-        try:
-            m = cls(**cfg, dtype=dtype)
-            m.startprob_ = d["startprob"]
-            m.transmat_ = d["transmat"]
-            m.means_ = d["means"]
-            m.covars_ = d["covars"]
-            m.n_sequences_ = float(d["n_sequences"])
-            m.monitor_ = list(d.get("monitor", []))
-            if "stats" in d:
-                stats = {k: torch.as_tensor(v).to(dtype) for k, v in d["stats"].items()}
-                m._stats = SufficientStatistics.from_dict(stats)
-        except CheckpointError:
-            raise
-        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-            raise CheckpointError(f"corrupt {FORMAT} record: {type(exc).__name__}: {exc}") from None
-        return m
-
-    def save(self, path: str | os.PathLike | BinaryIO) -> None:
-        """Write :meth:`to_dict` atomically (:func:`~cimodel.hmm.serialization.atomic_save`): a save that fails
-        half-way leaves an existing file at ``path`` as it was."""
-        atomic_save(self.to_dict(), path)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike | BinaryIO, map_location: str | torch.device = "cpu") -> "GaussianHMM":
-        """Read a file written by :meth:`save` (``torch.load(weights_only=True)``, format and version checked).
-
-        Raises:
-            FileNotFoundError: no such file.
-            CheckpointError: unreadable, truncated, another format or version, or malformed.
-        """
-        m = cls.from_dict(load_checked(path, format=FORMAT, version=READS, map_location=map_location))
-        return m.to(map_location) if map_location not in (None, "cpu") else m
+        return cls._rebuild(cfg, dtype, d, ("means", "covars"))
 
     def extra_repr(self) -> str:
-        return (
-            f"n_states={self.n_states}, n_features={self.n_features}, covariance_type={self.covariance_type!r}, "
-            f"topology={self.topology!r}, n_sequences={self.n_sequences_:g}"
-        )
-
-
-# ---------------------------------------------------------------------- helpers
-def _check_stochastic(P: Tensor, name: str) -> None:
-    if bool((P < 0).any()):
-        raise ValueError(f"{name} has negative probabilities")
-    sums = P.sum(-1)
-    if not torch.allclose(sums, torch.ones_like(sums), atol=1e-6):
-        raise ValueError(f"{name} rows must sum to 1, got sums {sums.tolist()}")
+        return (f"n_states={self.n_states}, n_features={self.n_features}, covariance_type={self.covariance_type!r}, "
+                f"topology={self.topology!r}, n_sequences={self.n_sequences_:g}")

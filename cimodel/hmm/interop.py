@@ -19,8 +19,8 @@ def from_hmmlearn(cls: type, hm: Any, **kwargs: Any) -> Any:
         ValueError: a covariance type the engine does not support.
     """
     cov_type = hm.covariance_type
-    if cov_type not in ("diag", "full"):
-        raise ValueError(f"only 'diag' and 'full' hmmlearn models are supported, got {cov_type!r}")
+    if cov_type not in ("spherical", "diag", "full", "tied"):
+        raise ValueError(f"covariance_type {cov_type!r} of the hmmlearn model is not supported")
     start = np.asarray(hm.startprob_)
     trans = np.asarray(hm.transmat_)
     K, D = np.asarray(hm.means_).shape
@@ -31,22 +31,33 @@ def from_hmmlearn(cls: type, hm: Any, **kwargs: Any) -> Any:
         if is_lr:
             kwargs.setdefault("max_jump", max(1, max(offsets)))
     kwargs.setdefault("min_covar", float(getattr(hm, "min_covar", 1e-3)))
+    for name in ("n_iter", "tol", "params", "init_params", "algorithm", "verbose"):
+        if hasattr(hm, name):
+            kwargs.setdefault(name, getattr(hm, name))
+    for name in _PRIORS:
+        if hasattr(hm, name) and name not in kwargs:
+            kwargs[name] = np.asarray(getattr(hm, name), dtype=np.float64).tolist()
     m = cls(K, D, covariance_type=cov_type, **kwargs)
     m.startprob_ = start
     m.transmat_ = trans
     m.means_ = np.asarray(hm.means_)
-    full = np.asarray(hm.covars_)
-    m.covars_ = np.diagonal(full, axis1=1, axis2=2) if cov_type == "diag" else full
+    m.covars_ = np.asarray(hm._covars_)  # hmmlearn's type-specific shapes (its getter returns full matrices)
     return m
 
 
+_PRIORS = ("startprob_prior", "transmat_prior", "means_prior", "means_weight", "covars_prior", "covars_weight")
+
+
 def to_hmmlearn(model: Any) -> Any:
-    """An ``hmmlearn.hmm.GaussianHMM`` with ``model``'s parameters (``init_params=""``, so ``fit`` starts there)."""
+    """An ``hmmlearn.hmm.GaussianHMM`` with ``model``'s parameters, ``params`` and priors (``init_params=""``, so
+    ``fit`` starts there)."""
     from hmmlearn import hmm as hl  # optional peer (dev extra): imported only when asked for
 
     out = hl.GaussianHMM(
         n_components=model.n_states, covariance_type=model.covariance_type, min_covar=model.min_covar,
-        init_params="", params="stmc", n_iter=model.n_iter, tol=model.tol,
+        init_params="", params=model.params, n_iter=model.n_iter, tol=model.tol,
+        **{name: np.asarray(getattr(model, name), dtype=np.float64) if not np.isscalar(getattr(model, name))
+           else float(getattr(model, name)) for name in _PRIORS},
     )
     out.n_features = model.n_features
     out.startprob_ = model.startprob_.astype(np.float64)

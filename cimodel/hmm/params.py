@@ -18,10 +18,14 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .emissions import log_emission_batched
+from . import covariance as cov
+from .emissions import expanded_gaussian, log_emission_batched, log_emission_cross, quadratic_features
+from .mstep import Priors, Update, gaussian_m_step, keep
+from .statistics import SufficientStatistics
 
-__all__ = ["StackedParams", "stack_parameters", "check_compatible", "common_band", "bakis_masks",
-           "masked_log_softmax", "scale_tril_from_raw", "raw_from_scale_tril", "min_length"]
+__all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatible", "common_band", "bakis_masks",
+           "masked_log_softmax", "scale_tril_from_raw", "raw_from_scale_tril", "min_length", "stack_priors",
+           "scatter", "pad_states"]
 
 
 def bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, Tensor]:
@@ -62,30 +66,20 @@ def raw_from_scale_tril(L: Tensor) -> Tensor:
     return torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1)))
 
 
-@dataclass
-class StackedParams:
-    """Parameters of ``M`` Gaussian HMMs with ``K`` states over ``D`` features, stacked along dim 0.
+def scatter(values: Tensor, owner: Tensor, n_models: int) -> Tensor:
+    """Per-sequence ``values [B, ...]`` summed into their models -> ``[M, ...]``."""
+    if n_models == 1:
+        return values.sum(0, keepdim=True)
+    out = torch.zeros((n_models, *values.shape[1:]), dtype=values.dtype, device=values.device)
+    return out.index_add_(0, owner, values)
 
-    Attributes:
-        log_startprob: ``[M, K]`` log pi.
-        log_transmat: ``[M, K, K]`` log A (row = from-state).
-        means: ``[M, K, D]``.
-        covars: ``[M, K, D]`` variances (``"diag"``) or ``[M, K, D, D]`` matrices (``"full"``).
-        covariance_type: ``"diag"`` or ``"full"``.
-        log_endprob: ``[M, K]`` allowed final states (``0`` / ``-inf``), ``None`` = any.
-        band: the largest forward jump when all models are left-right (exact banded recursions), else ``None``.
-        scale_tril: ``[M, K, D, D]`` Cholesky factors of full covariances (computed from ``covars`` when
-            ``None``).
-    """
+
+class StackedChain:
+    """What every stacked form has: the chain ``log_startprob [M, K]``, ``log_transmat [M, K, K]``."""
 
     log_startprob: Tensor
     log_transmat: Tensor
     means: Tensor
-    covars: Tensor
-    covariance_type: str
-    log_endprob: Tensor | None = None
-    band: int | None = None
-    scale_tril: Tensor | None = None
 
     @property
     def startprob(self) -> Tensor:
@@ -99,21 +93,102 @@ class StackedParams:
     def n_models(self) -> int:
         return self.means.shape[0]
 
+    @property
+    def n_states(self) -> int:
+        return self.log_startprob.shape[-1]
+
+
+@dataclass
+class StackedParams(StackedChain):
+    """Parameters of ``M`` Gaussian HMMs with ``K`` states over ``D`` features, stacked along dim 0.
+
+    Attributes:
+        log_startprob: ``[M, K]`` log pi.
+        log_transmat: ``[M, K, K]`` log A (row = from-state).
+        means: ``[M, K, D]``.
+        covars: canonical covariances: ``[M, K, D]`` variances (spherical, diag) or ``[M, K, D, D]`` matrices
+            (full, tied; tied repeats one matrix per state).
+        covariance_type: one of :data:`cimodel.hmm.covariance.COVARIANCE_TYPES`.
+        log_endprob: ``[M, K]`` allowed final states (``0`` / ``-inf``), ``None`` = any.
+        band: the largest forward jump when all models are left-right (exact banded recursions), else ``None``.
+        scale_tril: ``[M, K, D, D]`` Cholesky factors of matrix covariances (computed from ``covars`` when
+            ``None``).
+    """
+
+    log_startprob: Tensor
+    log_transmat: Tensor
+    means: Tensor
+    covars: Tensor
+    covariance_type: str
+    log_endprob: Tensor | None = None
+    band: int | None = None
+    scale_tril: Tensor | None = None
+
     def cholesky(self) -> Tensor:
-        """Cholesky factors ``[M, K, D, D]`` (``"full"`` only), cached."""
-        if self.covariance_type != "full":
-            raise ValueError(f"cholesky() is for full covariances, these are {self.covariance_type!r}")
+        """Cholesky factors ``[M, K, D, D]`` (full and tied only), cached."""
+        if not cov.is_full(self.covariance_type):
+            raise ValueError(f"cholesky() is for matrix covariances, these are {self.covariance_type!r}")
         if self.scale_tril is None:
             self.scale_tril = torch.linalg.cholesky(self.covars)
         return self.scale_tril
 
     def emission_covars(self) -> Tensor:
-        """What the emission densities take: variances (diag) or Cholesky factors (full)."""
-        return self.covars if self.covariance_type == "diag" else self.cholesky()
+        """What the emission densities take: variances (spherical, diag) or Cholesky factors (full, tied)."""
+        return self.cholesky() if cov.is_full(self.covariance_type) else self.covars
 
-    def log_emission(self, X: Tensor, owner: Tensor) -> Tensor:
-        """``X [B, T, D]`` scored by the model each sequence belongs to (``owner [B]``) -> ``[B, T, K]``."""
-        return log_emission_batched(X, self.means[owner], self.emission_covars()[owner])
+    def log_emission(self, X: Tensor, owner: Tensor, frames: Any = None, center: Tensor | None = None) -> Tensor:
+        """``X [B, T, D]`` scored by the model each sequence belongs to (``owner [B]``) -> ``[B, T, K]``.
+
+        With ``frames`` (:class:`cimodel.hmm.em.Frames`, frames centred on ``center``) the features of the
+        expanded form are computed once per fit and the means are centred on the same ``center``.
+        """
+        if frames is None or center is None:
+            return log_emission_batched(X, self.means[owner], self.emission_covars()[owner])
+        D = X.shape[-1]
+        c = center[owner].unsqueeze(1)
+        quad, lin, mu_l_mu, log_det, pairs = expanded_gaussian(self.means[owner] - c, self.emission_covars()[owner])
+        feats = frames.cached(("features", pairs is None), lambda: torch.cat(
+            [quadratic_features(frames.Xc, pairs), frames.Xc], dim=-1))
+        const = mu_l_mu + log_det + D * math.log(2 * math.pi)
+        w = torch.cat([quad, -2.0 * lin], dim=-1).transpose(-1, -2)
+        return torch.baddbmm(const.unsqueeze(-2), feats, w).mul_(-0.5)
+
+    def cross_log_emission(self, X: Tensor) -> Tensor:
+        """Every sequence of ``X [N, T, D]`` under every model -> ``[M, N, T, K]``."""
+        return log_emission_cross(X, self.means, self.emission_covars())
+
+    def emission_stats(self, wg: Tensor, X: Tensor, frames: Any, owner: Tensor, n_models: int, log_b: Tensor
+                       ) -> dict[str, Tensor]:
+        """Emission moments of the weighted posteriors ``wg [B, T, K]`` of the (centred) ``frames``: one product
+        with the frames' first and second moments, built once per fit."""
+        Xc = frames.Xc
+        B, T, D = Xc.shape
+        full = cov.is_full(self.covariance_type)
+        feats = frames.cached(("moments", full), lambda: torch.cat(
+            [Xc, (Xc.unsqueeze(-1) * Xc.unsqueeze(-2)).reshape(B, T, D * D) if full else Xc * Xc], -1))
+        moments = scatter(torch.bmm(wg.transpose(1, 2), feats), owner, n_models)
+        obs2 = moments[..., D:]
+        return {"obs": moments[..., :D].contiguous(),
+                "obs2": obs2.reshape(*obs2.shape[:-1], D, D) if full else obs2.contiguous()}
+
+    def emission_m_step(self, stats: SufficientStatistics, min_covar: float, priors: Priors, update: Update
+                        ) -> "StackedParams":
+        """These parameters with means and covariances re-estimated (:func:`cimodel.hmm.mstep.gaussian_m_step`)."""
+        means, covars = gaussian_m_step(stats, self.means, self.covars, self.covariance_type, min_covar, priors,
+                                        update)
+        return replace(self, means=means, covars=covars, scale_tril=None)
+
+    def sample_emissions(self, states: Tensor, generator: torch.Generator) -> Tensor:
+        """Frames ``[M, n, T, D]`` drawn along state paths ``states [M, n, T]`` (normal draws from ``generator``
+        on the CPU)."""
+        M, n, T = states.shape
+        D = self.means.shape[-1]
+        z = torch.randn(M, n, T, D, generator=generator, dtype=torch.float64).to(self.means)
+        mi = torch.arange(M, device=states.device)[:, None, None]
+        mu = self.means[mi, states]  # [M, n, T, D]
+        if not cov.is_full(self.covariance_type):
+            return mu + torch.sqrt(self.covars[mi, states]) * z
+        return mu + (self.cholesky()[mi, states] @ z.unsqueeze(-1)).squeeze(-1)
 
     def to(self, dtype: torch.dtype) -> "StackedParams":
         """The same parameters in ``dtype``."""
@@ -123,6 +198,15 @@ class StackedParams:
         return replace(self, log_startprob=cast(self.log_startprob), log_transmat=cast(self.log_transmat),
                        means=cast(self.means), covars=cast(self.covars), log_endprob=cast(self.log_endprob),
                        scale_tril=cast(self.scale_tril))
+
+    def take(self, other: "StackedParams", letters: Update) -> "StackedParams":
+        """These parameters with those of ``other`` where ``letters`` says so (per model and letter)."""
+        ms = lambda mask, a, b: keep(mask, b, a)  # noqa: E731
+        covars = ms(letters.c, self.covars, other.covars)
+        return replace(self, log_startprob=ms(letters.s, self.log_startprob, other.log_startprob),
+                       log_transmat=ms(letters.t, self.log_transmat, other.log_transmat),
+                       means=ms(letters.m, self.means, other.means), covars=covars,
+                       scale_tril=None if covars is not self.covars else self.scale_tril)
 
     def where(self, mask: Tensor, other: "StackedParams") -> "StackedParams":
         """Models where ``mask [M]`` is True from ``self``, the others from ``other``."""
@@ -137,21 +221,23 @@ class StackedParams:
                        covars=pick(self.covars, other.covars), scale_tril=tril)
 
 
-def check_compatible(models: Sequence[Any]) -> None:
-    """Models that can be stacked: all Gaussian HMMs with the same ``n_states``, ``n_features``, covariance
-    type, dtype and device.
+def check_compatible(models: Sequence[Any], *, same_states: bool = True) -> None:
+    """Models that can be stacked: the same kind of HMM with the same ``n_features``, covariance type,
+    mixture size, dtype and device, and (unless ``same_states=False``) the same ``n_states``.
 
     Raises:
         ValueError: no models, or a mismatch (naming the model).
-        TypeError: something that is not a Gaussian HMM.
+        TypeError: something that is not an HMM of this engine.
     """
     if len(models) == 0:
         raise ValueError("no models given")
     m0 = models[0]
     for i, m in enumerate(models):
-        if not isinstance(getattr(m, "cov_raw", None), Tensor) or not hasattr(m, "trans_mask"):
+        if not hasattr(m, "stack_family") or not isinstance(getattr(m, "start_logits", None), Tensor):
             raise TypeError(f"model {i} is a {type(m).__name__}, not a GaussianHMM")
-        if (m.n_states, m.n_features, m.covariance_type) != (m0.n_states, m0.n_features, m0.covariance_type):
+        if m.stack_family() != m0.stack_family():
+            raise ValueError(f"model {i} is a {m.stack_family()}, model 0 a {m0.stack_family()}: they cannot be stacked")
+        if same_states and m.n_states != m0.n_states or m.n_features != m0.n_features:
             raise ValueError(
                 f"model {i} has (n_states, n_features, covariance_type) = "
                 f"{(m.n_states, m.n_features, m.covariance_type)}, model 0 has "
@@ -167,8 +253,25 @@ def common_band(models: Sequence[Any]) -> int | None:
     return None if any(b is None for b in bands) else max(bands)
 
 
-def stack_parameters(models: Sequence[Any], *, differentiable: bool = False) -> StackedParams:
-    """The parameters of compatible models as one :class:`StackedParams` (the engine's one parameter form).
+def pad_states(t: Tensor, K: int, dims: tuple[int, ...], value: float) -> Tensor:
+    """``t`` padded with ``value`` along each state axis in ``dims`` up to ``K`` states."""
+    for d in dims:
+        d = d % t.dim()
+        missing = K - t.shape[d]
+        if missing > 0:
+            shape = list(t.shape)
+            shape[d] = missing
+            t = torch.cat([t, t.new_full(shape, value)], d)
+    return t
+
+
+def _stack_raw(models: Sequence[Any], name: str, K: int, dims: tuple[int, ...], value: float) -> Tensor:
+    return torch.stack([pad_states(getattr(m, name), K, dims, value) for m in models])
+
+
+def stack_parameters(models: Sequence[Any], *, differentiable: bool = False, n_states: int | None = None
+                     ) -> StackedParams:
+    """The parameters of compatible Gaussian HMMs as one :class:`StackedParams` (the one parameter form).
 
     The raw tensors are stacked first and transformed once (softmax over the allowed entries, exponentiated
     log variances, Cholesky factors from their raw form).
@@ -177,29 +280,63 @@ def stack_parameters(models: Sequence[Any], *, differentiable: bool = False) -> 
         models: compatible :class:`~cimodel.hmm.GaussianHMM` (see :func:`check_compatible`).
         differentiable: keep the autograd graph to the models' parameters (bank scoring); by default the
             result is detached.
+        n_states: pad every model to this many states (models of different sizes in one batch, e.g. a BIC
+            search); the padded states can neither be entered nor left.
     """
     models = list(models)
-    check_compatible(models)
+    check_compatible(models, same_states=n_states is None)
+    m0 = models[0]
+    K = n_states or m0.n_states
+    D, ct = m0.n_features, m0.covariance_type
     with torch.set_grad_enabled(differentiable and torch.is_grad_enabled()):
-        def stack(name: str) -> Tensor:
-            return torch.stack([getattr(m, name) for m in models])
-
-        log_start = masked_log_softmax(stack("start_logits"), stack("start_mask"))
-        log_trans = masked_log_softmax(stack("trans_logits"), stack("trans_mask"))
-        means, raw = stack("means"), stack("cov_raw")
+        log_start = masked_log_softmax(_stack_raw(models, "start_logits", K, (0,), 0.0),
+                                       _stack_raw(models, "start_mask", K, (0,), False))
+        log_trans = masked_log_softmax(_stack_raw(models, "trans_logits", K, (0, 1), 0.0),
+                                       _stack_raw(models, "trans_mask", K, (0, 1), False))
+        log_trans = torch.where(torch.isnan(log_trans), torch.full_like(log_trans, float("-inf")), log_trans)
+        means = _stack_raw(models, "means", K, (0,), 0.0)
+        raw = _stack_raw(models, "cov_raw", K, (0,) if ct != "tied" else (), 0.0)
         if not differentiable:
             log_start, log_trans, means, raw = (t.detach() for t in (log_start, log_trans, means, raw))
-        tril = None
-        if models[0].covariance_type == "diag":
-            covars = torch.exp(raw)
-        else:
-            tril = scale_tril_from_raw(raw)
-            covars = tril @ tril.transpose(-1, -2)
+        covars, tril = cov.canonical(raw, ct, K, D)
         log_end = None
         if any(m.strict for m in models):
-            m0 = models[0]
-            log_end = torch.zeros(len(models), m0.n_states, dtype=m0.dtype, device=m0.device)
-            strict = torch.tensor([m.strict for m in models], device=m0.device)
-            log_end[strict, :-1] = float("-inf")
-    return StackedParams(log_start, log_trans, means, covars, models[0].covariance_type, log_end,
-                         common_band(models), tril)
+            log_end = torch.zeros(len(models), K, dtype=m0.dtype, device=m0.device)
+            for i, m in enumerate(models):
+                if m.strict:
+                    log_end[i, : m.n_states - 1] = float("-inf")
+                    log_end[i, m.n_states:] = float("-inf")
+    return StackedParams(log_start, log_trans, means, covars, ct, log_end, common_band(models), tril)
+
+
+def _broadcast(value: Any, shape: tuple[int, ...], dtype: torch.dtype, device: Any, name: str) -> Tensor:
+    t = torch.as_tensor(value, dtype=dtype, device=device)
+    try:
+        return t.broadcast_to(shape)
+    except RuntimeError:
+        raise ValueError(f"{name} of shape {tuple(t.shape)} does not broadcast to {shape}") from None
+
+
+def stack_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any) -> Priors:
+    """The models' MAP priors (hmmlearn's attributes) broadcast, padded to ``K`` states and stacked.
+
+    Raises:
+        ValueError: a prior whose shape does not broadcast to its parameter's.
+    """
+    out: dict[str, list[Tensor]] = {k: [] for k in ("startprob", "transmat", "means", "means_weight", "covars",
+                                                   "covars_weight")}
+    for m in models:
+        k, D, ct = m.n_states, m.n_features, m.covariance_type
+        cshape = {"spherical": (k, D), "diag": (k, D), "full": (k, D, D), "tied": (D, D)}[ct]
+        parts = {
+            "startprob": (_broadcast(m.startprob_prior, (k,), dtype, device, "startprob_prior"), (0,), 1.0),
+            "transmat": (_broadcast(m.transmat_prior, (k, k), dtype, device, "transmat_prior"), (0, 1), 1.0),
+            "means": (_broadcast(m.means_prior, (k, D), dtype, device, "means_prior"), (0,), 0.0),
+            "means_weight": (_broadcast(m.means_weight, (k,), dtype, device, "means_weight"), (0,), 0.0),
+            "covars": (_broadcast(m.covars_prior, cshape, dtype, device, "covars_prior"),
+                       (0,) if ct != "tied" else (), 0.0),
+            "covars_weight": (_broadcast(m.covars_weight, (k,), dtype, device, "covars_weight"), (0,), 1.0),
+        }
+        for name, (t, dims, fill) in parts.items():
+            out[name].append(pad_states(t, K, dims, fill))
+    return Priors(**{k: torch.stack(v) for k, v in out.items()})

@@ -24,7 +24,15 @@ MAX_ITER = 10_000_000
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 STATISTICS_KEYS = ("start", "trans", "post", "obs", "obs2", "weight", "loglik")
 
-_INT_KEYS = ("n_states", "n_features", "max_jump", "n_iter", "seed")
+_INT_KEYS = ("n_states", "n_features", "max_jump", "n_iter", "seed", "n_mix")
+_PRIOR_KEYS = ("startprob_prior", "transmat_prior", "means_prior", "means_weight", "covars_prior", "covars_weight",
+               "weights_prior")
+
+
+def _finite_numbers(v: Any, depth: int = 0) -> bool:
+    if _is_real(v):
+        return math.isfinite(v)
+    return isinstance(v, list) and depth < 5 and all(_finite_numbers(x, depth + 1) for x in v)
 
 
 def _fail(what: str, message: str) -> CheckpointError:
@@ -39,7 +47,7 @@ def _is_real(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _tensor(d: dict, key: str, shape: tuple[int, ...], what: str, where: str = "") -> Tensor:
+def check_tensor(d: dict, key: str, shape: tuple[int, ...], what: str, where: str = "") -> Tensor:
     t = d.get(key)
     name = f"{where}{key}"
     if not isinstance(t, Tensor) or not t.is_floating_point():
@@ -62,7 +70,7 @@ def check_config(cfg: Any, what: str, covariance_types: tuple[str, ...], extra_k
     if not isinstance(cfg, dict):
         raise _fail(what, f"config is a {type(cfg).__name__}, not a dict")
     known = {"n_states", "n_features", "covariance_type", "topology", "max_jump", "strict", "min_covar", "n_iter",
-             "tol", "seed", *extra_keys}
+             "tol", "seed", "verbose", "params", "init_params", "algorithm", *_PRIOR_KEYS, *extra_keys}
     unknown = sorted(str(k) for k in cfg if k not in known)
     if unknown:
         raise _fail(what, f"unknown config keys {unknown}")
@@ -81,8 +89,17 @@ def check_config(cfg: Any, what: str, covariance_types: tuple[str, ...], extra_k
         raise _fail(what, f"config covariance_type = {cfg.get('covariance_type')!r} is not one of {covariance_types}")
     if cfg.get("topology", "left-right") not in ("left-right", "ergodic"):
         raise _fail(what, f"config topology = {cfg.get('topology')!r} is not 'left-right' or 'ergodic'")
-    if "strict" in cfg and not isinstance(cfg["strict"], bool):
-        raise _fail(what, f"config strict = {cfg['strict']!r} is not a bool")
+    for key in ("strict", "verbose"):
+        if key in cfg and not isinstance(cfg[key], bool):
+            raise _fail(what, f"config {key} = {cfg[key]!r} is not a bool")
+    for key in ("params", "init_params"):
+        if key in cfg and not (isinstance(cfg[key], str) and len(cfg[key]) <= 16):
+            raise _fail(what, f"config {key} = {cfg[key]!r} is not a string of parameter letters")
+    if cfg.get("algorithm", "viterbi") not in ("viterbi", "map"):
+        raise _fail(what, f"config algorithm = {cfg.get('algorithm')!r} is not 'viterbi' or 'map'")
+    for key in _PRIOR_KEYS:
+        if key in cfg and cfg[key] is not None and not _finite_numbers(cfg[key]):
+            raise _fail(what, f"config {key} is not a finite number or nested list of them")
     if "min_covar" in cfg and not (_is_real(cfg["min_covar"]) and 0 < cfg["min_covar"] < math.inf):
         raise _fail(what, f"config min_covar = {cfg['min_covar']!r} is not a positive finite number")
     if "tol" in cfg and not (_is_real(cfg["tol"]) and not math.isnan(cfg["tol"])):
@@ -90,7 +107,8 @@ def check_config(cfg: Any, what: str, covariance_types: tuple[str, ...], extra_k
     return dict(cfg)
 
 
-def check_statistics(stats: Any, K: int, D: int, full: bool, what: str) -> dict[str, Tensor]:
+def check_statistics(stats: Any, K: int, D: int, full: bool, what: str, n_mix: int | None = None
+                     ) -> dict[str, Tensor]:
     """The stored sufficient statistics of one model: the expected keys, shapes, finite, counts >= 0.
 
     Raises:
@@ -98,15 +116,18 @@ def check_statistics(stats: Any, K: int, D: int, full: bool, what: str) -> dict[
     """
     if not isinstance(stats, dict):
         raise _fail(what, f"stats is a {type(stats).__name__}, not a dict")
-    extra = sorted(str(k) for k in stats if k not in (*STATISTICS_KEYS, "center"))
+    extra = sorted(str(k) for k in stats if k not in (*STATISTICS_KEYS, "center", "post_mix"))
     if extra:
         raise _fail(what, f"unknown statistics {extra}")
-    shapes = {"start": (1, K), "trans": (1, K, K), "post": (1, K), "obs": (1, K, D),
-              "obs2": (1, K, D, D) if full else (1, K, D), "weight": (1,), "loglik": (1,)}
+    C = () if n_mix is None else (n_mix,)
+    shapes = {"start": (1, K), "trans": (1, K, K), "post": (1, K), "obs": (1, K, *C, D),
+              "obs2": (1, K, *C, D, D) if full else (1, K, *C, D), "weight": (1,), "loglik": (1,)}
     if "center" in stats:
         shapes["center"] = (1, D)
-    out = {k: _tensor(stats, k, shape, what, "stats.") for k, shape in shapes.items()}
-    for k in ("start", "trans", "post", "weight"):
+    if n_mix is not None:
+        shapes["post_mix"] = (1, K, n_mix)
+    out = {k: check_tensor(stats, k, shape, what, "stats.") for k, shape in shapes.items()}
+    for k in ("start", "trans", "post", "weight", *(("post_mix",) if n_mix is not None else ())):
         if bool((out[k] < 0).any()):
             raise _fail(what, f"stats.{k} has negative expected counts")
     if not float(out["weight"]) > 0:
@@ -115,7 +136,8 @@ def check_statistics(stats: Any, K: int, D: int, full: bool, what: str) -> dict[
 
 
 def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
-                          covariance_types: tuple[str, ...] = ("diag", "full")) -> tuple[dict[str, Any], torch.dtype]:
+                          covariance_types: tuple[str, ...] = ("spherical", "diag", "full", "tied")
+                          ) -> tuple[dict[str, Any], torch.dtype]:
     """Check a ``GaussianHMM.to_dict`` record completely; return its config and dtype.
 
     Format and version are the caller's (``GaussianHMM.from_dict``). Checked here: the config
@@ -130,11 +152,23 @@ def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
     if d.get("dtype") not in DTYPES:
         raise _fail(what, f"dtype {d.get('dtype')!r} is not one of {sorted(DTYPES)}")
     K, D = cfg["n_states"], cfg["n_features"]
-    full = cfg.get("covariance_type", "diag") == "full"
-    _tensor(d, "startprob", (K,), what)
-    _tensor(d, "transmat", (K, K), what)
-    _tensor(d, "means", (K, D), what)
-    _tensor(d, "covars", (K, D, D) if full else (K, D), what)
+    ct = cfg.get("covariance_type", "diag")
+    full = ct in ("full", "tied")
+    check_chain(d, K, what)
+    check_tensor(d, "means", (K, D), what)
+    check_tensor(d, "covars", {"spherical": (K,), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[ct], what)
+    check_common(d, K, D, full, what)
+    return cfg, DTYPES[d["dtype"]]
+
+
+def check_chain(d: dict[str, Any], K: int, what: str) -> None:
+    """The stored start vector and transition matrix: floating tensors of the config's shapes, finite."""
+    check_tensor(d, "startprob", (K,), what)
+    check_tensor(d, "transmat", (K, K), what)
+
+
+def check_common(d: dict[str, Any], K: int, D: int, full: bool, what: str, n_mix: int | None = None) -> None:
+    """``n_sequences``, ``monitor``, ``set`` and the statistics of a record."""
     n = d.get("n_sequences")
     if not (_is_real(n) and math.isfinite(n) and n >= 0):
         raise _fail(what, f"n_sequences = {n!r} is not a finite number >= 0")
@@ -142,9 +176,10 @@ def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
     if not isinstance(monitor, list) or len(monitor) > MAX_ITER or not all(
             _is_real(v) and math.isfinite(v) for v in monitor):
         raise _fail(what, "monitor is not a list of finite numbers")
+    if "set" in d and not (isinstance(d["set"], str) and len(d["set"]) <= 16):
+        raise _fail(what, "set is not a string of parameter letters")
     if "stats" in d:
-        stats = check_statistics(d["stats"], K, D, full, what)
+        stats = check_statistics(d["stats"], K, D, full, what, n_mix)
         w = float(stats["weight"])
         if abs(w - n) > 1e-6 * max(1.0, w):
             raise _fail(what, f"n_sequences = {n} disagrees with the statistics' weight {w}")
-    return cfg, DTYPES[d["dtype"]]

@@ -1,11 +1,11 @@
-"""Drawing sequences from stacked Gaussian HMMs (reproducible: random numbers come from a CPU generator)."""
+"""Drawing sequences from stacked HMMs (reproducible: random numbers come from a CPU generator)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor
-
-from .params import StackedParams
 
 __all__ = ["sample_stacked", "default_generator"]
 
@@ -17,38 +17,41 @@ def default_generator(seed: int) -> torch.Generator:
     return g
 
 
-def sample_stacked(params: StackedParams, n: int, T: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
+                   currstate: Tensor | int | None = None) -> tuple[Tensor, Tensor]:
     """``n`` sequences of ``T`` frames from each of the ``M`` stacked models.
 
+    Args:
+        params: stacked parameters (their ``sample_emissions`` draws the frames of a state path).
+        n, T: sequences per model and frames per sequence.
+        generator: a CPU generator: results are reproducible on any device.
+        currstate: the state of the first frame (hmmlearn's ``currstate``: continue a sampled path), one for
+            all or ``[M]``; default: drawn from the start distribution.
+
     Returns:
-        ``X [M, n, T, D]`` and the state paths ``[M, n, T]``. Random numbers are drawn on the CPU from
-        ``generator`` so results are reproducible on any device.
+        ``X [M, n, T, D]`` and the state paths ``[M, n, T]``.
 
     Raises:
-        ValueError: ``T < 1`` or ``n < 1``.
+        ValueError: ``T < 1``, ``n < 1`` or a ``currstate`` outside the states.
     """
     if T < 1 or n < 1:
         raise ValueError(f"need T >= 1 and n >= 1, got T={T}, n={n}")
-    M, K, D = params.means.shape
-    dev, dt = params.means.device, params.means.dtype
-    start = params.startprob.cpu().double()
-    trans = params.transmat.cpu().double()
+    M, K = params.log_startprob.shape
+    start = params.startprob.detach().cpu().double()
+    trans = params.transmat.detach().cpu().double()
     states = torch.empty(M, n, T, dtype=torch.long)
-    probs = start[:, None, :].expand(M, n, K).reshape(M * n, K)
-    s = torch.multinomial(probs, 1, generator=generator).reshape(M, n)
+    if currstate is None:
+        probs = start[:, None, :].expand(M, n, K).reshape(M * n, K)
+        s = torch.multinomial(probs, 1, generator=generator).reshape(M, n)
+    else:
+        s = torch.as_tensor(currstate, dtype=torch.long).reshape(-1, 1).expand(M, n).clone()
+        if bool((s < 0).any()) or bool((s >= K).any()):
+            raise ValueError(f"currstate must lie in [0, {K - 1}], got {torch.as_tensor(currstate).tolist()}")
     states[:, :, 0] = s
     m_idx = torch.arange(M)[:, None].expand(M, n)
     for t in range(1, T):
         rows = trans[m_idx, s].reshape(M * n, K)
         s = torch.multinomial(rows, 1, generator=generator).reshape(M, n)
         states[:, :, t] = s
-    z = torch.randn(M, n, T, D, generator=generator, dtype=torch.float64).to(device=dev, dtype=dt)
-    states_d = states.to(dev)
-    mi = torch.arange(M, device=dev)[:, None, None]
-    mu = params.means[mi, states_d]  # [M, n, T, D]
-    if params.covariance_type == "diag":
-        X = mu + torch.sqrt(params.covars[mi, states_d]) * z
-    else:
-        L = params.cholesky()[mi, states_d]  # [M, n, T, D, D]
-        X = mu + (L @ z.unsqueeze(-1)).squeeze(-1)
-    return X, states_d
+    states_d = states.to(params.log_startprob.device)
+    return params.sample_emissions(states_d, generator), states_d

@@ -2,7 +2,10 @@
 
 * :func:`forward_loglik_shared_gaussian`: bank scoring, ``N`` sequences under ``M`` Gaussian HMMs (eqs. 2-3,
   16, 18), emissions fused into the recursion;
-* :func:`posteriors_scaled`: the Baum-Welch E-step over a batch of (sequence, model) pairs.
+* :func:`posteriors_scaled`: the Baum-Welch E-step over a batch of (sequence, model) pairs;
+* :func:`forward_pairs`, :func:`posteriors_pairs`, :func:`viterbi_pairs`: the same over precomputed emissions
+  of ``B`` pairs, by the compiled per-frame kernels (:mod:`cimodel.hmm.kernels`) when they are built: no
+  Python loop over frames, which is what long sequences need.
 
 Both run Rabiner's scaled recursions in the probability domain, rescale only every few frames, bound what
 underflow can have lost (:func:`loss_limit`), and recompute exactly, with the log-space recursions of
@@ -16,11 +19,13 @@ import math
 import torch
 from torch import Tensor
 
+from . import kernels
 from .emissions import expanded_gaussian, log_emission_diag, log_emission_full, quadratic_features
-from .inference import forward_loglik, posteriors
+from .inference import forward_loglik, posteriors, viterbi
 from .sequences import check_lengths
 
-__all__ = ["forward_loglik_shared_gaussian", "posteriors_scaled", "loss_limit", "renorm_interval", "as_float64"]
+__all__ = ["forward_loglik_shared_gaussian", "posteriors_scaled", "loss_limit", "renorm_interval", "as_float64",
+           "forward_pairs", "posteriors_pairs", "viterbi_pairs"]
 
 
 def as_float64(*tensors: Tensor | None) -> list[Tensor | None]:
@@ -32,6 +37,9 @@ def as_float64(*tensors: Tensor | None) -> list[Tensor | None]:
 # float64 (three of them fit a core's L2 cache); ~10 % faster than one [M, K, N] block of 800 KiB in
 # benchmarks/hmm_bench.py (a).
 _CHUNK_ELEMENTS = 1 << 16
+# On an accelerator the pieces only bound memory: [M, K, n] tensors of at most 2^24 values (128 MiB in float64),
+# so a bank of 1e3 models x 1e4 sequences runs in a few GiB.
+_DEVICE_CHUNK_ELEMENTS = 1 << 24
 
 
 def renorm_interval(dtype: torch.dtype) -> int:
@@ -104,8 +112,8 @@ def forward_loglik_shared_gaussian(
     lengths = torch.as_tensor(lengths, device=X.device).long()
     if lengths.shape != (N,):
         raise ValueError(f"lengths of shape {tuple(lengths.shape)} do not match the {N} sequences")
-    pieces = -(-(M * K * N) // _CHUNK_ELEMENTS)
-    if X.device.type == "cpu" and pieces > 1 and N > 1:  # keep the per-frame [M, K, n] tensors cache-sized
+    pieces = -(-(M * K * N) // (_CHUNK_ELEMENTS if X.device.type == "cpu" else _DEVICE_CHUNK_ELEMENTS))
+    if pieces > 1 and N > 1:  # per-frame [M, K, n] tensors cache-sized (CPU) or memory-bounded (GPU)
         chunk = -(-N // min(pieces, N))
         parts = [forward_loglik_shared_gaussian(log_startprob, log_transmat, X[i:i + chunk], lengths[i:i + chunk],
                                                 means, covars, log_endprob, band, shift_emissions=shift_emissions,
@@ -302,3 +310,78 @@ def posteriors_scaled(
                                    log_emission[i], lengths[i], end_i, band)
         gamma, xi_sum, loglik = gamma.index_copy(0, i, g_i), xi_sum.index_copy(0, i, x_i), loglik.index_copy(0, i, l_i)
     return gamma, xi_sum, loglik
+
+
+def _frame_shift(log_b: Tensor) -> tuple[Tensor, Tensor]:
+    """Emission probabilities divided by each frame's best state, and the log shifts ``[B, T]``. (A NaN density,
+    from an expanded form that overflowed far from every state, counts as zero.)"""
+    mx = torch.nan_to_num(log_b.amax(-1, keepdim=True), nan=0.0, posinf=0.0, neginf=0.0)
+    return torch.exp(log_b - mx), mx.squeeze(-1)
+
+
+def _shift_total(shift: Tensor, lengths: Tensor) -> Tensor:
+    """The frame shifts of each sequence summed over its own frames."""
+    T = shift.shape[-1]
+    if bool((lengths == T).all()):
+        return shift.sum(-1)
+    return (shift * (torch.arange(T, device=shift.device) < lengths.unsqueeze(-1))).sum(-1)
+
+
+def posteriors_pairs(log_startprob: Tensor, log_transmat: Tensor, log_b: Tensor, lengths: Tensor, owner: Tensor,
+                     log_endprob: Tensor | None = None, band: int | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Posteriors of ``B`` sequences, each under its model (``owner [B]`` into ``[M, ...]`` parameters).
+
+    The compiled scaled forward-backward where available (exact log-space kernel for the pairs its underflow
+    bound flags), else :func:`cimodel.hmm.scaled.posteriors_scaled`.
+
+    Returns:
+        ``gamma [B, T, K]`` (zero on padding), ``xi_sum [B, K, K]`` and log-likelihoods ``[B]``.
+    """
+    if not kernels.usable(log_b, log_startprob, log_transmat) or log_b.dtype != torch.float64:
+        end = None if log_endprob is None else log_endprob[owner]
+        return posteriors_scaled(log_startprob[owner], log_transmat[owner], log_b, lengths, end, band)
+    b, shift = _frame_shift(log_b)  # NaN densities (overflow far from every state) flag the pair: exact kernel
+    end = None if log_endprob is None else torch.exp(log_endprob)
+    gamma, xi, ll, flag = kernels.forward_backward(b, lengths, torch.exp(log_startprob), torch.exp(log_transmat),
+                                                   owner, end)
+    ll = ll + _shift_total(shift, lengths)
+    if bool(flag.any()):
+        i = flag.nonzero().flatten()
+        g_i, x_i, l_i = kernels.forward_backward_log(log_b[i], lengths[i], log_startprob, log_transmat, owner[i],
+                                                     log_endprob)
+        gamma, xi, ll = gamma.index_copy(0, i, g_i), xi.index_copy(0, i, x_i), ll.index_copy(0, i, l_i)
+    return gamma, xi, ll
+
+
+def forward_pairs(log_startprob: Tensor, log_transmat: Tensor, log_b: Tensor, lengths: Tensor, owner: Tensor,
+                  log_endprob: Tensor | None = None, band: int | None = None) -> Tensor:
+    """Log-likelihoods ``[B]`` of ``B`` sequences, each under its model (``owner [B]`` into ``[M, ...]``).
+
+    The compiled scaled forward pass where available (pairs its underflow bound flags are redone by the exact
+    log-space kernel), else the exact log-space :func:`cimodel.hmm.inference.forward_loglik`. Differentiable
+    only through the latter (autograd on selects it).
+    """
+    if not kernels.usable(log_b, log_startprob, log_transmat) or log_b.dtype != torch.float64:
+        end = None if log_endprob is None else log_endprob[owner]
+        return forward_loglik(log_startprob[owner], log_transmat[owner], log_b, lengths, end, band)
+    B, T, K = log_b.shape
+    b, shift = _frame_shift(log_b)  # NaN densities (overflow far from every state) flag the pair: exact kernel
+    end = None if log_endprob is None else torch.exp(log_endprob)
+    ll, flag = kernels.forward(b, lengths, torch.exp(log_startprob), torch.exp(log_transmat), owner, end,
+                               loss_limit(torch.float64, T, K))
+    ll = ll + _shift_total(shift, lengths)
+    if bool(flag.any()):
+        i = flag.nonzero().flatten()
+        ll = ll.index_copy(0, i, kernels.forward_log(log_b[i], lengths[i], log_startprob, log_transmat, owner[i],
+                                                     log_endprob))
+    return ll
+
+
+def viterbi_pairs(log_startprob: Tensor, log_transmat: Tensor, log_b: Tensor, lengths: Tensor, owner: Tensor,
+                  log_endprob: Tensor | None = None, band: int | None = None) -> tuple[Tensor, Tensor]:
+    """Viterbi paths ``[B, T]`` (``-1`` on padding) and scores ``[B]`` of ``B`` sequences under their models
+    (compiled kernel where available, else :func:`cimodel.hmm.inference.viterbi`)."""
+    if not kernels.usable(log_b, log_startprob, log_transmat) or log_b.dtype != torch.float64:
+        end = None if log_endprob is None else log_endprob[owner]
+        return viterbi(log_startprob[owner], log_transmat[owner], log_b, lengths, end, band)
+    return kernels.viterbi(log_b, lengths, log_startprob, log_transmat, owner, log_endprob)

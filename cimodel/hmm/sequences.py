@@ -77,7 +77,7 @@ def validate_sequences(
             raise ValueError(f"{name.format(i=i)} has {t.shape[1]} features, {name.format(i=0)} has {d0}")
     # one finiteness check for the whole batch (same dtype/device), then locate the culprit
     same = all(t.dtype == out[0].dtype and t.device == out[0].device for t in out)
-    if not same or not bool(torch.isfinite(torch.cat(out)).all()):
+    if not same or not bool(torch.isfinite(out[0] if len(out) == 1 else torch.cat(out)).all()):
         for i, t in enumerate(out):
             if not torch.isfinite(t).all():
                 bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
@@ -91,6 +91,8 @@ def pad_sequences(sequences: Sequence[Tensor], *, pad_value: float = 0.0) -> tup
     Padding frames repeat ``pad_value``; inference masks them out through ``lengths``.
     """
     lengths = torch.tensor([s.shape[0] for s in sequences], dtype=torch.long, device=sequences[0].device)
+    if len(sequences) == 1:
+        return sequences[0].unsqueeze(0), lengths
     X = torch.nn.utils.rnn.pad_sequence(list(sequences), batch_first=True, padding_value=pad_value)
     return X, lengths
 

@@ -1,0 +1,612 @@
+"""``BaseHMM``: what every HMM of the engine shares — the Markov chain, scoring, decoding, sampling, fitting.
+
+The emission model (Gaussian, Gaussian mixture) is a subclass's (:mod:`.gaussian`, :mod:`.gmm`). The surface
+follows hmmlearn (``fit``, ``score``, ``score_samples``, ``predict``, ``predict_proba``, ``decode``,
+``sample``, ``aic``, ``bic``, ``get_stationary_distribution``; ``params``/``init_params``; MAP priors; a
+``ConvergenceMonitor``) while parameters live in unconstrained ``nn.Parameter`` tensors, so
+``log_likelihood`` can be minimised by gradient descent too. The work is done elsewhere: the stacked
+parameter form (:mod:`.params`), exact recursions (:mod:`.inference`), fast recursions (:mod:`.scaled`),
+batched Baum-Welch (:mod:`.em`), checked atomic files (:mod:`.serialization`).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from collections.abc import Sequence
+from typing import Any, BinaryIO, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from .em import WORK_DTYPE, absorb, check_finite, check_magnitude, e_step, fit_models, frame_centers, m_step
+from .monitor import ConvergenceMonitor, log
+from .mstep import Update
+from .params import bakis_masks, check_compatible, masked_log_softmax, min_length
+from .sampling import default_generator, sample_stacked
+from .scaled import forward_pairs, posteriors_pairs, viterbi_pairs
+from .sequences import pad_sequences, sequence_weights, validate_sequences
+from .serialization import CheckpointError, atomic_save, load_checked
+from .statistics import SufficientStatistics
+
+__all__ = ["BaseHMM", "split_lengths"]
+
+_NAMES = {"s": "startprob_", "t": "transmat_", "m": "means_", "c": "covars_", "w": "weights_"}
+
+
+def split_lengths(x: Any, lengths: Sequence[int] | None) -> Any:
+    """hmmlearn's ``(X, lengths)`` (concatenated sequences) as a list of sequences; ``x`` itself without lengths.
+
+    Raises:
+        ValueError: lengths that do not add up to the frames of ``x``.
+    """
+    if lengths is None:
+        return x
+    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    lengths = [int(v) for v in lengths]
+    if sum(lengths) != t.shape[0] or min(lengths, default=1) < 1:
+        raise ValueError(f"lengths {lengths} do not split {t.shape[0]} frames into non-empty sequences")
+    return list(torch.split(t, lengths))
+
+
+def _as_list(x: Any) -> Any:
+    """One ``[T, D]`` sequence as a list of one; lists and ``[N, T, D]`` tensors unchanged."""
+    if isinstance(x, (list, tuple)):
+        return x
+    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    return [t] if t.dim() == 2 else t
+
+
+class BaseHMM(nn.Module):
+    """An HMM with ``n_states`` states over ``n_features``-dimensional frames; the emission model is the
+    subclass's.
+
+    Args:
+        n_states: number of hidden states ``K``.
+        n_features: frame dimension ``D``.
+        topology: ``"left-right"`` (Bakis: start in state 0, jumps of ``0..max_jump`` states) or
+            ``"ergodic"``. Structural zeros of a left-right model stay exactly zero through fitting.
+        max_jump: largest forward jump of a left-right model.
+        strict: a left-right model must end in its last state (sequences need ``ceil((K - 1) / max_jump) + 1``
+            frames).
+        min_covar: covariance floor applied at initialisation and at every M-step.
+        n_iter, tol: Baum-Welch defaults (hmmlearn's rule: stop when the total log-likelihood gains less than
+            ``tol``).
+        verbose: report every EM iteration on ``sys.stderr`` (hmmlearn's format).
+        params, init_params: letters of the parameters EM re-estimates and ``fit`` initialises (hmmlearn's).
+        startprob_prior, transmat_prior: Dirichlet concentrations of pi and of each row of A (1: none).
+        algorithm: the default of :meth:`decode`, ``"viterbi"`` or ``"map"``.
+        dtype, device: of all parameters; inputs are converted to them (float32 models compute in float64).
+        seed: seeds k-means initialisation (ergodic) and default sampling.
+    """
+
+    LETTERS: ClassVar[str] = "stmc"
+    FORMAT: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 2
+    READS: ClassVar[tuple[int, ...]] = (2,)
+
+    def __init__(self, n_states: int, n_features: int, topology: str = "left-right", *, max_jump: int = 1,
+                 strict: bool = False, min_covar: float = 1e-3, n_iter: int = 20, tol: float = 1e-2,
+                 verbose: bool = False, params: str | None = None, init_params: str | None = None,
+                 startprob_prior: Any = 1.0, transmat_prior: Any = 1.0, algorithm: str = "viterbi",
+                 dtype: torch.dtype = torch.float64, device: torch.device | str | None = None, seed: int = 0) -> None:
+        super().__init__()
+        if n_states < 1 or n_features < 1:
+            raise ValueError(f"n_states and n_features must be >= 1, got {n_states}, {n_features}")
+        if strict and topology != "left-right":
+            raise ValueError("strict=True (end in the last state) needs topology='left-right'")
+        if not min_covar > 0:
+            raise ValueError(f"min_covar must be positive, got {min_covar}")
+        if int(n_iter) < 0:
+            raise ValueError(f"n_iter must be >= 0, got {n_iter}")
+        if algorithm not in ("viterbi", "map"):
+            raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
+        self.n_states, self.n_features = int(n_states), int(n_features)
+        self.topology, self.max_jump, self.strict = topology, int(max_jump), bool(strict)
+        self.min_covar, self.n_iter, self.tol, self.verbose = float(min_covar), int(n_iter), float(tol), bool(verbose)
+        self.params = self._check_letters(self.LETTERS if params is None else params, "params")
+        self.init_params = self._check_letters(self.LETTERS if init_params is None else init_params, "init_params")
+        self.startprob_prior, self.transmat_prior = startprob_prior, transmat_prior
+        self.algorithm, self.seed = algorithm, int(seed)
+        start_mask, trans_mask = bakis_masks(self.n_states, topology, self.max_jump)
+        self.register_buffer("start_mask", start_mask.to(device))
+        self.register_buffer("trans_mask", trans_mask.to(device))
+        K = self.n_states
+        self.start_logits = nn.Parameter(torch.zeros(K, dtype=dtype, device=device))
+        tm = trans_mask.to(dtype=dtype, device=device)
+        self.trans_logits = nn.Parameter(torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4))
+        self.n_sequences_: float = 0.0
+        self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, self.verbose)
+        self.converged_: bool = False
+        self._stats: SufficientStatistics | None = None
+        self._set: set[str] = set()  # letters set by the user, a fit or a file (hmmlearn's "attribute is set")
+
+    def _check_letters(self, letters: str, name: str) -> str:
+        bad = sorted(set(str(letters)) - set(self.LETTERS))
+        if bad:
+            raise ValueError(f"{name} may contain only the letters {self.LETTERS!r}, got {letters!r}")
+        return str(letters)
+
+    # ------------------------------------------------------------------ hooks of the emission model
+    def stack_family(self) -> tuple:
+        """What must agree for models to be stacked in one batch."""
+        raise NotImplementedError
+
+    def emission_log_density(self, X: Tensor) -> Tensor:
+        """``log b_k(x_t)`` of a padded float64 batch ``[N, T, D]`` -> ``[N, T, K]`` (differentiable)."""
+        raise NotImplementedError
+
+    def n_free_parameters(self, letters: str | None = None) -> int:
+        """Free scalars of the parameters named by ``letters`` (default: all), as hmmlearn counts them, but
+        with the structural zeros of a left-right chain left out."""
+        letters = self.LETTERS if letters is None else letters
+        n = 0
+        if "s" in letters:
+            n += int(self.start_mask.sum()) - 1
+        if "t" in letters:
+            n += int((self.trans_mask.sum(-1) - 1).sum())
+        return n + self._n_emission_parameters(letters)
+
+    def _n_emission_parameters(self, letters: str) -> int:
+        raise NotImplementedError
+
+    def load_stacked_(self, params: Any, index: int = 0, *, letters: str | None = None) -> "BaseHMM":
+        """Set the parameters named by ``letters`` (default: all) in place to those of model ``index`` of a
+        stack (padded states dropped); the others are not touched."""
+        letters = self.LETTERS if letters is None else letters
+        K = self.n_states
+        with torch.no_grad():
+            if "s" in letters:
+                self.start_logits.copy_(params.log_startprob[index, :K].clamp_min(-1e4))
+            if "t" in letters:
+                self.trans_logits.copy_(params.log_transmat[index, :K, :K].clamp_min(-1e4))
+            self._load_emissions_(params, index, letters)
+        return self
+
+    def _load_emissions_(self, params: Any, index: int, letters: str) -> None:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ the chain
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.start_logits.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.start_logits.device
+
+    @property
+    def min_length(self) -> int:
+        """Shortest sequence the model can explain (> 1 only for ``strict`` left-right models)."""
+        return min_length(self.n_states, self.max_jump, self.strict)
+
+    @property
+    def band(self) -> int | None:
+        """Maximum forward jump of a left-right model (selects the exact banded recursions), else None."""
+        return self.max_jump if self.topology == "left-right" else None
+
+    def log_startprob(self) -> Tensor:
+        return masked_log_softmax(self.start_logits, self.start_mask)
+
+    def log_transmat(self) -> Tensor:
+        return masked_log_softmax(self.trans_logits, self.trans_mask)
+
+    def log_endprob(self) -> Tensor | None:
+        if not self.strict:
+            return None
+        end = torch.full((self.n_states,), float("-inf"), dtype=self.dtype, device=self.device)
+        end[-1] = 0.0
+        return end
+
+    def stacked(self) -> Any:
+        """This model's parameters (detached) as a stack of one: :func:`~cimodel.hmm.stack_parameters`.
+
+        Cached until a parameter changes (in place or replaced): scoring a model many times stacks it once.
+        """
+        key = version_key([self])
+        cached = getattr(self, "_stacked_cache", None)
+        if key is None or cached is None or cached[0] != key:
+            cached = (key, type(self).stack([self]))
+            self._stacked_cache = cached
+        return cached[1]
+
+    @property
+    def startprob_(self) -> np.ndarray:
+        return self.log_startprob().detach().exp().cpu().numpy()
+
+    @startprob_.setter
+    def startprob_(self, value: np.ndarray | Tensor) -> None:
+        p = self._as_param_tensor(value, (self.n_states,), "startprob_")
+        _check_stochastic(p[None], "startprob_")
+        if bool((p[~self.start_mask] > 0).any()):
+            raise ValueError("startprob_ puts mass on states a left-right model cannot start in")
+        with torch.no_grad():
+            self.start_logits.copy_(torch.log(p).clamp_min(-1e4))
+        self._set.add("s")
+
+    @property
+    def transmat_(self) -> np.ndarray:
+        return self.log_transmat().detach().exp().cpu().numpy()
+
+    @transmat_.setter
+    def transmat_(self, value: np.ndarray | Tensor) -> None:
+        A = self._as_param_tensor(value, (self.n_states, self.n_states), "transmat_")
+        _check_stochastic(A, "transmat_")
+        if bool((A[~self.trans_mask] > 0).any()):
+            raise ValueError("transmat_ has mass on transitions outside the left-right band (structural zeros)")
+        with torch.no_grad():
+            self.trans_logits.copy_(torch.log(A).clamp_min(-1e4))
+        self._set.add("t")
+
+    def _as_param_tensor(self, value: np.ndarray | Tensor, shape: tuple[int, ...] | None, name: str) -> Tensor:
+        t = torch.as_tensor(np.array(value)) if not isinstance(value, Tensor) else value.detach().clone()
+        t = t.to(dtype=self.dtype, device=self.device)
+        if shape is not None and tuple(t.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
+        if not torch.isfinite(t).all():
+            raise ValueError(f"{name} contains NaN or Inf")
+        return t
+
+    def get_stationary_distribution(self) -> np.ndarray:
+        """The stationary distribution of the chain: the left eigenvector of A for eigenvalue 1 (hmmlearn)."""
+        evals, evecs = np.linalg.eig(self.transmat_.astype(np.float64).T)
+        vec = np.real_if_close(evecs[:, np.argmax(evals.real)])
+        return np.real(vec / vec.sum())
+
+    # ------------------------------------------------------------------ scoring and decoding
+    def validate(self, sequences: Sequence[Tensor] | Tensor) -> list[Tensor]:
+        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`).
+
+        Raises:
+            ValueError: naming the problem (empty, wrong feature dimension, NaN/Inf, too short).
+        """
+        return validate_sequences(sequences, self.n_features, dtype=self.dtype, device=self.device,
+                                  min_length=self.min_length)
+
+    def _terms(self, sequences: Any) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None, Tensor]:
+        """log pi, log A, log b [N, T, K], lengths, the end constraint (float64) and the owner index.
+
+        With autograd the emissions are the exact difference form, differentiable in the parameters; without,
+        the stacked parameters' one-product expanded form (centred, as the E-step's)."""
+        X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in self.validate(sequences)])
+        owner = torch.zeros(X.shape[0], dtype=torch.long, device=X.device)
+        if torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters()):
+            end = self.log_endprob()
+            return (self.log_startprob().to(WORK_DTYPE), self.log_transmat().to(WORK_DTYPE),
+                    self.emission_log_density(X), lengths, None if end is None else end.to(WORK_DTYPE), owner)
+        p = self.stacked().to(WORK_DTYPE)
+        return (p.log_startprob[0], p.log_transmat[0], p.log_emission(X, owner), lengths,
+                None if p.log_endprob is None else p.log_endprob[0], owner)
+
+    def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:
+        """``log P(x_n | lambda)`` of each sequence (the likelihood of eqs. 1 and 16) -> ``[N]``.
+
+        Exact: the compiled scaled forward pass (with its underflow bound and exact fallback) without autograd,
+        the log-space forward (differentiable in the parameters) with it; computed in float64, returned in the
+        model's dtype.
+        """
+        ls, lt, lb, lengths, le, owner = self._terms(sequences)
+        return forward_pairs(ls[None], lt[None], lb, lengths, owner, None if le is None else le[None],
+                             self.band).to(self.dtype)
+
+    def forward(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:  # nn.Module entry point
+        return self.log_likelihood(sequences)
+
+    def score(self, x: Any, lengths: Sequence[int] | None = None) -> float:
+        """Total log-likelihood of one ``[T, D]`` sequence, a list of them, or hmmlearn's ``(X, lengths)``."""
+        with torch.no_grad():
+            return float(self.log_likelihood(_as_list(split_lengths(x, lengths))).double().sum())
+
+    @torch.no_grad()
+    def score_samples(self, x: Any, lengths: Sequence[int] | None = None) -> tuple[float, Tensor]:
+        """hmmlearn's ``score_samples``: the total log-likelihood and the state posteriors ``[sum T, K]``."""
+        ls, lt, lb, L, le, owner = self._terms(_as_list(split_lengths(x, lengths)))
+        gamma, _, ll = posteriors_pairs(ls[None], lt[None], lb, L, owner, None if le is None else le[None], self.band)
+        valid = torch.arange(lb.shape[1], device=lb.device) < L.unsqueeze(-1)
+        return float(ll.sum()), gamma[valid].to(self.dtype)
+
+    def predict_proba(self, x: Any, lengths: Sequence[int] | None = None) -> Tensor:
+        """State posteriors ``[sum T, K]`` (forward-backward)."""
+        return self.score_samples(x, lengths)[1]
+
+    @torch.no_grad()
+    def decode(self, x: Any, lengths: Sequence[int] | None = None, algorithm: str | None = None
+               ) -> tuple[Tensor, float]:
+        """Most likely states ``[sum T]`` and their log-probability.
+
+        ``algorithm="viterbi"`` (default: the model's ``algorithm``): the best path and its joint log-probability;
+        ``"map"``: the most probable state of each frame and the sum of their log posteriors (hmmlearn returns
+        the sum of the posteriors themselves). Unlike hmmlearn the path comes first, as in earlier versions.
+        """
+        algorithm = algorithm or self.algorithm
+        if algorithm == "map":
+            _, gamma = self.score_samples(x, lengths)
+            best = gamma.max(-1)
+            return best.indices, float(torch.log(best.values.double()).sum())
+        if algorithm != "viterbi":
+            raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
+        ls, lt, lb, L, le, owner = self._terms(_as_list(split_lengths(x, lengths)))
+        path, score = viterbi_pairs(ls[None], lt[None], lb, L, owner, None if le is None else le[None], self.band)
+        valid = torch.arange(lb.shape[1], device=lb.device) < L.unsqueeze(-1)
+        return path[valid], float(score.sum())
+
+    def predict(self, x: Any, lengths: Sequence[int] | None = None) -> Tensor:
+        """Viterbi state path ``[sum T]``."""
+        return self.decode(x, lengths, algorithm="viterbi")[0]
+
+    def aic(self, x: Any, lengths: Sequence[int] | None = None) -> float:
+        """Akaike information criterion ``-2 log L + 2 p`` (``p``: free parameters of ``params``; hmmlearn)."""
+        return -2.0 * self.score(x, lengths) + 2.0 * self.n_free_parameters(self.params)
+
+    def bic(self, x: Any, lengths: Sequence[int] | None = None) -> float:
+        """Bayesian information criterion ``-2 log L + p log n`` (``n``: frames; hmmlearn)."""
+        seqs = self.validate(_as_list(split_lengths(x, lengths)))
+        n = sum(s.shape[0] for s in seqs)
+        return -2.0 * self.score(seqs) + self.n_free_parameters(self.params) * math.log(n)
+
+    # ------------------------------------------------------------------ generation
+    @torch.no_grad()
+    def sample(self, n: int, generator: torch.Generator | None = None, *, currstate: int | None = None
+               ) -> tuple[Tensor, Tensor]:
+        """``n`` frames: ``(X [n, D], states [n])``, reproducible with ``generator``; ``currstate`` fixes the
+        first frame's state (hmmlearn: continue a sampled path)."""
+        X, states = sample_stacked(self.stacked(), 1, n, generator or default_generator(self.seed), currstate=currstate)
+        return X[0, 0], states[0, 0]
+
+    # ------------------------------------------------------------------ fitting
+    def fit(self, sequences: Any, weights: Sequence[float] | Tensor | None = None, n_iter: int | None = None,
+            tol: float | None = None, *, lengths: Sequence[int] | None = None, init: bool = True) -> "BaseHMM":
+        """MAP / maximum-likelihood parameters by Baum-Welch (eq. 9), hmmlearn's loop with its warnings.
+
+        Args:
+            sequences: the training sequences (one ``[T, D]``, a list, or hmmlearn's concatenated ``X`` with
+                ``lengths``).
+            weights: per-sequence weights (a sequence of weight 2 counts as two copies).
+            n_iter, tol: override the model's; ``n_iter=0`` only initialises.
+            init: initialise the ``init_params`` letters (and parameters never set) first; ``False`` starts
+                every parameter from its current value.
+
+        Returns:
+            ``self``; ``monitor_`` holds the log-likelihood of every iteration (before its M-step).
+        """
+        fit_models([self], [_as_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
+                   n_iter=n_iter, tol=tol, init=init, warn=True)
+        return self
+
+    def initialize(self, sequences: Any, weights: Sequence[float] | Tensor | None = None, *,
+                   init_params: str | None = None, lengths: Sequence[int] | None = None) -> "BaseHMM":
+        """Initialise only some parameters from data, without EM (``init_params`` letters; default the model's);
+        the others stay exactly as they are."""
+        letters = self._check_letters(self.init_params if init_params is None else init_params, "init_params")
+        old, self._init_override = getattr(self, "_init_override", None), letters
+        try:
+            fit_models([self], [_as_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
+                       n_iter=0, warn=False)
+        finally:
+            self._init_override = old
+        return self
+
+    def letters_to_initialise(self, *, warn: bool = False, who: str = "") -> str:
+        """hmmlearn's ``_needs_init``: the ``init_params`` letters (warning when that overwrites a parameter that
+        was set) and every parameter never set; an explicit :meth:`initialize` request exactly its letters."""
+        override = getattr(self, "_init_override", None)
+        if override is not None:
+            return override
+        out = ""
+        for ch in self.LETTERS:
+            if ch in self.init_params:
+                if warn and ch in self._set:
+                    log.warning("%sEven though the %r attribute is set, it will be overwritten during initialization "
+                                "because 'init_params' contains %r", who, _NAMES[ch], ch)
+                out += ch
+            elif ch not in self._set:
+                out += ch
+        return out
+
+    def mark_fitted_(self, letters: str) -> None:
+        """Record that the parameters named by ``letters`` now hold fitted values."""
+        self._set |= set(letters)
+
+    def _padded(self, sequences: Any, weights: Sequence[float] | Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
+        seqs = self.validate(sequences)
+        X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])
+        return X, lengths, sequence_weights(weights, len(seqs), WORK_DTYPE, self.device)
+
+    def _priors_update(self) -> tuple[Any, Update]:
+        return type(self).stack_priors([self], self.n_states, WORK_DTYPE, self.device), \
+            Update.from_letters([self.params], self.device)
+
+    @torch.no_grad()
+    def summarize(self, sequences: Any, weights: Sequence[float] | Tensor | None = None) -> SufficientStatistics:
+        """Expected sufficient statistics of ``sequences`` under the current parameters (E-step).
+
+        Moments are taken about the centre of the model's own statistics if it has them, else about the
+        sequences' mean frame. Computed in float64, returned in the model's dtype.
+        """
+        X, lengths, w = self._padded(sequences, weights)
+        owner = torch.zeros(X.shape[0], dtype=torch.long, device=self.device)
+        if self._stats is not None and self._stats.center is not None:
+            center = self._stats.center.to(WORK_DTYPE)
+        else:
+            center = frame_centers(X, lengths, owner, w, 1)
+        check_magnitude(X, lengths, owner, center, self.dtype, self.min_covar)
+        return e_step(self.stacked().to(WORK_DTYPE), X, lengths, owner, w, 1, center).to(self.dtype)
+
+    @torch.no_grad()
+    def from_summaries(self, stats: SufficientStatistics) -> "BaseHMM":
+        """Re-estimate the ``params`` letters from sufficient statistics (M-step, eq. 9) and keep them.
+
+        Raises:
+            ValueError: the statistics give non-finite parameters (the model is left unchanged).
+        """
+        priors, update = self._priors_update()
+        new = m_step(stats.to(WORK_DTYPE), self.stacked().to(WORK_DTYPE), self.start_mask[None], self.trans_mask[None],
+                     self.min_covar, priors, update)
+        check_finite(new, stats)
+        self.load_stacked_(new, letters=self.params)
+        self._stats = stats
+        self.n_sequences_ = float(stats.weight.sum())
+        return self
+
+    @property
+    def statistics_(self) -> SufficientStatistics | None:
+        """Sufficient statistics behind the current parameters (``None`` before fitting)."""
+        return self._stats
+
+    @statistics_.setter
+    def statistics_(self, stats: SufficientStatistics | None) -> None:
+        self._stats = stats
+
+    @torch.no_grad()
+    def absorb(self, sequences: Any, weight: float = 1.0, n_iter: int = 1) -> "BaseHMM":
+        """Absorb new sequence(s) with ``weight`` each against the model's own weight ``n_sequences_``.
+
+        The paper's over-weighting re-estimation (Sec. IV-B): the statistics of the sequences already encoded
+        (kept from the last fit/absorb, not the sequences themselves) are pooled with the new sequences'
+        expected counts and the ``params`` letters re-estimated (:func:`cimodel.hmm.em.absorb`).
+
+        Raises:
+            ValueError: no statistics, a non-positive weight, bad sequences, or data out of the covariances'
+                reach; the model is then unchanged.
+        """
+        if self._stats is None:
+            raise ValueError("this model has no sufficient statistics to absorb into: fit it first")
+        if not weight > 0 or not math.isfinite(weight):
+            raise ValueError(f"weight must be positive and finite, got {weight}")
+        X, lengths, _ = self._padded(sequences, None)
+        w = torch.full((X.shape[0],), float(weight), dtype=WORK_DTYPE, device=self.device)
+        priors, update = self._priors_update()
+        params, total = absorb(self.stacked().to(WORK_DTYPE), self._stats, X, lengths, w, self.start_mask[None],
+                               self.trans_mask[None], self.min_covar, priors, update, n_iter)
+        self.load_stacked_(params, letters=self.params)
+        self._stats = total.to(self.dtype)
+        self.n_sequences_ = float(total.weight.sum())
+        return self
+
+    @classmethod
+    @torch.no_grad()
+    def merged(cls, a: "BaseHMM", b: "BaseHMM") -> "BaseHMM":
+        """A model re-estimated from the pooled statistics of two fitted models (prototype merge)."""
+        if a._stats is None or b._stats is None:
+            raise ValueError("both models must have sufficient statistics (fit them first)")
+        check_compatible([a, b])
+        out = a.clone()
+        out.from_summaries(a._stats + b._stats)
+        return out
+
+    # ------------------------------------------------------------------ copies and files
+    def clone(self) -> "BaseHMM":
+        out = copy.deepcopy(self)
+        out._stacked_cache = None
+        return out
+
+    def config(self) -> dict[str, Any]:
+        """Constructor arguments (primitives and lists) that rebuild this model's structure."""
+        return dict(n_states=self.n_states, n_features=self.n_features, topology=self.topology,
+                    max_jump=self.max_jump, strict=self.strict, min_covar=self.min_covar, n_iter=self.n_iter,
+                    tol=self.tol, seed=self.seed, verbose=self.verbose, params=self.params,
+                    init_params=self.init_params, algorithm=self.algorithm,
+                    startprob_prior=_plain(self.startprob_prior), transmat_prior=_plain(self.transmat_prior))
+
+    def _record(self) -> dict[str, Any]:
+        """The chain's part of :meth:`to_dict`."""
+        with torch.no_grad():
+            d: dict[str, Any] = {
+                "format": self.FORMAT, "version": self.VERSION, "config": self.config(),
+                "dtype": str(self.dtype).replace("torch.", ""),
+                "startprob": self.log_startprob().exp().detach().cpu(),
+                "transmat": self.log_transmat().exp().detach().cpu(),
+                "n_sequences": float(self.n_sequences_), "monitor": [float(v) for v in self.monitor_],
+                "set": "".join(sorted(self._set)),
+            }
+            if self._stats is not None:
+                d["stats"] = {k: v.detach().cpu() for k, v in self._stats.to_dict().items()}
+        return d
+
+    @classmethod
+    def _rebuild(cls, cfg: dict[str, Any], dtype: torch.dtype, d: dict[str, Any], emissions: Sequence[str]
+                 ) -> "BaseHMM":
+        """A model built from a checked record: config, the emission views named (``means`` -> ``means_``...)
+        and the chain; any remaining inconsistency becomes a :class:`CheckpointError`."""
+        try:
+            m = cls(**cfg, dtype=dtype)
+            for name in emissions:
+                setattr(m, name + "_", d[name])
+            m._restore(d, dtype)
+        except CheckpointError:
+            raise
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"corrupt {cls.FORMAT} record: {type(exc).__name__}: {exc}") from None
+        return m
+
+    def _restore(self, d: dict[str, Any], dtype: torch.dtype) -> None:
+        """Fill the chain's part of a freshly built model from a checked record."""
+        self.startprob_ = d["startprob"]
+        self.transmat_ = d["transmat"]
+        self.n_sequences_ = float(d["n_sequences"])
+        self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, self.verbose, d.get("monitor", []))
+        if "stats" in d:
+            self._stats = SufficientStatistics.from_dict({k: torch.as_tensor(v).to(dtype) for k, v in d["stats"].items()})
+        self._set = set(str(d.get("set", self.LETTERS)))
+
+    @classmethod
+    def _check_format(cls, d: Any) -> None:
+        if not isinstance(d, dict) or d.get("format") != cls.FORMAT:
+            found = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise CheckpointError(f"not a {cls.FORMAT} record (format={found!r})")
+        if d.get("version") not in cls.READS:
+            raise CheckpointError(f"unsupported {cls.FORMAT} version {d.get('version')!r} (this cimodel reads {cls.READS})")
+
+    def save(self, path: str | os.PathLike | BinaryIO) -> None:
+        """Write :meth:`to_dict` atomically (:func:`~cimodel.hmm.serialization.atomic_save`): a save that fails
+        half-way leaves an existing file at ``path`` as it was."""
+        atomic_save(self.to_dict(), path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike | BinaryIO, map_location: str | torch.device = "cpu") -> "BaseHMM":
+        """Read a file written by :meth:`save` (``torch.load(weights_only=True)``, format and version checked).
+
+        Raises:
+            FileNotFoundError: no such file.
+            CheckpointError: unreadable, truncated, another format or version, or malformed.
+        """
+        m = cls.from_dict(load_checked(path, format=cls.FORMAT, version=cls.READS, map_location=map_location))
+        return m.to(map_location) if map_location not in (None, "cpu") else m
+
+    def to_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "BaseHMM":
+        raise NotImplementedError
+
+    def extra_repr(self) -> str:
+        return (f"n_states={self.n_states}, n_features={self.n_features}, topology={self.topology!r}, "
+                f"n_sequences={self.n_sequences_:g}")
+
+
+def version_key(models: Sequence[nn.Module]) -> tuple | None:
+    """Identity and in-place version of every parameter and buffer, with the structure flags stacking reads:
+    equal keys mean an equal stacked form. ``None`` (never equal: no caching) for inference-mode tensors,
+    which keep no version counter."""
+    tensors = [t for m in models for t in (*m.parameters(), *m.buffers())]
+    if any(t.is_inference() for t in tensors):
+        return None
+    return tuple((id(t), t._version) for t in tensors) + tuple((m.strict, m.band, m.n_states) for m in models)
+
+
+def _plain(v: Any) -> Any:
+    """A prior as a float or nested lists (files hold primitives)."""
+    if isinstance(v, (int, float)):
+        return float(v)
+    return np.asarray(v, dtype=np.float64).tolist()
+
+
+def _check_stochastic(P: Tensor, name: str) -> None:
+    if bool((P < 0).any()):
+        raise ValueError(f"{name} has negative probabilities")
+    sums = P.sum(-1)
+    if not torch.allclose(sums, torch.ones_like(sums), atol=1e-6):
+        raise ValueError(f"{name} rows must sum to 1, got sums {sums.tolist()}")
