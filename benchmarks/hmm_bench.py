@@ -2,8 +2,8 @@
 
     python benchmarks/hmm_bench.py [--repeat 5] [--only a,b,c,d] [--device cuda]
 
-torch is pinned to ONE thread (small HMM workloads swing up to 10x with 2 threads on 2-core
-machines). Prints seconds and ratios (peer time / cimodel time; > 1 means cimodel is faster):
+torch (and, through threadpoolctl, numpy's BLAS) is pinned to ONE thread (small HMM workloads swing up to 10x
+with 2 threads on 2-core machines). Prints seconds and ratios (peer time / cimodel time; > 1 means cimodel is faster):
 (a) score 200 sequences (T=100, D=4) against 50 diag 10-state HMMs: ``HMMBank.log_likelihood``
     versus hmmlearn's per-model ``score(X, lengths)`` with implementation="log" and "scaling";
     target >= 20x over hmmlearn-scaling;
@@ -37,6 +37,12 @@ except ImportError:
     DenseHMM = None
 
 torch.set_num_threads(1)
+try:  # the peers' numpy/scipy BLAS on one thread too (hmmlearn's full-covariance densities call LAPACK)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+except ImportError:
+    pass
 logging.getLogger("hmmlearn").setLevel(logging.ERROR)  # degenerate fits of the peer at K=10 would flood the table
 logging.getLogger("cimodel.hmm").setLevel(logging.ERROR)
 

@@ -217,7 +217,7 @@ def fit_models(
             stats = e_step(params, X, lengths, owner, w, M, center, frames)
             new = m_step(stats, params, start_mask, trans_mask, m0.min_covar, priors, fitted)
             params = new if bool(active.all()) else new.where(active, params)
-            final_stats = stats if final_stats is None else stats.where(active, final_stats)
+            final_stats = stats if final_stats is None or bool(active.all()) else stats.where(active, final_stats)
             for i in active.nonzero().flatten().tolist():
                 monitors[i].report(float(stats.loglik[i]), warn=warn, who=_who(models, i))
                 if monitors[i].converged:

@@ -338,6 +338,7 @@ def posteriors_pairs(log_startprob: Tensor, log_transmat: Tensor, log_b: Tensor,
         ``gamma [B, T, K]`` (zero on padding), ``xi_sum [B, K, K]`` and log-likelihoods ``[B]``.
     """
     if not kernels.usable(log_b, log_startprob, log_transmat) or log_b.dtype != torch.float64:
+        log_b = torch.nan_to_num(log_b, nan=-math.inf, posinf=math.inf, neginf=-math.inf)  # NaN: the expanded form overflowed (density 0)
         end = None if log_endprob is None else log_endprob[owner]
         return posteriors_scaled(log_startprob[owner], log_transmat[owner], log_b, lengths, end, band)
     b, shift = _frame_shift(log_b)  # NaN densities (overflow far from every state) flag the pair: exact kernel
@@ -362,6 +363,7 @@ def forward_pairs(log_startprob: Tensor, log_transmat: Tensor, log_b: Tensor, le
     only through the latter (autograd on selects it).
     """
     if not kernels.usable(log_b, log_startprob, log_transmat) or log_b.dtype != torch.float64:
+        log_b = torch.nan_to_num(log_b, nan=-math.inf, posinf=math.inf, neginf=-math.inf)  # NaN: the expanded form overflowed (density 0)
         end = None if log_endprob is None else log_endprob[owner]
         return forward_loglik(log_startprob[owner], log_transmat[owner], log_b, lengths, end, band)
     B, T, K = log_b.shape
@@ -382,6 +384,7 @@ def viterbi_pairs(log_startprob: Tensor, log_transmat: Tensor, log_b: Tensor, le
     """Viterbi paths ``[B, T]`` (``-1`` on padding) and scores ``[B]`` of ``B`` sequences under their models
     (compiled kernel where available, else :func:`cimodel.hmm.inference.viterbi`)."""
     if not kernels.usable(log_b, log_startprob, log_transmat) or log_b.dtype != torch.float64:
+        log_b = torch.nan_to_num(log_b, nan=-math.inf, posinf=math.inf, neginf=-math.inf)  # NaN: the expanded form overflowed (density 0)
         end = None if log_endprob is None else log_endprob[owner]
         return viterbi(log_startprob[owner], log_transmat[owner], log_b, lengths, end, band)
     return kernels.viterbi(log_b, lengths, log_startprob, log_transmat, owner, log_endprob)
