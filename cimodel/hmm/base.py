@@ -24,39 +24,16 @@ from torch import Tensor, nn
 from .em import WORK_DTYPE, absorb, check_finite, check_magnitude, e_step, fit_models, frame_centers, m_step
 from .monitor import ConvergenceMonitor, log
 from .mstep import Update
-from .params import bakis_masks, check_compatible, masked_log_softmax, min_length
+from .params import bakis_masks, check_compatible, masked_log_softmax, min_length, version_key
 from .sampling import default_generator, sample_stacked
 from .scaled import forward_pairs, posteriors_pairs, viterbi_pairs
-from .sequences import pad_sequences, sequence_weights, validate_sequences
+from .sequences import as_sequence_list, pad_sequences, sequence_weights, split_lengths, validate_sequences
 from .serialization import CheckpointError, atomic_save, load_checked
 from .statistics import SufficientStatistics
 
-__all__ = ["BaseHMM", "split_lengths"]
+__all__ = ["BaseHMM"]
 
 _NAMES = {"s": "startprob_", "t": "transmat_", "m": "means_", "c": "covars_", "w": "weights_"}
-
-
-def split_lengths(x: Any, lengths: Sequence[int] | None) -> Any:
-    """hmmlearn's ``(X, lengths)`` (concatenated sequences) as a list of sequences; ``x`` itself without lengths.
-
-    Raises:
-        ValueError: lengths that do not add up to the frames of ``x``.
-    """
-    if lengths is None:
-        return x
-    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
-    lengths = [int(v) for v in lengths]
-    if sum(lengths) != t.shape[0] or min(lengths, default=1) < 1:
-        raise ValueError(f"lengths {lengths} do not split {t.shape[0]} frames into non-empty sequences")
-    return list(torch.split(t, lengths))
-
-
-def _as_list(x: Any) -> Any:
-    """One ``[T, D]`` sequence as a list of one; lists and ``[N, T, D]`` tensors unchanged."""
-    if isinstance(x, (list, tuple)):
-        return x
-    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
-    return [t] if t.dim() == 2 else t
 
 
 class BaseHMM(nn.Module):
@@ -297,12 +274,12 @@ class BaseHMM(nn.Module):
     def score(self, x: Any, lengths: Sequence[int] | None = None) -> float:
         """Total log-likelihood of one ``[T, D]`` sequence, a list of them, or hmmlearn's ``(X, lengths)``."""
         with torch.no_grad():
-            return float(self.log_likelihood(_as_list(split_lengths(x, lengths))).double().sum())
+            return float(self.log_likelihood(as_sequence_list(split_lengths(x, lengths))).double().sum())
 
     @torch.no_grad()
     def score_samples(self, x: Any, lengths: Sequence[int] | None = None) -> tuple[float, Tensor]:
         """hmmlearn's ``score_samples``: the total log-likelihood and the state posteriors ``[sum T, K]``."""
-        ls, lt, lb, L, le, owner = self._terms(_as_list(split_lengths(x, lengths)))
+        ls, lt, lb, L, le, owner = self._terms(as_sequence_list(split_lengths(x, lengths)))
         gamma, _, ll = posteriors_pairs(ls[None], lt[None], lb, L, owner, None if le is None else le[None], self.band)
         valid = torch.arange(lb.shape[1], device=lb.device) < L.unsqueeze(-1)
         return float(ll.sum()), gamma[valid].to(self.dtype)
@@ -327,7 +304,7 @@ class BaseHMM(nn.Module):
             return best.indices, float(torch.log(best.values.double()).sum())
         if algorithm != "viterbi":
             raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
-        ls, lt, lb, L, le, owner = self._terms(_as_list(split_lengths(x, lengths)))
+        ls, lt, lb, L, le, owner = self._terms(as_sequence_list(split_lengths(x, lengths)))
         path, score = viterbi_pairs(ls[None], lt[None], lb, L, owner, None if le is None else le[None], self.band)
         valid = torch.arange(lb.shape[1], device=lb.device) < L.unsqueeze(-1)
         return path[valid], float(score.sum())
@@ -342,7 +319,7 @@ class BaseHMM(nn.Module):
 
     def bic(self, x: Any, lengths: Sequence[int] | None = None) -> float:
         """Bayesian information criterion ``-2 log L + p log n`` (``n``: frames; hmmlearn)."""
-        seqs = self.validate(_as_list(split_lengths(x, lengths)))
+        seqs = self.validate(as_sequence_list(split_lengths(x, lengths)))
         n = sum(s.shape[0] for s in seqs)
         return -2.0 * self.score(seqs) + self.n_free_parameters(self.params) * math.log(n)
 
@@ -371,7 +348,7 @@ class BaseHMM(nn.Module):
         Returns:
             ``self``; ``monitor_`` holds the log-likelihood of every iteration (before its M-step).
         """
-        fit_models([self], [_as_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
+        fit_models([self], [as_sequence_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
                    n_iter=n_iter, tol=tol, init=init, warn=True)
         return self
 
@@ -382,7 +359,7 @@ class BaseHMM(nn.Module):
         letters = self._check_letters(self.init_params if init_params is None else init_params, "init_params")
         old, self._init_override = getattr(self, "_init_override", None), letters
         try:
-            fit_models([self], [_as_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
+            fit_models([self], [as_sequence_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
                        n_iter=0, warn=False)
         finally:
             self._init_override = old
@@ -585,16 +562,6 @@ class BaseHMM(nn.Module):
     def extra_repr(self) -> str:
         return (f"n_states={self.n_states}, n_features={self.n_features}, topology={self.topology!r}, "
                 f"n_sequences={self.n_sequences_:g}")
-
-
-def version_key(models: Sequence[nn.Module]) -> tuple | None:
-    """Identity and in-place version of every parameter and buffer, with the structure flags stacking reads:
-    equal keys mean an equal stacked form. ``None`` (never equal: no caching) for inference-mode tensors,
-    which keep no version counter."""
-    tensors = [t for m in models for t in (*m.parameters(), *m.buffers())]
-    if any(t.is_inference() for t in tensors):
-        return None
-    return tuple((id(t), t._version) for t in tensors) + tuple((m.strict, m.band, m.n_states) for m in models)
 
 
 def _plain(v: Any) -> Any:

@@ -25,7 +25,7 @@ from .statistics import SufficientStatistics
 
 __all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatible", "common_band", "bakis_masks",
            "masked_log_softmax", "scale_tril_from_raw", "raw_from_scale_tril", "min_length", "stack_priors",
-           "scatter", "pad_states"]
+           "scatter", "pad_states", "version_key"]
 
 
 def bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, Tensor]:
@@ -340,3 +340,13 @@ def stack_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any)
         for name, (t, dims, fill) in parts.items():
             out[name].append(pad_states(t, K, dims, fill))
     return Priors(**{k: torch.stack(v) for k, v in out.items()})
+
+
+def version_key(models: Sequence[Any]) -> tuple | None:
+    """Identity and in-place version of every parameter and buffer, with the structure flags stacking reads:
+    equal keys mean an equal stacked form. ``None`` (never equal: no caching) for inference-mode tensors,
+    which keep no version counter."""
+    tensors = [t for m in models for t in (*m.parameters(), *m.buffers())]
+    if any(t.is_inference() for t in tensors):
+        return None
+    return tuple((id(t), t._version) for t in tensors) + tuple((m.strict, m.band, m.n_states) for m in models)

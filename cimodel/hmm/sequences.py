@@ -7,11 +7,15 @@ A batch of ``N`` sequences of different lengths ``T_i`` travels as one padded te
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
 
 import torch
 from torch import Tensor
 
-__all__ = ["validate_sequences", "pad_sequences", "check_lengths", "sequence_weights"]
+__all__ = ["validate_sequences", "pad_sequences", "check_lengths", "sequence_weights", "split_lengths",
+           "as_sequence_list"]
 
 
 def validate_sequences(
@@ -132,3 +136,26 @@ def sequence_weights(weights: Sequence[float] | Tensor | None, n: int, dtype: to
     if not torch.isfinite(w).all() or bool((w < 0).any()) or float(w.sum()) <= 0:
         raise ValueError("weights must be finite, non-negative and not all zero")
     return w
+
+
+def split_lengths(x: Any, lengths: Sequence[int] | None) -> Any:
+    """hmmlearn's ``(X, lengths)`` (concatenated sequences) as a list of sequences; ``x`` itself without lengths.
+
+    Raises:
+        ValueError: lengths that do not add up to the frames of ``x``.
+    """
+    if lengths is None:
+        return x
+    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    lengths = [int(v) for v in lengths]
+    if sum(lengths) != t.shape[0] or min(lengths, default=1) < 1:
+        raise ValueError(f"lengths {lengths} do not split {t.shape[0]} frames into non-empty sequences")
+    return list(torch.split(t, lengths))
+
+
+def as_sequence_list(x: Any) -> Any:
+    """One ``[T, D]`` sequence as a list of one; lists and ``[N, T, D]`` tensors unchanged."""
+    if isinstance(x, (list, tuple)):
+        return x
+    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    return [t] if t.dim() == 2 else t
