@@ -16,6 +16,7 @@ from .gaussian import GaussianHMM
 from .gmm import GMMHMM
 from .monitor import ConvergenceMonitor
 from .params import StackedParams, stack_parameters
+from .selection import StateSelection, select_n_states
 from .sequences import validate_sequences
 from .serialization import CheckpointError
 from .statistics import SufficientStatistics
@@ -29,6 +30,8 @@ __all__ = [
     "StackedParams",
     "SufficientStatistics",
     "ConvergenceMonitor",
+    "select_n_states",
+    "StateSelection",
     "validate_sequences",
     "CheckpointError",
     "inference",
