@@ -53,7 +53,10 @@ class LearnerConfig:
         topology: ``"left-right"`` (Bakis) or ``"ergodic"`` HMMs (not in the paper).
         max_jump: largest forward jump of a left-right HMM.
         min_covar: covariance floor of every HMM, in the modality's own units.
-        n_iter: Baum-Welch iterations of every fit.
+        n_iter: Baum-Welch iterations of every fit (at most).
+        tol: a fit stops early when an iteration raises the total log-likelihood by less than ``tol``
+            (hmmlearn's rule). The learners keep 1e-4, with which every result in the README was measured
+            (``GaussianHMM`` alone defaults to hmmlearn's 1e-2).
         conceptual_prototypes: keep one conceptual prototype per concept (``False``: the paper's comparison
             variant).
         update_mode: ``"overweight"`` (absorb into stored sufficient statistics) or ``"retrain"``.
@@ -77,6 +80,7 @@ class LearnerConfig:
     max_jump: int = 1
     min_covar: float = 1e-3
     n_iter: int = 20
+    tol: float = 1e-4
     conceptual_prototypes: bool = True
     update_mode: Literal["overweight", "retrain"] = "overweight"
     ll_min_mode: Literal["raw", "per_frame"] = "raw"
@@ -151,6 +155,9 @@ class LearnerConfig:
         if isinstance(self.min_covar, bool) or not isinstance(self.min_covar, (int, float)) \
                 or not (math.isfinite(self.min_covar) and self.min_covar > 0):
             raise ValueError(f"min_covar must be a positive finite number, got {self.min_covar!r}")
+        if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) \
+                or not (math.isfinite(self.tol) and self.tol >= 0):
+            raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
         if not isinstance(self.conceptual_prototypes, bool):
             raise ValueError(f"conceptual_prototypes must be a bool, got {self.conceptual_prototypes!r}")
         if not _is_int(self.seed):
@@ -165,7 +172,7 @@ class LearnerConfig:
         """Keyword arguments of :class:`cimodel.hmm.GaussianHMM` for this config (all but ``seed``)."""
         return dict(n_states=self.n_states, n_features=self.n_features, covariance_type=self.covariance_type,
                     topology=self.topology, max_jump=self.max_jump, min_covar=self.min_covar, n_iter=self.n_iter,
-                    dtype=self.torch_dtype)
+                    tol=self.tol, dtype=self.torch_dtype)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values of every setting (what a learner file stores)."""
