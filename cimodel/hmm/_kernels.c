@@ -8,194 +8,705 @@
  *   start  [M, K]     start probabilities; trans [M, K, K] (row = from-state); end [M, K] or 0 (any)
  *   model  [P]        int64 index of each pair's model in start/trans/end
  *
- * Forward: Rabiner's recursion normalised at every frame, alpha_t = (alpha_{t-1} A) * b_t / c_t, so
- * log P(x) = sum_t log c_t (+ the frame shifts, added by the caller). Exactness: rounding in the subnormal
- * range adds an absolute error of at most (K + 1) K u_min / c_t to the normalised alpha_t (u_min = 2^-1074),
- * which reaches the likelihood multiplied by the scaled backward variable beta_t (alpha_t . beta_t = 1).
- * The relative error of P(x) from underflow is therefore at most
- *     bound = sum_t (K + 1) K u_min max_i beta_t(i) / c_t,
- * and a pair whose bound exceeds `tol` (or that over/underflowed outright) is flagged for the exact
- * log-space recursion. The forward-only kernel first tries the cheaper bound of a lost value gaining at
- * most a factor 1 per frame (-sum log c <= limit) and runs the backward pass only when that fails.
+ * Forward: Rabiner's recursion alpha_t = (alpha_{t-1} A) * b_t, rescaled by its sum c_t whenever that falls
+ * below 2^-64 (ic_t = 1 / c_t there, 1 elsewhere), so log P(x) = sum log c_t + log(final mass) (+ the frame
+ * shifts). Exactness: rounding in the subnormal range adds an absolute error of at most (K + 1) K u_min ic_t to
+ * the scaled alpha_t (u_min = 2^-1074), which reaches the likelihood multiplied by the scaled backward variable
+ * beta_t (alpha_t . beta_t = 1). The relative error of P(x) from underflow is therefore at most
+ *     bound = sum_t (K + 1) K u_min max_i beta_t(i) ic_t,
+ * and a pair whose bound exceeds `tol` (or that over/underflowed outright: a mass below the smallest normal
+ * number) is flagged for the exact log-space recursion. The forward-only kernels first try two bounds that
+ * need no backward pass (forward_pair) and run it only when both fail.
+ *
+ * Transitions are stored with the range of non-zero entries of every row and column, so a left-right (Bakis)
+ * model costs (band + 1) K per frame instead of K^2; skipped entries are exact zeros, so the sums are the
+ * same as the dense ones.
+ *
+ * The fused Gaussian kernels (gauss_score, gauss_score_lanes, gauss_estep) also compute the emission
+ * densities from the frames (difference form: -(D log 2 pi + log|Sigma_k| + |L_k^-1 (x - mu_k)|^2) / 2),
+ * so scoring or an E-step is one call: no padded [P, T, K] tensor, no Python per pair.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define U_MIN 4.9406564584124654e-324
+#define LOG_2PI 1.8378770664093453
+#define EPS64 2.220446049250313e-16
 
 static inline double nan_to_ninf(double v) { return v != v ? -INFINITY : v; }
 
-#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__) && __GNUC__ >= 11
+#define MULTIVERSION __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#elif defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
 #define MULTIVERSION __attribute__((target_clones("avx2", "default")))
 #else
 #define MULTIVERSION
 #endif
 
-/* One pair's forward pass. alpha_out: [T, K] or NULL; ic: [T] scratch receives 1 / c_t. Returns the
- * log-likelihood (relative to the frame shifts), sets *c_end and *ok. */
-MULTIVERSION
-static double forward_one(int64_t L, int64_t K, const double *b, const double *start, const double *A,
-                          const double *end, double *alpha_out, double *alpha, double *tmp, double *ic,
-                          double *c_end, int *ok) {
-    double s = 0.0;
-    for (int64_t j = 0; j < K; j++) { alpha[j] = start[j] * b[j]; s += alpha[j]; }
-    if (!(s > 0.0) || !isfinite(s)) { *ok = 0; return NAN; }
-    double inv = 1.0 / s;
-    ic[0] = inv;
-    for (int64_t j = 0; j < K; j++) alpha[j] *= inv;
-    if (alpha_out) memcpy(alpha_out, alpha, (size_t)K * sizeof(double));
-    for (int64_t t = 1; t < L; t++) {
-        const double *bt = b + t * K;
-        const double a0 = alpha[0];
-        for (int64_t j = 0; j < K; j++) tmp[j] = a0 * A[j];
-        for (int64_t i = 1; i < K; i++) {
-            const double a = alpha[i];
-            const double *row = A + i * K;
-            for (int64_t j = 0; j < K; j++) tmp[j] += a * row[j];
+/* Largest decay (nats) of the normalised forward mass after the first frame for which the cheap bound vouches
+ * for a pair of L frames (cimodel.hmm.scaled.loss_limit). */
+static inline double loss_limit(int64_t L, int64_t K) {
+    return -log(DBL_MIN) + log(EPS64) - log((double)L * (double)(K + 1));
+}
+
+/* exp(x) for x <= 0 (NaN stays NaN), branch-free so loops over it vectorise: Cody-Waite reduction
+ * x = n ln 2 + r, |r| <= ln 2 / 2, the degree-13 Taylor polynomial of exp(r) (truncation < 1e-17), and 2^n
+ * applied in two normal factors so that subnormal results are rounded once. Within 2 ulp of exp. */
+static inline double exp_nonpos(double x) {
+    const double shifter = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */
+    x = x < -746.0 ? -746.0 : x;
+    double kd = x * 1.4426950408889634 + shifter;
+    double n = kd - shifter;
+    double r = x - n * 6.93147180369123816490e-01; /* ln 2 high part: n * hi is exact */
+    r = r - n * 1.90821492927058770002e-10;
+    double p = 1.6059043836821613e-10;
+    p = p * r + 2.08767569878681e-09;
+    p = p * r + 2.505210838544172e-08;
+    p = p * r + 2.755731922398589e-07;
+    p = p * r + 2.7557319223985893e-06;
+    p = p * r + 2.48015873015873e-05;
+    p = p * r + 1.984126984126984e-04;
+    p = p * r + 1.388888888888889e-03;
+    p = p * r + 8.333333333333333e-03;
+    p = p * r + 4.1666666666666664e-02;
+    p = p * r + 1.6666666666666666e-01;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    int64_t kb, sb;
+    memcpy(&kb, &kd, sizeof kb);
+    memcpy(&sb, &shifter, sizeof sb);
+    int64_t ni = kb - sb;                      /* n in [-1077, 0] */
+    int64_t n1 = ni < -1000 ? -1000 : ni;      /* 2^n = 2^n1 2^n2, both normal */
+    int64_t n2 = ni - n1;
+    int64_t e1 = (n1 + 1023) << 52, e2 = (n2 + 1023) << 52;
+    double s1, s2;
+    memcpy(&s1, &e1, sizeof s1);
+    memcpy(&s2, &e2, sizeof s2);
+    return p * s1 * s2;
+}
+
+/* ------------------------------------------------------------------------------------------- the chains */
+/* One model's Markov chain, padded to KP states (KP = 2, or a multiple of 4) with exact zeros, so that every
+ * per-frame step is a fixed number of vector operations. Emission probabilities and posteriors of the chains
+ * are [T, KP] buffers (zero in the padding). */
+#pragma GCC diagnostic ignored "-Wpsabi" /* vector arguments of always-inlined helpers only */
+typedef double v2 __attribute__((vector_size(16)));
+typedef double v4 __attribute__((vector_size(32)));
+
+typedef struct {
+    int64_t K, KP;
+    const double *start, *A, *AT, *fin;     /* padded [KP], [KP, KP], [KP, KP] (A^T), [KP]: end, or 1 (any) */
+    const double *lstart, *lA, *lend;       /* unpadded logs [K], [K, K], [K] or NULL, for the exact fallback */
+    int has_end;
+    double rho; /* max over columns of A of max / min entry (inf when A has a zero): see forward_pair */
+} chain_t;
+
+typedef struct {
+    int64_t M, K, KP;
+    double *buf;
+    chain_t *c;
+} chains_t;
+
+static inline int64_t padded_states(int64_t K) { return K <= 2 ? 2 : (K + 3) / 4 * 4; }
+
+static void chains_free(chains_t *s) {
+    free(s->buf);
+    free(s->c);
+}
+
+/* Chains of M models from probabilities (is_log = 0) or log-probabilities (is_log = 1); end may be NULL. */
+static int chains_build(chains_t *s, int64_t M, int64_t K, const double *start, const double *trans,
+                        const double *end, int is_log) {
+    const int64_t KP = padded_states(K), per = 2 * KP + 2 * KP * KP + 2 * K + K * K;
+    s->M = M; s->K = K; s->KP = KP;
+    s->buf = (double *)calloc((size_t)(M * per), sizeof(double));
+    s->c = (chain_t *)malloc(sizeof(chain_t) * (size_t)(M ? M : 1));
+    if (!s->buf || !s->c) { chains_free(s); return 0; }
+    for (int64_t m = 0; m < M; m++) {
+        double *ps = s->buf + m * per, *pf = ps + KP, *pA = pf + KP, *AT = pA + KP * KP, *ls = AT + KP * KP;
+        double *le = ls + K, *lA = le + K;
+        const double *st = start + m * K, *tr = trans + m * K * K, *en = end ? end + m * K : NULL;
+        for (int64_t j = 0; j < K; j++) {
+            ps[j] = is_log ? exp(st[j]) : st[j];
+            ls[j] = is_log ? st[j] : log(st[j]);
+            pf[j] = en ? (is_log ? exp(en[j]) : en[j]) : 1.0;
+            if (en) le[j] = is_log ? en[j] : log(en[j]);
         }
-        s = 0.0;
-        for (int64_t j = 0; j < K; j++) { tmp[j] *= bt[j]; s += tmp[j]; }
-        if (!(s > 0.0)) { *ok = 0; return NAN; }
-        inv = 1.0 / s;
-        ic[t] = inv;
-        for (int64_t j = 0; j < K; j++) alpha[j] = tmp[j] * inv;
-        if (alpha_out) memcpy(alpha_out + t * K, alpha, (size_t)K * sizeof(double));
+        for (int64_t i = 0; i < K; i++)
+            for (int64_t j = 0; j < K; j++) {
+                const double v = tr[i * K + j];
+                pA[i * KP + j] = is_log ? exp(v) : v;
+                AT[j * KP + i] = pA[i * KP + j];
+                lA[i * K + j] = is_log ? v : log(v);
+            }
+        chain_t *c = s->c + m;
+        double rho = 1.0;
+        for (int64_t i = 0; i < K; i++) {
+            double lo = INFINITY, hi = 0.0;
+            for (int64_t j = 0; j < K; j++) {
+                const double a = pA[j * KP + i];
+                lo = a < lo ? a : lo;
+                hi = a > hi ? a : hi;
+            }
+            const double r = lo > 0.0 ? hi / lo : INFINITY;
+            rho = r > rho || r != r ? r : rho;
+        }
+        c->rho = rho;
+        c->K = K; c->KP = KP;
+        c->start = ps; c->fin = pf; c->A = pA; c->AT = AT;
+        c->lstart = ls; c->lA = lA; c->lend = en ? le : NULL; c->has_end = en != NULL;
     }
-    double ll = 0.0;
-    for (int64_t t = 0; t < L; t++) ll -= log(ic[t]);
-    *c_end = 1.0;
-    if (end) {
-        s = 0.0;
-        for (int64_t j = 0; j < K; j++) s += alpha[j] * end[j];
-        if (!(s > 0.0)) { *ok = 0; return NAN; }
-        *c_end = s; ll += log(s);
+    return 1;
+}
+
+/* Rescale the forward variables when their mass falls below 2^-64 (every factor is at most 1: nothing can
+ * overflow in between, and the rescaling's division stays off the per-frame dependency chain). */
+#define RESCALE_BELOW 5.421010862427522e-20
+
+/* The forward and backward passes of one pair on the padded chain, for a vector type VT of W lanes and NV
+ * vectors per state vector (NA partial sums for the transition product). Scratch pointers al, acc (NV and
+ * NA * NV vectors) are local arrays in the fixed-size instances, so the vectors stay in registers.
+ *
+ * forward: alpha_t = (A^T alpha_{t-1}) * b_t, divided by its sum s_t when s_t < RESCALE_BELOW (ic[t] = 1 / s_t,
+ *   else 1); frame 0 is always normalised. Returns log P relative to the frame shifts, *l0 = log s_0,
+ *   *c_end = the final mass sum_j alpha_{T-1}(j) end_j, *smin = min_t s_t; *ok = 0 when a rescaled mass is below
+ *   the smallest normal number or the result is not finite. alpha_out [T, KP] (or NULL) receives the alpha-hat.
+ * backward: beta_{T-1} = end / c_end, beta_{t-1}(i) = sum_j A_ij b_t(j) beta_t(j) ic[t] (alpha_t . beta_t = 1),
+ *   returning the underflow bound sum_t (K + 1) K u_min max_i beta_t(i) ic[t]; gamma (holding alpha-hat on
+ *   entry) receives the posteriors, xacc [KP, KP] accumulates alpha_{t-1}(i) w_t(j) (times A afterwards). */
+#define DEFINE_CHAIN_IMPL(VT, W)                                                                                   \
+    static inline __attribute__((always_inline)) VT load_##VT(const double *p) {                                   \
+        VT v; memcpy(&v, p, sizeof v); return v;                                                                   \
+    }                                                                                                              \
+    static inline __attribute__((always_inline)) double hsum_##VT(const VT *x, int64_t NV) {                       \
+        VT s = x[0];                                                                                               \
+        for (int64_t v = 1; v < NV; v++) s += x[v];                                                                \
+        double r = 0.0;                                                                                            \
+        for (int l = 0; l < W; l++) r += s[l];                                                                     \
+        return r;                                                                                                  \
+    }                                                                                                              \
+    static inline __attribute__((always_inline)) double forward_impl_##VT(                                         \
+        int64_t L, const chain_t *ch, const double *b, double *alpha_out, double *ic, double *l0, double *c_end,   \
+        double *smin, int *ok, const int64_t NV, const int64_t NA, VT *al, VT *acc) {                              \
+        const int64_t KP = NV * W;                                                                                 \
+        const double *A = ch->A;                                                                                   \
+        for (int64_t v = 0; v < NV; v++) al[v] = load_##VT(ch->start + v * W) * load_##VT(b + v * W);              \
+        double s = hsum_##VT(al, NV);                                                                              \
+        if (!(s >= DBL_MIN) || !(s <= DBL_MAX)) { *ok = 0; return NAN; }                                           \
+        double inv = 1.0 / s;                                                                                      \
+        ic[0] = inv;                                                                                               \
+        for (int64_t v = 0; v < NV; v++) al[v] *= inv;                                                             \
+        if (alpha_out) memcpy(alpha_out, al, sizeof(double) * (size_t)KP);                                         \
+        double lacc = log(s), sm = s;                                                                              \
+        *l0 = lacc;                                                                                                \
+        for (int64_t t = 1; t < L; t++) {                                                                          \
+            for (int64_t q = 0; q < NA * NV; q++) acc[q] = (VT){0};                                                \
+            _Pragma("GCC unroll 16")                                                                               \
+            for (int64_t i = 0; i < KP; i++) { /* padded rows of A are zero */                                     \
+                const double a = al[i / W][i % W];                                                                 \
+                VT *ac = acc + (i % NA) * NV;                                                                      \
+                const double *row = A + i * KP;                                                                    \
+                for (int64_t v = 0; v < NV; v++) ac[v] += a * load_##VT(row + v * W);                              \
+            }                                                                                                      \
+            for (int64_t q = 1; q < NA; q++)                                                                       \
+                for (int64_t v = 0; v < NV; v++) acc[v] += acc[q * NV + v];                                        \
+            const double *bt = b + t * KP;                                                                         \
+            for (int64_t v = 0; v < NV; v++) al[v] = acc[v] * load_##VT(bt + v * W);                              \
+            s = hsum_##VT(al, NV);                                                                                 \
+            sm = s < sm ? s : sm;                                                                                  \
+            if (s < RESCALE_BELOW) {                                                                               \
+                if (!(s >= DBL_MIN)) { *ok = 0; return NAN; }                                                      \
+                inv = 1.0 / s;                                                                                     \
+                for (int64_t v = 0; v < NV; v++) al[v] *= inv;                                                     \
+                ic[t] = inv;                                                                                       \
+                lacc += log(s);                                                                                    \
+            } else {                                                                                               \
+                ic[t] = 1.0;                                                                                       \
+            }                                                                                                      \
+            if (alpha_out) memcpy(alpha_out + t * KP, al, sizeof(double) * (size_t)KP);                            \
+        }                                                                                                          \
+        for (int64_t v = 0; v < NV; v++) acc[v] = al[v] * load_##VT(ch->fin + v * W);                              \
+        s = hsum_##VT(acc, NV);                                                                                    \
+        if (!(s > 0.0)) { *ok = 0; return NAN; }                                                                   \
+        *c_end = s;                                                                                                \
+        *smin = sm;                                                                                                \
+        lacc += log(s);                                                                                            \
+        *ok = isfinite(lacc);                                                                                      \
+        return lacc;                                                                                               \
+    }                                                                                                              \
+    static inline __attribute__((always_inline)) double backward_impl_##VT(                                        \
+        int64_t L, const chain_t *ch, const double *b, double c_end, const double *ic, double *gamma, double *xacc, \
+        const int64_t NV, const int64_t NA, VT *be, VT *acc) {                                                     \
+        const int64_t KP = NV * W, K = ch->K;                                                                      \
+        const double *AT = ch->AT;                                                                                 \
+        const double kk = (double)((K + 1) * K) * U_MIN;                                                           \
+        double bound = 0.0;                                                                                        \
+        const double ie = 1.0 / c_end;                                                                             \
+        for (int64_t v = 0; v < NV; v++) be[v] = load_##VT(ch->fin + v * W) * ie;                                  \
+        for (int64_t t = L - 1; t >= 0; t--) {                                                                     \
+            double mb = be[0][0];                                                                                  \
+            for (int64_t v = 0; v < NV; v++)                                                                       \
+                for (int l = 0; l < W; l++) mb = be[v][l] > mb ? be[v][l] : mb;                                    \
+            bound += mb * ic[t];                                                                                   \
+            if (gamma) {                                                                                           \
+                double *g = gamma + t * KP;                                                                        \
+                for (int64_t v = 0; v < NV; v++) {                                                                 \
+                    VT gv = load_##VT(g + v * W) * be[v];                                                          \
+                    memcpy(g + v * W, &gv, sizeof gv);                                                             \
+                }                                                                                                  \
+            }                                                                                                      \
+            if (t == 0) break;                                                                                     \
+            const double *bt = b + t * KP;                                                                         \
+            const double it = ic[t];                                                                               \
+            for (int64_t v = 0; v < NV; v++) be[v] = be[v] * (load_##VT(bt + v * W) * it); /* w_t */               \
+            if (xacc) {                                                                                            \
+                const double *ap = gamma + (t - 1) * KP; /* still alpha_{t-1} */                                   \
+                for (int64_t i = 0; i < K; i++) {                                                                  \
+                    double *row = xacc + i * KP;                                                                   \
+                    const double a = ap[i];                                                                        \
+                    for (int64_t v = 0; v < NV; v++) {                                                             \
+                        VT r = load_##VT(row + v * W) + a * be[v];                                                 \
+                        memcpy(row + v * W, &r, sizeof r);                                                         \
+                    }                                                                                              \
+                }                                                                                                  \
+            }                                                                                                      \
+            for (int64_t q = 0; q < NA * NV; q++) acc[q] = (VT){0};                                                \
+            _Pragma("GCC unroll 16")                                                                               \
+            for (int64_t j = 0; j < KP; j++) {                                                                     \
+                const double wj = be[j / W][j % W];                                                                \
+                VT *ac = acc + (j % NA) * NV;                                                                      \
+                const double *col = AT + j * KP;                                                                   \
+                for (int64_t v = 0; v < NV; v++) ac[v] += wj * load_##VT(col + v * W);                             \
+            }                                                                                                      \
+            for (int64_t q = 1; q < NA; q++)                                                                       \
+                for (int64_t v = 0; v < NV; v++) acc[v] += acc[q * NV + v];                                        \
+            for (int64_t v = 0; v < NV; v++) be[v] = acc[v];                                                       \
+        }                                                                                                          \
+        return bound * kk;                                                                                         \
     }
-    *ok = isfinite(ll);
+
+DEFINE_CHAIN_IMPL(v2, 2)
+DEFINE_CHAIN_IMPL(v4, 4)
+
+/* Fixed-size instances (the vectors live in registers) and one for any size (vectors in scratch memory). */
+#define DEFINE_CHAIN(NAME, VT, NV, NA)                                                                             \
+    MULTIVERSION static double forward_##NAME(int64_t L, const chain_t *ch, const double *b, double *alpha_out,   \
+                                              double *ic, double *l0, double *c_end, double *smin, int *ok) {      \
+        VT al[NV], acc[NA * NV];                                                                                   \
+        return forward_impl_##VT(L, ch, b, alpha_out, ic, l0, c_end, smin, ok, NV, NA, al, acc);                   \
+    }                                                                                                              \
+    MULTIVERSION static double backward_##NAME(int64_t L, const chain_t *ch, const double *b, double c_end,       \
+                                               const double *ic, double *gamma, double *xacc) {                    \
+        VT be[NV], acc[NA * NV];                                                                                   \
+        return backward_impl_##VT(L, ch, b, c_end, ic, gamma, xacc, NV, NA, be, acc);                              \
+    }
+DEFINE_CHAIN(k2, v2, 1, 1)
+DEFINE_CHAIN(k4, v4, 1, 2)
+DEFINE_CHAIN(k8, v4, 2, 2)
+DEFINE_CHAIN(k12, v4, 3, 2)
+DEFINE_CHAIN(k16, v4, 4, 1)
+
+MULTIVERSION static double forward_kn(int64_t L, const chain_t *ch, const double *b, double *alpha_out, double *ic,
+                                      double *l0, double *c_end, double *smin, int *ok, v4 *scratch) {
+    const int64_t NV = ch->KP / 4;
+    return forward_impl_v4(L, ch, b, alpha_out, ic, l0, c_end, smin, ok, NV, 1, scratch, scratch + NV);
+}
+
+MULTIVERSION static double backward_kn(int64_t L, const chain_t *ch, const double *b, double c_end,
+                                       const double *ic, double *gamma, double *xacc, v4 *scratch) {
+    const int64_t NV = ch->KP / 4;
+    return backward_impl_v4(L, ch, b, c_end, ic, gamma, xacc, NV, 1, scratch, scratch + NV);
+}
+
+/* Scratch vectors of the any-size instances. */
+static inline int64_t chain_work(int64_t KP) { return KP <= 16 ? 0 : 2 * (KP / 4); }
+
+/* The forward pass of one pair (see DEFINE_CHAIN_IMPL); work: chain_work(KP) v4 vectors. */
+static double forward_one(int64_t L, const chain_t *ch, const double *b, double *alpha_out, double *ic, double *l0,
+                          double *c_end, double *smin, int *ok, v4 *work) {
+    switch (ch->KP) {
+    case 2: return forward_k2(L, ch, b, alpha_out, ic, l0, c_end, smin, ok);
+    case 4: return forward_k4(L, ch, b, alpha_out, ic, l0, c_end, smin, ok);
+    case 8: return forward_k8(L, ch, b, alpha_out, ic, l0, c_end, smin, ok);
+    case 12: return forward_k12(L, ch, b, alpha_out, ic, l0, c_end, smin, ok);
+    case 16: return forward_k16(L, ch, b, alpha_out, ic, l0, c_end, smin, ok);
+    default: return forward_kn(L, ch, b, alpha_out, ic, l0, c_end, smin, ok, work);
+    }
+}
+
+/* The backward pass of one pair with its underflow bound (see DEFINE_CHAIN_IMPL). */
+static double backward_one(int64_t L, const chain_t *ch, const double *b, double c_end, const double *ic,
+                           double *gamma, double *xacc, v4 *work) {
+    switch (ch->KP) {
+    case 2: return backward_k2(L, ch, b, c_end, ic, gamma, xacc);
+    case 4: return backward_k4(L, ch, b, c_end, ic, gamma, xacc);
+    case 8: return backward_k8(L, ch, b, c_end, ic, gamma, xacc);
+    case 12: return backward_k12(L, ch, b, c_end, ic, gamma, xacc);
+    case 16: return backward_k16(L, ch, b, c_end, ic, gamma, xacc);
+    default: return backward_kn(L, ch, b, c_end, ic, gamma, xacc, work);
+    }
+}
+
+/* ---------------------------------------------------------------- exact log-space recursions (the fallback)
+ * Inputs as the scaled ones but in log space: log_b [T, K] of the pair, the chain's logs. Exact however badly a
+ * sequence fits (no value is ever lost to underflow). NaN densities count as zero (-inf). */
+static double logsumexp_add(const double *x, const double *y, int64_t K, int64_t stride) {
+    /* log sum_i exp(x[i] + y[i * stride]); NaN terms count as -inf */
+    double m = -INFINITY;
+    for (int64_t i = 0; i < K; i++) { double v = x[i] + y[i * stride]; if (v > m) m = v; }
+    if (m == -INFINITY) return -INFINITY;
+    double s = 0.0;
+    for (int64_t i = 0; i < K; i++) { double e = exp(x[i] + y[i * stride] - m); if (e == e) s += e; }
+    return m + log(s);
+}
+
+/* log alpha lattice [L, K] of one pair into la; returns log P. */
+static double forward_log_one(int64_t L, int64_t K, const double *lb, const double *ls, const double *lt,
+                              const double *le, double *la) {
+    for (int64_t j = 0; j < K; j++) la[j] = ls[j] + nan_to_ninf(lb[j]);
+    for (int64_t t = 1; t < L; t++) {
+        const double *prev = la + (t - 1) * K;
+        double *cur = la + t * K;
+        for (int64_t j = 0; j < K; j++) cur[j] = logsumexp_add(prev, lt + j, K, K) + nan_to_ninf(lb[t * K + j]);
+    }
+    const double *last = la + (L - 1) * K;
+    if (!le) {
+        double m = -INFINITY, s = 0.0;
+        for (int64_t j = 0; j < K; j++) if (last[j] > m) m = last[j];
+        if (m == -INFINITY) return -INFINITY;
+        for (int64_t j = 0; j < K; j++) s += exp(last[j] - m);
+        return m + log(s);
+    }
+    return logsumexp_add(last, le, K, 1);
+}
+
+/* Exact posteriors of one pair: gamma [T, K] and xi [K, K] (zeroed here, left zero when log P is not finite);
+ * la: [L, K] scratch; lbeta, nb, v: [K] scratch each. Returns log P. */
+static double fb_log_one(int64_t L, int64_t T, int64_t K, const double *lbp, const double *ls, const double *A,
+                         const double *end, double *g, double *xp, double *la, double *lbeta, double *nb,
+                         double *v) {
+    memset(g, 0, sizeof(double) * (size_t)(T * K));
+    memset(xp, 0, sizeof(double) * (size_t)(K * K));
+    const double total = forward_log_one(L, K, lbp, ls, A, end, la);
+    if (!isfinite(total)) return total;
+    for (int64_t i = 0; i < K; i++) lbeta[i] = end ? end[i] : 0.0;
+    for (int64_t t = L - 1; t >= 0; t--) {
+        for (int64_t i = 0; i < K; i++) {
+            const double e = exp(la[t * K + i] + lbeta[i] - total);
+            g[t * K + i] = e == e ? e : 0.0;
+        }
+        if (t == 0) break;
+        for (int64_t j = 0; j < K; j++) v[j] = nan_to_ninf(lbp[t * K + j]) + lbeta[j];
+        const double *ap = la + (t - 1) * K;
+        for (int64_t i = 0; i < K; i++) {
+            if (ap[i] == -INFINITY) continue;
+            for (int64_t j = 0; j < K; j++) {
+                const double e = exp(ap[i] + A[i * K + j] + v[j] - total);
+                if (e == e) xp[i * K + j] += e;
+            }
+        }
+        for (int64_t i = 0; i < K; i++) nb[i] = logsumexp_add(A + i * K, v, K, 1);
+        memcpy(lbeta, nb, sizeof(double) * (size_t)K);
+    }
+    return total;
+}
+
+/* ------------------------------------------------------------------------- Gaussian emission densities */
+/* M models' Gaussian states: variances [M, K, D] (full = 0) or Cholesky factors [M, K, D, D] (full = 1). */
+typedef struct {
+    int64_t M, K, D;
+    int full;
+    const double *mean, *chol;
+    double *buf; /* hp [M, K, D] = 0.5 / var (diag) or idg = 1 / L_dd (full); g [M, K] log normalisers */
+    double *hp, *g;
+} gauss_t;
+
+static int gauss_build(gauss_t *s, int64_t M, int64_t K, int64_t D, const double *mean, const double *cov,
+                       int full) {
+    s->M = M; s->K = K; s->D = D; s->full = full; s->mean = mean; s->chol = full ? cov : NULL;
+    s->buf = (double *)malloc(sizeof(double) * (size_t)(M * K * (D + 1)));
+    if (!s->buf) return 0;
+    s->hp = s->buf;
+    s->g = s->buf + M * K * D;
+    for (int64_t mk = 0; mk < M * K; mk++) {
+        double logdet = 0.0;
+        for (int64_t d = 0; d < D; d++) {
+            if (full) {
+                const double l = cov[mk * D * D + d * D + d];
+                s->hp[mk * D + d] = 1.0 / l;
+                logdet += 2.0 * log(l);
+            } else {
+                const double v = cov[mk * D + d];
+                s->hp[mk * D + d] = 0.5 / v;
+                logdet += log(v);
+            }
+        }
+        s->g[mk] = -0.5 * ((double)D * LOG_2PI + logdet);
+    }
+    return 1;
+}
+
+#define CH 128 /* frames per chunk of the emission computation (vectorised over frames) */
+
+/* Scratch doubles of gauss_emissions. */
+static inline int64_t emission_work(int64_t D, int64_t K) { return CH * (2 * D + K + 1); }
+
+/* Log densities log_b [L, K] of the frames x [L, D] under model m (frames and means centred on c [D] when c is
+ * given; logb may be NULL), the frame-shifted probabilities b = exp(log_b - max_k log_b) [L, KP] (zero-padded
+ * to the chain's KP states), and the sum of the shifts.
+ * NaN densities (an expansion that overflowed far from every state) count as zero; a frame where every
+ * density is zero gets the shift 0 (and zero probabilities: the pair is then recomputed exactly). */
+MULTIVERSION
+static double gauss_emissions(int64_t L, const double *x, const double *c, const gauss_t *gs, int64_t m,
+                              double *logb, double *b, int64_t KP, double *work) {
+    const int64_t K = gs->K, D = gs->D;
+    const double *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D, *g = gs->g + m * K;
+    const double *chol = gs->full ? gs->chol + m * K * D * D : NULL;
+    double *xT = work, *z = xT + D * CH, *lb = z + D * CH, *mx = lb + K * CH;
+    double shift = 0.0;
+    for (int64_t t0 = 0; t0 < L; t0 += CH) {
+        const int64_t n = L - t0 < CH ? L - t0 : CH;
+        const double *xs = x + t0 * D;
+        for (int64_t d = 0; d < D; d++) {
+            const double cd = c ? c[d] : 0.0;
+            double *xd = xT + d * CH;
+            for (int64_t t = 0; t < n; t++) xd[t] = xs[t * D + d] - cd;
+        }
+        for (int64_t k = 0; k < K; k++) {
+            double *acc = lb + k * CH;
+            const double *mu = mean + k * D, *h = hp + k * D;
+            for (int64_t t = 0; t < n; t++) acc[t] = 0.0;
+            if (!chol) {
+                for (int64_t d = 0; d < D; d++) {
+                    const double md = mu[d] - (c ? c[d] : 0.0), hd = h[d];
+                    const double *xd = xT + d * CH;
+                    for (int64_t t = 0; t < n; t++) { const double e = xd[t] - md; acc[t] += hd * e * e; }
+                }
+                for (int64_t t = 0; t < n; t++) { const double v = g[k] - acc[t]; acc[t] = v != v ? -INFINITY : v; }
+            } else {
+                const double *Lk = chol + k * D * D;
+                for (int64_t i = 0; i < D; i++) {
+                    double *zi = z + i * CH;
+                    const double mi = mu[i] - (c ? c[i] : 0.0), id = h[i];
+                    const double *xi = xT + i * CH;
+                    for (int64_t t = 0; t < n; t++) zi[t] = xi[t] - mi;
+                    for (int64_t j = 0; j < i; j++) {
+                        const double l = Lk[i * D + j];
+                        const double *zj = z + j * CH;
+                        for (int64_t t = 0; t < n; t++) zi[t] -= l * zj[t];
+                    }
+                    for (int64_t t = 0; t < n; t++) { zi[t] *= id; acc[t] += zi[t] * zi[t]; }
+                }
+                for (int64_t t = 0; t < n; t++) {
+                    const double v = g[k] - 0.5 * acc[t];
+                    acc[t] = v != v ? -INFINITY : v;
+                }
+            }
+        }
+        for (int64_t t = 0; t < n; t++) mx[t] = lb[t];
+        for (int64_t k = 1; k < K; k++) {
+            const double *acc = lb + k * CH;
+            for (int64_t t = 0; t < n; t++) mx[t] = acc[t] > mx[t] ? acc[t] : mx[t];
+        }
+        for (int64_t t = 0; t < n; t++) {
+            mx[t] = mx[t] == -INFINITY ? 0.0 : mx[t];
+            shift += mx[t];
+        }
+        for (int64_t k = 0; k < K; k++) {
+            double *acc = lb + k * CH;
+            if (logb) {
+                double *lo = logb + t0 * K + k;
+                for (int64_t t = 0; t < n; t++) lo[t * K] = acc[t];
+            }
+            for (int64_t t = 0; t < n; t++) acc[t] = exp_nonpos(acc[t] - mx[t]);
+            double *bo = b + t0 * KP + k;
+            for (int64_t t = 0; t < n; t++) bo[t * KP] = acc[t];
+        }
+        for (int64_t k = K; k < KP; k++)
+            for (int64_t t = 0; t < n; t++) b[(t0 + t) * KP + k] = 0.0;
+    }
+    return shift;
+}
+
+/* ------------------------------------------------------------------------------ Python entry points */
+/* Per-call scratch of the pair loops: the padded probabilities, alpha-hat / posteriors, exact-fallback lattice,
+ * log_b and frame factors of one pair, the emission work, [KP, KP] xi accumulators and the chain's work. */
+typedef struct {
+    double *mem, *logb, *b, *gamma, *la, *g1, *x1, *ic, *work, *xacc, *xi, *kv;
+    v4 *cw;
+} pair_scratch_t;
+
+/* The scratch memory of the calling thread, kept between calls (fresh pages for every call cost more than a
+ * short sequence's whole recursion). */
+static _Thread_local double *tls_mem = NULL;
+static _Thread_local size_t tls_len = 0;
+
+static double *thread_scratch(size_t n) {
+    if (n > tls_len) {
+        free(tls_mem);
+        tls_mem = (double *)malloc(sizeof(double) * n);
+        tls_len = tls_mem ? n : 0;
+    }
+    return tls_mem;
+}
+
+static int scratch_alloc(pair_scratch_t *s, int64_t T, int64_t K, int64_t D) {
+    const int64_t KP = padded_states(K);
+    const int64_t n = T * K * 3 + K * K + T * KP * 2 + T + emission_work(D, K) + 2 * KP * KP + 4 * K
+                      + 4 * chain_work(KP) + 8;
+    s->mem = thread_scratch((size_t)n);
+    if (!s->mem) return 0;
+    double *q = s->mem;
+    s->logb = q; q += T * K;
+    s->la = q; q += T * K;
+    s->g1 = q; q += T * K;
+    s->x1 = q; q += K * K;
+    s->b = q; q += T * KP;
+    s->gamma = q; q += T * KP;
+    s->ic = q; q += T;
+    s->work = q; q += emission_work(D, K);
+    s->xacc = q; q += KP * KP;
+    s->xi = q; q += KP * KP;
+    s->kv = q; q += 4 * K;
+    s->cw = (v4 *)(((uintptr_t)q + 63) & ~(uintptr_t)63); /* aligned vectors */
+    return 1;
+}
+
+/* b [L, K] -> the padded [L, KP] layout of the chains. */
+static void pad_rows(int64_t L, int64_t K, int64_t KP, const double *b, double *out) {
+    for (int64_t t = 0; t < L; t++) {
+        for (int64_t j = 0; j < K; j++) out[t * KP + j] = b[t * K + j];
+        for (int64_t j = K; j < KP; j++) out[t * KP + j] = 0.0;
+    }
+}
+
+/* Exact posteriors of a pair into the padded gamma [L, KP] and xi [KP, KP] (scratch s); returns log P. */
+static double fb_log_padded(int64_t L, int64_t K, int64_t KP, const chain_t *ch, const double *logb,
+                            pair_scratch_t *s) {
+    const double ll = fb_log_one(L, L, K, logb, ch->lstart, ch->lA, ch->lend, s->g1, s->x1, s->la, s->kv,
+                                 s->kv + K, s->kv + 2 * K);
+    pad_rows(L, K, KP, s->g1, s->gamma);
+    pad_rows(K, K, KP, s->x1, s->xi);
+    for (int64_t i = K; i < KP; i++)
+        for (int64_t j = 0; j < KP; j++) s->xi[i * KP + j] = 0.0;
     return ll;
 }
 
-/* Backward pass with the forward's factors: beta_{t-1}(i) = sum_j A_ij b_t(j) beta_t(j) / c_t. When gamma is
- * given it holds alpha [T, K] on entry and the posteriors on exit, and xi_acc [K, K] accumulates
- * sum_t alpha_{t-1}(i) w_t(j) (times A afterwards). Returns the underflow bound (inf or NaN: overflow). */
-MULTIVERSION
-static double backward_one(int64_t L, int64_t K, const double *b, const double *AT, const double *end,
-                           double c_end, const double *ic, double *gamma, double *xi_acc, double *beta,
-                           double *w) {
-    double bound = 0.0;
-    const double kk = (double)((K + 1) * K) * U_MIN;
-    for (int64_t i = 0; i < K; i++) beta[i] = end ? end[i] / c_end : 1.0;
-    for (int64_t t = L - 1; t >= 0; t--) {
-        double mb = beta[0];
-        for (int64_t i = 1; i < K; i++) mb = beta[i] > mb ? beta[i] : mb;
-        bound += mb * ic[t];
-        if (gamma) {
-            double *g = gamma + t * K;
-            for (int64_t i = 0; i < K; i++) g[i] *= beta[i];
-        }
-        if (t == 0) break;
-        const double *bt = b + t * K;
-        const double inv = ic[t];
-        for (int64_t j = 0; j < K; j++) w[j] = bt[j] * beta[j] * inv;
-        if (xi_acc) {
-            const double *ap = gamma + (t - 1) * K; /* still alpha_{t-1} */
-            for (int64_t i = 0; i < K; i++) {
-                const double a = ap[i];
-                double *row = xi_acc + i * K;
-                for (int64_t j = 0; j < K; j++) row[j] += a * w[j];
-            }
-        }
-        const double w0 = w[0];
-        for (int64_t i = 0; i < K; i++) beta[i] = AT[i] * w0;
-        for (int64_t j = 1; j < K; j++) {
-            const double wj = w[j];
-            const double *col = AT + j * K; /* A[:, j] */
-            for (int64_t i = 0; i < K; i++) beta[i] += col[i] * wj;
-        }
-    }
-    return bound * kk;
+/* Scaled posteriors of a pair (padded probabilities b) into s->gamma and s->xi; returns log P relative to the frame
+ * shifts and sets *flag = 1 (nothing usable then) when the underflow bound exceeds tol or the pass failed. */
+static double fb_pair(int64_t L, const chain_t *ch, const double *b, double tol, pair_scratch_t *s, int *flag) {
+    const int64_t KP = ch->KP;
+    double c_end, l0, smin;
+    int ok;
+    double v = forward_one(L, ch, b, s->gamma, s->ic, &l0, &c_end, &smin, &ok, s->cw);
+    *flag = 1;
+    if (!ok) return v;
+    memset(s->xacc, 0, sizeof(double) * (size_t)(KP * KP));
+    double bound = backward_one(L, ch, b, c_end, s->ic, s->gamma, s->xacc, s->cw);
+    if (!(bound <= tol)) return v;
+    for (int64_t i = 0; i < KP * KP; i++) s->xi[i] = s->xacc[i] * ch->A[i];
+    *flag = 0;
+    return v;
 }
 
-static void transpose(int64_t K, const double *A, double *AT) {
-    for (int64_t i = 0; i < K; i++)
-        for (int64_t j = 0; j < K; j++) AT[j * K + i] = A[i * K + j];
+/* Scaled log-likelihood of a pair (padded b), vouched for by the first of three underflow bounds that holds
+ * (*flag = 1 when none does, or the pass over/underflowed):
+ *  1. mixing: when every transition probability is positive, the backward variables of any two states differ by
+ *     at most the factor rho (max over columns of A of max / min entry), and since sum_j alpha_t(j) beta_t(j) = 1
+ *     with sum_j alpha_t(j) = s_t, max_i beta_t(i) <= rho / s_t: the backward bound is at most
+ *     (K + 1) K u_min (rho L / min_t s_t + ic_{L-1} / c_end), known after the forward pass alone;
+ *  2. decay: a lost value gains at most a factor 1 per frame (decay after the first frame <= limit);
+ *  3. the backward bound itself (one more pass). */
+static double forward_pair(int64_t L, const chain_t *ch, const double *b, double tol, pair_scratch_t *s, int *flag,
+                           double limit) {
+    double c_end, l0, smin;
+    int ok;
+    double v = forward_one(L, ch, b, NULL, s->ic, &l0, &c_end, &smin, &ok, s->cw);
+    *flag = 1;
+    if (!ok) return v;
+    const double kk = (double)((ch->K + 1) * ch->K) * U_MIN;
+    if (kk * (ch->rho * (double)L / smin + s->ic[L - 1] / c_end) <= tol) { *flag = 0; return v; }
+    if (l0 - v <= limit) { *flag = 0; return v; }
+    double bound = backward_one(L, ch, b, c_end, s->ic, NULL, NULL, s->cw);
+    *flag = !(bound <= tol);
+    return v;
 }
 
 static PyObject *py_forward(PyObject *self, PyObject *args) {
     long long P, T, K;
-    unsigned long long pb, plen, pstart, ptrans, pmodel, pend, pll, pflag;
+    unsigned long long pb, plen, pstart, ptrans, pmodel, pend, pll, pflag, M;
     double limit, tol;
-    if (!PyArg_ParseTuple(args, "LLLKKKKKKKKdd", &P, &T, &K, &pb, &plen, &pstart, &ptrans, &pmodel, &pend, &pll,
-                          &pflag, &limit, &tol))
+    if (!PyArg_ParseTuple(args, "LLLKKKKKKKKddK", &P, &T, &K, &pb, &plen, &pstart, &ptrans, &pmodel, &pend, &pll,
+                          &pflag, &limit, &tol, &M))
         return NULL;
-    const double *b = (const double *)pb, *start = (const double *)pstart, *trans = (const double *)ptrans;
-    const double *endp = (const double *)pend;
+    const double *b = (const double *)pb;
     const int64_t *len = (const int64_t *)plen, *model = (const int64_t *)pmodel;
     double *ll = (double *)pll;
     int64_t *flag = (int64_t *)pflag;
-    double *scratch = (double *)malloc(sizeof(double) * (size_t)(5 * K + K * K + T));
-    if (!scratch) return PyErr_NoMemory();
-    double *alpha = scratch, *tmp = scratch + K, *beta = scratch + 2 * K, *w = scratch + 3 * K;
-    double *AT = scratch + 5 * K, *c = AT + K * K;
+    chains_t cs;
+    pair_scratch_t s;
+    if (!chains_build(&cs, (int64_t)M, K, (const double *)pstart, (const double *)ptrans, (const double *)pend, 0))
+        return PyErr_NoMemory();
+    if (!scratch_alloc(&s, T, K, 1)) { chains_free(&cs); return PyErr_NoMemory(); }
     Py_BEGIN_ALLOW_THREADS
     for (int64_t p = 0; p < P; p++) {
-        const int64_t m = model[p], L = len[p];
-        const double *A = trans + m * K * K, *end = endp ? endp + m * K : NULL, *bp = b + p * T * K;
-        double c_end;
-        int ok;
-        double v = forward_one(L, K, bp, start + m * K, A, end, NULL, alpha, tmp, c, &c_end, &ok);
-        ll[p] = v;
-        if (!ok) { flag[p] = 1; continue; }
-        double decay = -log(c[0]) - v; /* -(sum_{t>=1} log c_t + log c_end); c holds 1 / c_t */
-        if (decay <= limit) { flag[p] = 0; continue; }
-        transpose(K, A, AT);
-        double bound = backward_one(L, K, bp, AT, end, c_end, c, NULL, NULL, beta, w);
-        flag[p] = !(bound <= tol);
+        const chain_t *ch = cs.c + model[p];
+        const int64_t L = len[p];
+        int fl;
+        pad_rows(L, K, ch->KP, b + p * T * K, s.b);
+        ll[p] = forward_pair(L, ch, s.b, tol, &s, &fl, limit);
+        flag[p] = fl;
     }
     Py_END_ALLOW_THREADS
-    free(scratch);
+    chains_free(&cs);
     Py_RETURN_NONE;
 }
 
 static PyObject *py_forward_backward(PyObject *self, PyObject *args) {
     long long P, T, K;
-    unsigned long long pb, plen, pstart, ptrans, pmodel, pend, pgamma, pxi, pll, pflag;
+    unsigned long long pb, plen, pstart, ptrans, pmodel, pend, pgamma, pxi, pll, pflag, M;
     double tol;
-    if (!PyArg_ParseTuple(args, "LLLKKKKKKKKKKd", &P, &T, &K, &pb, &plen, &pstart, &ptrans, &pmodel, &pend,
-                          &pgamma, &pxi, &pll, &pflag, &tol))
+    if (!PyArg_ParseTuple(args, "LLLKKKKKKKKKKdK", &P, &T, &K, &pb, &plen, &pstart, &ptrans, &pmodel, &pend,
+                          &pgamma, &pxi, &pll, &pflag, &tol, &M))
         return NULL;
-    const double *b = (const double *)pb, *start = (const double *)pstart, *trans = (const double *)ptrans;
-    const double *endp = (const double *)pend;
+    const double *b = (const double *)pb;
     const int64_t *len = (const int64_t *)plen, *model = (const int64_t *)pmodel;
     double *gamma = (double *)pgamma, *xi = (double *)pxi, *ll = (double *)pll;
     int64_t *flag = (int64_t *)pflag;
-    double *scratch = (double *)malloc(sizeof(double) * (size_t)(5 * K + 2 * K * K + T));
-    if (!scratch) return PyErr_NoMemory();
-    double *alpha = scratch, *tmp = scratch + K, *beta = scratch + 2 * K, *w = scratch + 3 * K;
-    double *AT = scratch + 5 * K, *xacc = AT + K * K, *c = xacc + K * K;
+    chains_t cs;
+    pair_scratch_t s;
+    if (!chains_build(&cs, (int64_t)M, K, (const double *)pstart, (const double *)ptrans, (const double *)pend, 0))
+        return PyErr_NoMemory();
+    if (!scratch_alloc(&s, T, K, 1)) { chains_free(&cs); return PyErr_NoMemory(); }
     Py_BEGIN_ALLOW_THREADS
     for (int64_t p = 0; p < P; p++) {
-        const int64_t m = model[p], L = len[p];
-        const double *A = trans + m * K * K, *end = endp ? endp + m * K : NULL, *bp = b + p * T * K;
+        const chain_t *ch = cs.c + model[p];
+        const int64_t L = len[p], KP = ch->KP;
         double *g = gamma + p * T * K, *xp = xi + p * K * K;
-        double c_end;
+        double c_end, l0, smin;
         int ok;
         memset(g, 0, sizeof(double) * (size_t)(T * K));
         memset(xp, 0, sizeof(double) * (size_t)(K * K));
-        double v = forward_one(L, K, bp, start + m * K, A, end, g, alpha, tmp, c, &c_end, &ok);
+        pad_rows(L, K, KP, b + p * T * K, s.b);
+        double v = forward_one(L, ch, s.b, s.gamma, s.ic, &l0, &c_end, &smin, &ok, s.cw);
         ll[p] = v;
         if (!ok) { flag[p] = 1; continue; }
-        transpose(K, A, AT);
-        memset(xacc, 0, sizeof(double) * (size_t)(K * K));
-        double bound = backward_one(L, K, bp, AT, end, c_end, c, g, xacc, beta, w);
-        for (int64_t i = 0; i < K * K; i++) xp[i] = xacc[i] * A[i];
+        memset(s.xacc, 0, sizeof(double) * (size_t)(KP * KP));
+        double bound = backward_one(L, ch, s.b, c_end, s.ic, s.gamma, s.xacc, s.cw);
+        for (int64_t t = 0; t < L; t++)
+            for (int64_t j = 0; j < K; j++) g[t * K + j] = s.gamma[t * KP + j];
+        for (int64_t i = 0; i < K; i++)
+            for (int64_t j = 0; j < K; j++) xp[i * K + j] = s.xacc[i * KP + j] * ch->A[i * KP + j];
         flag[p] = !(bound <= tol);
     }
     Py_END_ALLOW_THREADS
-    free(scratch);
+    chains_free(&cs);
     Py_RETURN_NONE;
 }
 
@@ -252,40 +763,6 @@ static PyObject *py_viterbi(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
-
-/* ---------------------------------------------------------------- exact log-space recursions (the fallback)
- * Inputs as the scaled ones but in log space: log_b [P, T, K], log_start [M, K], log_trans [M, K, K],
- * log_end [M, K] or 0. Exact however badly a sequence fits (no value is ever lost to underflow). */
-static double logsumexp_add(const double *x, const double *y, int64_t K, int64_t stride) {
-    /* log sum_i exp(x[i] + y[i * stride]); NaN terms count as -inf */
-    double m = -INFINITY;
-    for (int64_t i = 0; i < K; i++) { double v = x[i] + y[i * stride]; if (v > m) m = v; }
-    if (m == -INFINITY) return -INFINITY;
-    double s = 0.0;
-    for (int64_t i = 0; i < K; i++) { double e = exp(x[i] + y[i * stride] - m); if (e == e) s += e; }
-    return m + log(s);
-}
-
-/* log alpha lattice [L, K] of one pair into la; returns log P. */
-static double forward_log_one(int64_t L, int64_t K, const double *lb, const double *ls, const double *lt,
-                              const double *le, double *la) {
-    for (int64_t j = 0; j < K; j++) la[j] = ls[j] + nan_to_ninf(lb[j]);
-    for (int64_t t = 1; t < L; t++) {
-        const double *prev = la + (t - 1) * K;
-        double *cur = la + t * K;
-        for (int64_t j = 0; j < K; j++) cur[j] = logsumexp_add(prev, lt + j, K, K) + nan_to_ninf(lb[t * K + j]);
-    }
-    const double *last = la + (L - 1) * K;
-    if (!le) {
-        double m = -INFINITY, s = 0.0;
-        for (int64_t j = 0; j < K; j++) if (last[j] > m) m = last[j];
-        if (m == -INFINITY) return -INFINITY;
-        for (int64_t j = 0; j < K; j++) s += exp(last[j] - m);
-        return m + log(s);
-    }
-    return logsumexp_add(last, le, K, 1);
-}
-
 static PyObject *py_forward_log(PyObject *self, PyObject *args) {
     long long P, T, K;
     unsigned long long pb, plen, pstart, ptrans, pmodel, pend, pll;
@@ -322,36 +799,184 @@ static PyObject *py_forward_backward_log(PyObject *self, PyObject *args) {
     double *lbeta = la + T * K, *nb = lbeta + K, *v = nb + K;
     Py_BEGIN_ALLOW_THREADS
     for (int64_t p = 0; p < P; p++) {
-        const int64_t m = model[p], L = len[p];
-        const double *lbp = lb + p * T * K, *A = lt + m * K * K, *end = le ? le + m * K : NULL;
-        double *g = gamma + p * T * K, *xp = xi + p * K * K;
-        memset(g, 0, sizeof(double) * (size_t)(T * K));
-        memset(xp, 0, sizeof(double) * (size_t)(K * K));
-        const double total = forward_log_one(L, K, lbp, ls + m * K, A, end, la);
-        ll[p] = total;
-        if (!isfinite(total)) continue;
-        for (int64_t i = 0; i < K; i++) lbeta[i] = end ? end[i] : 0.0;
-        for (int64_t t = L - 1; t >= 0; t--) {
-            for (int64_t i = 0; i < K; i++) {
-                const double e = exp(la[t * K + i] + lbeta[i] - total);
-                g[t * K + i] = e == e ? e : 0.0;
-            }
-            if (t == 0) break;
-            for (int64_t j = 0; j < K; j++) v[j] = nan_to_ninf(lbp[t * K + j]) + lbeta[j];
-            const double *ap = la + (t - 1) * K;
-            for (int64_t i = 0; i < K; i++) {
-                if (ap[i] == -INFINITY) continue;
-                for (int64_t j = 0; j < K; j++) {
-                    const double e = exp(ap[i] + A[i * K + j] + v[j] - total);
-                    if (e == e) xp[i * K + j] += e;
-                }
-            }
-            for (int64_t i = 0; i < K; i++) nb[i] = logsumexp_add(A + i * K, v, K, 1);
-            memcpy(lbeta, nb, sizeof(double) * (size_t)K);
-        }
+        const int64_t m = model[p];
+        ll[p] = fb_log_one(len[p], T, K, lb + p * T * K, ls + m * K, lt + m * K * K, le ? le + m * K : NULL,
+                           gamma + p * T * K, xi + p * K * K, la, lbeta, nb, v);
     }
     Py_END_ALLOW_THREADS
     free(la);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------------- fused Gaussian scoring */
+/* What both fused kernels build: the chains (from logs), the Gaussian states and the pair scratch. 0 when out of
+ * memory (nothing left allocated). */
+typedef struct {
+    chains_t cs;
+    gauss_t gs;
+    pair_scratch_t s;
+} fused_t;
+
+static int fused_setup(fused_t *f, int64_t M, int64_t T, int64_t D, int64_t K, unsigned long long pls,
+                       unsigned long long plt, unsigned long long ple, unsigned long long pmean,
+                       unsigned long long pcov, int full) {
+    if (!chains_build(&f->cs, M, K, (const double *)pls, (const double *)plt, (const double *)ple, 1)) return 0;
+    if (!gauss_build(&f->gs, M, K, D, (const double *)pmean, (const double *)pcov, full)) {
+        chains_free(&f->cs);
+        return 0;
+    }
+    if (!scratch_alloc(&f->s, T, K, D)) { chains_free(&f->cs); free(f->gs.buf); return 0; }
+    return 1;
+}
+
+static void fused_free(fused_t *f) {
+    free(f->gs.buf);
+    chains_free(&f->cs);
+}
+
+/* gauss_score(P, T, D, K, M, X [N, T, D], seq [P], len [N], model [P], log_start [M, K], log_trans [M, K, K],
+ *             log_end [M, K] or 0, means [M, K, D], cov (variances [M, K, D] or Cholesky [M, K, D, D]), full,
+ *             out ll [P], tol) -> True, or False when a frame is not finite
+ * Exact log P(x_seq[p] | model[p]) of P pairs: emissions, the scaled forward pass with its two underflow bounds,
+ * the exact log-space recursion for the pairs they do not vouch for (nothing is computed past a non-finite
+ * frame). */
+static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
+    long long P, T, D, K, M;
+    unsigned long long px, pseq, plen, pmodel, pls, plt, ple, pmean, pcov, pll;
+    int full;
+    double tol;
+    if (!PyArg_ParseTuple(args, "LLLLLKKKKKKKKKiKd", &P, &T, &D, &K, &M, &px, &pseq, &plen, &pmodel, &pls, &plt,
+                          &ple, &pmean, &pcov, &full, &pll, &tol))
+        return NULL;
+    const double *X = (const double *)px;
+    const int64_t *seq = (const int64_t *)pseq, *len = (const int64_t *)plen, *model = (const int64_t *)pmodel;
+    double *ll = (double *)pll;
+    int bad = 0;
+    fused_t f;
+    if (!fused_setup(&f, M, T, D, K, pls, plt, ple, pmean, pcov, full)) return PyErr_NoMemory();
+    chains_t cs = f.cs;
+    gauss_t gs = f.gs;
+    pair_scratch_t s = f.s;
+    Py_BEGIN_ALLOW_THREADS
+    int64_t checked = -1;
+    for (int64_t p = 0; p < P && !bad; p++) {
+        const int64_t n = seq[p], m = model[p], L = len[n];
+        const double *x = X + n * T * D;
+        if (n != checked) {
+            double z = 0.0;
+            for (int64_t i = 0; i < L * D; i++) z += x[i] - x[i]; /* NaN unless every frame is finite */
+            if (z != 0.0) { bad = 1; break; }
+            checked = n;
+        }
+        const chain_t *ch = cs.c + m;
+        double shift = gauss_emissions(L, x, NULL, &gs, m, NULL, s.b, ch->KP, s.work);
+        int flag;
+        double v = forward_pair(L, ch, s.b, tol, &s, &flag, loss_limit(L, K));
+        if (flag) { /* the exact log-space recursion, on the log densities */
+            gauss_emissions(L, x, NULL, &gs, m, s.logb, s.b, ch->KP, s.work);
+            v = forward_log_one(L, K, s.logb, ch->lstart, ch->lA, ch->lend, s.la);
+        } else {
+            v += shift;
+        }
+        ll[p] = v;
+    }
+    Py_END_ALLOW_THREADS
+    fused_free(&f);
+    return PyBool_FromLong(!bad);
+}
+
+/* ------------------------------------------------------------------------- fused Gaussian E-step */
+/* gauss_estep(B, T, D, K, M, X [B, T, D], len [B], owner [B], weight [B], log_start, log_trans, log_end or 0,
+ *             means, cov, full, center [M, D] or 0, tol,
+ *             out start [M, K], trans [M, K, K], post [M, K], obs [M, K, D], obs2 [M, K, D] or [M, K, D, D],
+ *             loglik [M], wsum [M])
+ * Expected sufficient statistics of Baum-Welch (cimodel.hmm.em.e_step) of B weighted sequences, each under its
+ * model, moments about the model's centre: the fused emissions, the scaled forward-backward with its underflow
+ * bound and the exact log-space posteriors for the pairs it flags. Outputs are overwritten. */
+static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
+    long long B, T, D, K, M;
+    unsigned long long px, plen, powner, pw, pls, plt, ple, pmean, pcov, pcenter;
+    unsigned long long ostart, otrans, opost, oobs, oobs2, oll, owsum;
+    int full;
+    double tol;
+    if (!PyArg_ParseTuple(args, "LLLLLKKKKKKKKKiKdKKKKKKK", &B, &T, &D, &K, &M, &px, &plen, &powner, &pw, &pls,
+                          &plt, &ple, &pmean, &pcov, &full, &pcenter, &tol, &ostart, &otrans, &opost, &oobs,
+                          &oobs2, &oll, &owsum))
+        return NULL;
+    const double *X = (const double *)px, *wts = (const double *)pw, *center = (const double *)pcenter;
+    const int64_t *len = (const int64_t *)plen, *owner = (const int64_t *)powner;
+    double *s_start = (double *)ostart, *s_trans = (double *)otrans, *s_post = (double *)opost;
+    double *s_obs = (double *)oobs, *s_obs2 = (double *)oobs2, *s_ll = (double *)oll, *s_w = (double *)owsum;
+    const int64_t F = full ? D + D * (D + 1) / 2 : 2 * D; /* moments: x_d, then x_d^2 or x_i x_j (i <= j) */
+    fused_t f;
+    if (!fused_setup(&f, M, T, D, K, pls, plt, ple, pmean, pcov, full)) return PyErr_NoMemory();
+    double *mom = (double *)calloc((size_t)(M * K * F + F), sizeof(double));
+    if (!mom) { fused_free(&f); return PyErr_NoMemory(); }
+    chains_t cs = f.cs;
+    gauss_t gs = f.gs;
+    pair_scratch_t s = f.s;
+    double *feat = mom + M * K * F;
+    const int64_t KP = cs.KP;
+    Py_BEGIN_ALLOW_THREADS
+    memset(s_start, 0, sizeof(double) * (size_t)(M * K));
+    memset(s_trans, 0, sizeof(double) * (size_t)(M * K * K));
+    memset(s_post, 0, sizeof(double) * (size_t)(M * K));
+    memset(s_ll, 0, sizeof(double) * (size_t)M);
+    memset(s_w, 0, sizeof(double) * (size_t)M);
+    for (int64_t q = 0; q < B; q++) {
+        const int64_t m = owner[q], L = len[q];
+        const double *x = X + q * T * D, *c = center ? center + m * D : NULL;
+        const chain_t *ch = cs.c + m;
+        const double wq = wts[q];
+        double shift = gauss_emissions(L, x, c, &gs, m, NULL, s.b, KP, s.work);
+        int flag;
+        double ll = fb_pair(L, ch, s.b, tol, &s, &flag);
+        if (flag) { /* the exact log-space posteriors, on the log densities */
+            gauss_emissions(L, x, c, &gs, m, s.logb, s.b, KP, s.work);
+            ll = fb_log_padded(L, K, KP, ch, s.logb, &s);
+        } else {
+            ll += shift;
+        }
+        s_w[m] += wq;
+        s_ll[m] += wq * ll;
+        for (int64_t k = 0; k < K; k++) s_start[m * K + k] += wq * s.gamma[k];
+        for (int64_t i = 0; i < K; i++)
+            for (int64_t j = 0; j < K; j++) s_trans[(m * K + i) * K + j] += wq * s.xi[i * KP + j];
+        double *post = s_post + m * K, *mm = mom + m * K * F;
+        for (int64_t t = 0; t < L; t++) {
+            const double *xt = x + t * D;
+            for (int64_t d = 0; d < D; d++) feat[d] = xt[d] - (c ? c[d] : 0.0);
+            if (full) {
+                int64_t f = D;
+                for (int64_t i = 0; i < D; i++)
+                    for (int64_t j = i; j < D; j++) feat[f++] = feat[i] * feat[j];
+            } else {
+                for (int64_t d = 0; d < D; d++) feat[D + d] = feat[d] * feat[d];
+            }
+            const double *gt = s.gamma + t * KP;
+            for (int64_t k = 0; k < K; k++) {
+                const double gk = wq * gt[k];
+                post[k] += gk;
+                double *row = mm + k * F;
+                for (int64_t f = 0; f < F; f++) row[f] += gk * feat[f];
+            }
+        }
+    }
+    for (int64_t mk = 0; mk < M * K; mk++) {
+        const double *row = mom + mk * F;
+        for (int64_t d = 0; d < D; d++) s_obs[mk * D + d] = row[d];
+        if (full) {
+            double *o2 = s_obs2 + mk * D * D;
+            int64_t f = D;
+            for (int64_t i = 0; i < D; i++)
+                for (int64_t j = i; j < D; j++) { o2[i * D + j] = row[f]; o2[j * D + i] = row[f]; f++; }
+        } else {
+            for (int64_t d = 0; d < D; d++) s_obs2[mk * D + d] = row[D + d];
+        }
+    }
+    Py_END_ALLOW_THREADS
+    free(mom);
+    fused_free(&f);
     Py_RETURN_NONE;
 }
 
@@ -361,6 +986,8 @@ static PyMethodDef methods[] = {
     {"viterbi", py_viterbi, METH_VARARGS, "Log-space Viterbi decoding of P pairs."},
     {"forward_log", py_forward_log, METH_VARARGS, "Exact log-space forward pass of P pairs."},
     {"forward_backward_log", py_forward_backward_log, METH_VARARGS, "Exact log-space posteriors of P pairs."},
+    {"gauss_score", py_gauss_score, METH_VARARGS, "Exact log-likelihoods of P (sequence, Gaussian HMM) pairs."},
+    {"gauss_estep", py_gauss_estep, METH_VARARGS, "Baum-Welch sufficient statistics of Gaussian HMMs."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -6,9 +6,10 @@ same numbers:
 * many (model, sequence) pairs of Gaussian HMMs: the fused scaled recursion
   (:func:`cimodel.hmm.scaled.forward_loglik_shared_gaussian`): each frame's emissions of all pairs come from
   one matrix product and each forward step is one batched ``[M, K, K] @ [M, K, N]`` product;
-* few pairs, long sequences, or mixture emissions: the emissions of all pairs in cache-sized pieces, then the
-  compiled per-frame recursion over all pairs (:func:`cimodel.hmm.scaled.forward_pairs`), no Python loop over
-  frames.
+* few pairs, long sequences, or mixture emissions: one compiled call computing the emissions and the recursion of
+  every pair (:meth:`~cimodel.hmm.params.StackedParams.score_fused`), or for mixtures the emissions of all pairs in
+  cache-sized pieces, then the compiled per-frame recursion over all pairs
+  (:func:`cimodel.hmm.scaled.forward_pairs`); no Python loop over frames.
 
 Both are exact (underflow bound and log-space fallback) and bounded in memory (sequences are scored in pieces).
 """
@@ -100,6 +101,11 @@ class HMMBank(nn.Module):
         p = p.to(torch.float64)
         N, T, _ = X.shape
         M, K = p.log_startprob.shape
+        dev = X.device
+        ll = p.score_fused(X, lengths, torch.arange(N, device=dev).repeat(M),
+                           torch.arange(M, device=dev).repeat_interleave(N))
+        if ll is not None:  # emissions and recursion in one compiled call
+            return ll.reshape(M, N).T
         n = max(1, min(N, PAIRS_PIECE // max(1, M * T * K)))
         out = []
         for i in range(0, N, n):

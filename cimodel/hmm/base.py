@@ -182,12 +182,22 @@ class BaseHMM(nn.Module):
 
         Cached until a parameter changes (in place or replaced): scoring a model many times stacks it once.
         """
+        return self._stacked_forms()[1]
+
+    def stacked_work(self) -> Any:
+        """:meth:`stacked` in the engine's working precision (float64), cached with it."""
+        forms = self._stacked_forms()
+        if forms[2] is None:
+            forms[2] = forms[1].to(WORK_DTYPE)
+        return forms[2]
+
+    def _stacked_forms(self) -> list:
         key = version_key([self])
         cached = getattr(self, "_stacked_cache", None)
         if key is None or cached is None or cached[0] != key:
-            cached = (key, type(self).stack([self]))
+            cached = [key, type(self).stack([self]), None]
             self._stacked_cache = cached
-        return cached[1]
+        return cached
 
     @property
     def startprob_(self) -> np.ndarray:
@@ -233,14 +243,14 @@ class BaseHMM(nn.Module):
         return np.real(vec / vec.sum())
 
     # ------------------------------------------------------------------ scoring and decoding
-    def validate(self, sequences: Sequence[Tensor] | Tensor) -> list[Tensor]:
+    def validate(self, sequences: Sequence[Tensor] | Tensor, *, check_finite: bool = True) -> list[Tensor]:
         """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`).
 
         Raises:
             ValueError: naming the problem (empty, wrong feature dimension, NaN/Inf, too short).
         """
         return validate_sequences(sequences, self.n_features, dtype=self.dtype, device=self.device,
-                                  min_length=self.min_length)
+                                  min_length=self.min_length, check_finite=check_finite)
 
     def _terms(self, sequences: Any) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None, Tensor]:
         """log pi, log A, log b [N, T, K], lengths, the end constraint (float64) and the owner index.
@@ -260,10 +270,18 @@ class BaseHMM(nn.Module):
     def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:
         """``log P(x_n | lambda)`` of each sequence (the likelihood of eqs. 1 and 16) -> ``[N]``.
 
-        Exact: the compiled scaled forward pass (with its underflow bound and exact fallback) without autograd,
-        the log-space forward (differentiable in the parameters) with it; computed in float64, returned in the
-        model's dtype.
+        Exact: the compiled scaled forward pass (with its underflow bound and exact fallback) without autograd
+        (Gaussian emissions: computed in the same call), the log-space forward (differentiable in the parameters)
+        with it; computed in float64, returned in the model's dtype.
         """
+        if not (torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())):
+            # the kernel checks the frames: a NaN/Inf sends the call to the path below, whose validation names it
+            X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in self.validate(sequences, check_finite=False)])
+            N = X.shape[0]
+            ll = self.stacked_work().score_fused(X, lengths, torch.arange(N, device=X.device),
+                                                 torch.zeros(N, dtype=torch.long, device=X.device))
+            if ll is not None:
+                return ll.to(self.dtype)
         ls, lt, lb, lengths, le, owner = self._terms(sequences)
         return forward_pairs(ls[None], lt[None], lb, lengths, owner, None if le is None else le[None],
                              self.band).to(self.dtype)

@@ -35,11 +35,16 @@ WORK_DTYPE = torch.float64  # Baum-Welch runs in float64 for every model dtype; 
 
 class Frames:
     """What every E-step of one fit reuses: the frames centred on their model's centre and their features (the
-    data do not change between iterations)."""
+    data do not change between iterations). Computed on first use (the compiled E-step needs none of them)."""
 
     def __init__(self, X: Tensor, owner: Tensor, center: Tensor | None) -> None:
-        self.Xc = X if center is None else X - center[owner].unsqueeze(1)
+        self._X, self._owner, self._center = X, owner, center
         self._cache: dict[Any, Tensor] = {}
+
+    @property
+    def Xc(self) -> Tensor:
+        return self.cached("centred", lambda: self._X if self._center is None
+                           else self._X - self._center[self._owner].unsqueeze(1))
 
     def cached(self, key: Any, make: Any) -> Tensor:
         if key not in self._cache:
@@ -59,7 +64,13 @@ def e_step(params: Any, X: Tensor, lengths: Tensor, owner: Tensor, weights: Tens
         n_models: ``M``.
         center: ``[M, D]`` the point each model's moments are taken about (``None``: the origin).
         frames: the same batch's :class:`Frames` (features computed once per fit).
+
+    Gaussian emissions on the CPU run as one compiled call (:meth:`~cimodel.hmm.params.StackedChain.statistics_fused`:
+    emissions, scaled forward-backward, moments); everything else by the batched PyTorch path below.
     """
+    fused = params.statistics_fused(X, lengths, owner, weights, n_models, center)
+    if fused is not None:
+        return fused
     frames = frames if frames is not None else Frames(X, owner, center)
     log_b = params.log_emission(X, owner, frames, center)
     gamma, xi_sum, ll = posteriors_pairs(params.log_startprob, params.log_transmat, log_b, lengths, owner,

@@ -19,7 +19,7 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
     _kernels = None
 
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
-           "forward_backward_log"]
+           "forward_backward_log", "gauss_score", "gauss_estep"]
 
 _enabled = _kernels is not None and os.environ.get("CIMODEL_KERNELS", "1") != "0"
 _F64 = torch.float64
@@ -55,7 +55,7 @@ def usable(*tensors: Tensor | None) -> bool:
 
 
 def _c(t: Tensor, dtype: torch.dtype = _F64) -> Tensor:
-    return t.to(dtype).contiguous()
+    return t if t.dtype == dtype and t.is_contiguous() else t.to(dtype).contiguous()
 
 
 def _ptr(t: Tensor | None) -> int:
@@ -82,7 +82,8 @@ def forward(b: Tensor, lengths: Tensor, start: Tensor, trans: Tensor, model: Ten
     ll = torch.empty(P, dtype=_F64)
     flag = torch.empty(P, dtype=torch.int64)
     _kernels.forward(P, T, K, b.data_ptr(), lengths.data_ptr(), start.data_ptr(), trans.data_ptr(),
-                     model.data_ptr(), _ptr(end), ll.data_ptr(), flag.data_ptr(), float(limit), float(tol))
+                     model.data_ptr(), _ptr(end), ll.data_ptr(), flag.data_ptr(), float(limit), float(tol),
+                     start.shape[0])
     return ll, flag.bool()
 
 
@@ -103,7 +104,7 @@ def forward_backward(b: Tensor, lengths: Tensor, start: Tensor, trans: Tensor, m
     flag = torch.empty(P, dtype=torch.int64)
     _kernels.forward_backward(P, T, K, b.data_ptr(), lengths.data_ptr(), start.data_ptr(), trans.data_ptr(),
                               model.data_ptr(), _ptr(end), gamma.data_ptr(), xi.data_ptr(), ll.data_ptr(),
-                              flag.data_ptr(), float(tol))
+                              flag.data_ptr(), float(tol), start.shape[0])
     return gamma, xi, ll, flag.bool()
 
 
@@ -148,3 +149,66 @@ def forward_backward_log(log_b: Tensor, lengths: Tensor, log_start: Tensor, log_
                                   log_trans.data_ptr(), model.data_ptr(), _ptr(log_end), gamma.data_ptr(),
                                   xi.data_ptr(), ll.data_ptr())
     return gamma, xi, ll
+
+
+def _gauss(means: Tensor, covars: Tensor) -> tuple[Tensor, Tensor, int]:
+    """Means and the covariance form the fused kernels take: variances ``[M, K, D]`` or Cholesky factors
+    ``[M, K, D, D]`` (``full = 1``)."""
+    full = int(covars.dim() == means.dim() + 1)
+    return _c(means), _c(covars), full
+
+
+def gauss_score(X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor, log_start: Tensor, log_trans: Tensor,
+                log_end: Tensor | None, means: Tensor, covars: Tensor, tol: float = EPS) -> Tensor | None:
+    """Exact ``log P(x_seq[p] | model[p])`` of ``P`` pairs of Gaussian HMMs, emissions computed in the kernel.
+
+    Args:
+        X: ``[N, T, D]`` frames (padding ignored), ``lengths [N]``.
+        seq, model: ``[P]`` each pair's sequence and model.
+        log_start ``[M, K]``, log_trans ``[M, K, K]``, log_end ``[M, K]`` or ``None``; means ``[M, K, D]``;
+        covars: variances ``[M, K, D]`` (spherical, diag) or Cholesky factors ``[M, K, D, D]`` (full, tied).
+
+    Returns:
+        ``[P]`` log-likelihoods, or ``None`` when a frame is not finite (the caller's validation names it).
+    """
+    N, T, D = X.shape
+    M, K = log_start.shape
+    P = seq.shape[0]
+    X, lengths, seq, model = _c(X), _c(lengths, torch.int64), _c(seq, torch.int64), _c(model, torch.int64)
+    log_start, log_trans = _c(log_start), _c(log_trans)
+    log_end = None if log_end is None else _c(log_end)
+    means, covars, full = _gauss(means, covars)
+    ll = torch.empty(P, dtype=_F64)
+    finite = _kernels.gauss_score(P, T, D, K, M, X.data_ptr(), seq.data_ptr(), lengths.data_ptr(), model.data_ptr(),
+                                  log_start.data_ptr(), log_trans.data_ptr(), _ptr(log_end), means.data_ptr(),
+                                  covars.data_ptr(), full, ll.data_ptr(), float(tol))
+    return ll if finite else None
+
+
+def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_start: Tensor, log_trans: Tensor,
+                log_end: Tensor | None, means: Tensor, covars: Tensor, center: Tensor | None, tol: float = EPS
+                ) -> dict[str, Tensor]:
+    """Baum-Welch sufficient statistics of ``B`` weighted sequences ``X [B, T, D]`` (each under model
+    ``owner[b]``; parameters as :func:`gauss_score`), moments about ``center [M, D]`` (``None``: the origin).
+
+    Returns:
+        ``start [M, K]``, ``trans [M, K, K]``, ``post [M, K]``, ``obs [M, K, D]``, ``obs2 [M, K, D]`` (variances)
+        or ``[M, K, D, D]`` (Cholesky factors given), ``loglik [M]`` and ``weight [M]``, as
+        :func:`cimodel.hmm.em.e_step` sums them.
+    """
+    B, T, D = X.shape
+    M, K = log_start.shape
+    X, lengths, owner, weights = _c(X), _c(lengths, torch.int64), _c(owner, torch.int64), _c(weights)
+    log_start, log_trans = _c(log_start), _c(log_trans)
+    log_end = None if log_end is None else _c(log_end)
+    means, covars, full = _gauss(means, covars)
+    center = None if center is None else _c(center)
+    out = {"start": torch.empty(M, K, dtype=_F64), "trans": torch.empty(M, K, K, dtype=_F64),
+           "post": torch.empty(M, K, dtype=_F64), "obs": torch.empty(M, K, D, dtype=_F64),
+           "obs2": torch.empty((M, K, D, D) if full else (M, K, D), dtype=_F64),
+           "loglik": torch.empty(M, dtype=_F64), "weight": torch.empty(M, dtype=_F64)}
+    _kernels.gauss_estep(B, T, D, K, M, X.data_ptr(), lengths.data_ptr(), owner.data_ptr(), weights.data_ptr(),
+                         log_start.data_ptr(), log_trans.data_ptr(), _ptr(log_end), means.data_ptr(),
+                         covars.data_ptr(), full, _ptr(center), float(tol), *(out[k].data_ptr() for k in
+                         ("start", "trans", "post", "obs", "obs2", "loglik", "weight")))
+    return out

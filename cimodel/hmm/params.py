@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from . import covariance as cov
+from . import kernels
 from .emissions import expanded_gaussian, log_emission_batched, log_emission_cross, quadratic_features
 from .mstep import Priors, Update, gaussian_m_step, keep
 from .statistics import SufficientStatistics
@@ -97,6 +98,18 @@ class StackedChain:
     def n_states(self) -> int:
         return self.log_startprob.shape[-1]
 
+    def score_fused(self, X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor) -> Tensor | None:
+        """Log-likelihoods ``[P]`` of the pairs (``X[seq[p]]``, model ``model[p]``) in one compiled call, or
+        ``None`` where there is no such call (this emission model, the kernels off, autograd, a non-CPU or
+        non-float64 input, a non-finite frame): the caller then runs its PyTorch path."""
+        return None
+
+    def statistics_fused(self, X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_models: int,
+                         center: Tensor | None) -> SufficientStatistics | None:
+        """The E-step's sufficient statistics (:func:`cimodel.hmm.em.e_step`) in one compiled call, or ``None``
+        (as :meth:`score_fused`)."""
+        return None
+
 
 @dataclass
 class StackedParams(StackedChain):
@@ -156,6 +169,30 @@ class StackedParams(StackedChain):
     def cross_log_emission(self, X: Tensor) -> Tensor:
         """Every sequence of ``X [N, T, D]`` under every model -> ``[M, N, T, K]``."""
         return log_emission_cross(X, self.means, self.emission_covars())
+
+    def _fusable(self, X: Tensor) -> bool:
+        grad = torch.is_grad_enabled() and (X.requires_grad or self.means.requires_grad or self.covars.requires_grad
+                                            or self.log_transmat.requires_grad)
+        return (not grad and X.dtype == torch.float64 and self.means.dtype == torch.float64
+                and kernels.usable(X, self.means))
+
+    def score_fused(self, X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor) -> Tensor | None:
+        """Emissions (difference form) and the exact scaled forward pass in one compiled call
+        (:func:`cimodel.hmm.kernels.gauss_score`)."""
+        if not self._fusable(X):
+            return None
+        return kernels.gauss_score(X, lengths, seq, model, self.log_startprob, self.log_transmat, self.log_endprob,
+                                   self.means, self.emission_covars())
+
+    def statistics_fused(self, X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_models: int,
+                         center: Tensor | None) -> SufficientStatistics | None:
+        """Emissions, posteriors and moments in one compiled call (:func:`cimodel.hmm.kernels.gauss_estep`)."""
+        if not self._fusable(X) or weights.dtype != torch.float64:
+            return None
+        s = kernels.gauss_estep(X, lengths, owner, weights, self.log_startprob, self.log_transmat, self.log_endprob,
+                                self.means, self.emission_covars(), center)
+        return SufficientStatistics(s["start"], s["trans"], s["post"], s["obs"], s["obs2"], s["weight"], s["loglik"],
+                                    center)
 
     def emission_stats(self, wg: Tensor, X: Tensor, frames: Any, owner: Tensor, n_models: int, log_b: Tensor
                        ) -> dict[str, Tensor]:
@@ -346,7 +383,8 @@ def version_key(models: Sequence[Any]) -> tuple | None:
     """Identity and in-place version of every parameter and buffer, with the structure flags stacking reads:
     equal keys mean an equal stacked form. ``None`` (never equal: no caching) for inference-mode tensors,
     which keep no version counter."""
-    tensors = [t for m in models for t in (*m.parameters(), *m.buffers())]
+    tensors = [t for m in models for t in ((*m._parameters.values(), *m._buffers.values()) if not m._modules
+                                           else (*m.parameters(), *m.buffers()))]
     if any(t.is_inference() for t in tensors):
         return None
     return tuple((id(t), t._version) for t in tensors) + tuple((m.strict, m.band, m.n_states) for m in models)

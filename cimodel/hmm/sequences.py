@@ -27,6 +27,7 @@ def validate_sequences(
     min_length: int = 1,
     name: str = "sequence {i}",
     min_length_reason: str = "a strict left-right path needs",
+    check_finite: bool = True,
 ) -> list[Tensor]:
     """Return ``sequences`` as a list of 2-D float tensors, raising ``ValueError`` naming any problem.
 
@@ -39,6 +40,8 @@ def validate_sequences(
         min_length: shortest accepted sequence.
         name: how messages name a sequence (formatted with its index ``i``), e.g. ``"features[{i}]"``.
         min_length_reason: how messages explain ``min_length``.
+        check_finite: look for NaN/Inf (``False`` only where the caller's compiled kernel checks the frames
+            itself and validates again, to raise, when it finds one).
 
     Raises:
         ValueError: empty input, a sequence that is not 2-D, empty or too short, a wrong feature dimension,
@@ -79,6 +82,8 @@ def validate_sequences(
     for i, t in enumerate(out):
         if t.shape[1] != d0:
             raise ValueError(f"{name.format(i=i)} has {t.shape[1]} features, {name.format(i=0)} has {d0}")
+    if not check_finite:
+        return out
     # one finiteness check for the whole batch (same dtype/device), then locate the culprit
     same = all(t.dtype == out[0].dtype and t.device == out[0].device for t in out)
     if not same or not bool(torch.isfinite(out[0] if len(out) == 1 else torch.cat(out)).all()):
