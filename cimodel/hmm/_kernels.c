@@ -55,41 +55,38 @@ static inline double loss_limit(int64_t L, int64_t K) {
 }
 
 /* exp(x) for x <= 0 (NaN stays NaN), branch-free so loops over it vectorise: Cody-Waite reduction
- * x = n ln 2 + r, |r| <= ln 2 / 2, the degree-13 Taylor polynomial of exp(r) (truncation < 1e-17), and 2^n
- * applied in two normal factors so that subnormal results are rounded once. Within 2 ulp of exp. */
+ * x = n ln 2 + r, |r| <= ln 2 / 2, the degree-13 Taylor polynomial of exp(r) (truncation < 1e-17) and 2^n, within
+ * 2 ulp of exp. Results below the smallest normal number DBL_MIN are flushed to zero (x < log DBL_MIN): an
+ * absolute error below DBL_MIN, which the underflow bounds count (underflow_unit). */
+#define EXP_FLUSH_BELOW -708.3964185322641
+/* The Taylor coefficients 1 / k! for k = 11 down to 0 (k = 13 and 12 start the Horner scheme). */
+#define EXP_TAYLOR(STEP) STEP(2.505210838544172e-08) STEP(2.755731922398589e-07) STEP(2.7557319223985893e-06) \
+    STEP(2.48015873015873e-05) STEP(1.984126984126984e-04) STEP(1.388888888888889e-03) STEP(8.333333333333333e-03) \
+    STEP(4.1666666666666664e-02) STEP(1.6666666666666666e-01) STEP(0.5) STEP(1.0) STEP(1.0)
 static inline double exp_nonpos(double x) {
     const double shifter = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */
-    x = x < -746.0 ? -746.0 : x;
+    const int small = x < EXP_FLUSH_BELOW;
+    x = small ? 0.0 : x;
     double kd = x * 1.4426950408889634 + shifter;
     double n = kd - shifter;
     double r = x - n * 6.93147180369123816490e-01; /* ln 2 high part: n * hi is exact */
     r = r - n * 1.90821492927058770002e-10;
-    double p = 1.6059043836821613e-10;
-    p = p * r + 2.08767569878681e-09;
-    p = p * r + 2.505210838544172e-08;
-    p = p * r + 2.755731922398589e-07;
-    p = p * r + 2.7557319223985893e-06;
-    p = p * r + 2.48015873015873e-05;
-    p = p * r + 1.984126984126984e-04;
-    p = p * r + 1.388888888888889e-03;
-    p = p * r + 8.333333333333333e-03;
-    p = p * r + 4.1666666666666664e-02;
-    p = p * r + 1.6666666666666666e-01;
-    p = p * r + 0.5;
-    p = p * r + 1.0;
-    p = p * r + 1.0;
+    double p = r * 1.6059043836821613e-10 + 2.08767569878681e-09;
+#define EXP_STEP(c) p = p * r + (c);
+    EXP_TAYLOR(EXP_STEP)
+#undef EXP_STEP
     int64_t kb, sb;
     memcpy(&kb, &kd, sizeof kb);
     memcpy(&sb, &shifter, sizeof sb);
-    int64_t ni = kb - sb;                      /* n in [-1077, 0] */
-    int64_t n1 = ni < -1000 ? -1000 : ni;      /* 2^n = 2^n1 2^n2, both normal */
-    int64_t n2 = ni - n1;
-    int64_t e1 = (n1 + 1023) << 52, e2 = (n2 + 1023) << 52;
-    double s1, s2;
-    memcpy(&s1, &e1, sizeof s1);
-    memcpy(&s2, &e2, sizeof s2);
-    return p * s1 * s2;
+    int64_t e = (kb - sb + 1023) << 52; /* 2^n, n in [-1022, 0] */
+    double sc;
+    memcpy(&sc, &e, sizeof sc);
+    return small ? 0.0 : p * sc;
 }
+
+/* The largest absolute error underflow adds to the scaled forward variables of one frame (their mass <= 1): K + 1
+ * roundings in the subnormal range per state, and K densities flushed to zero (exp_nonpos). */
+static inline double underflow_unit(int64_t K) { return (double)((K + 1) * K) * U_MIN + 2.0 * (double)K * DBL_MIN; }
 
 /* ------------------------------------------------------------------------------------------- the chains */
 /* One model's Markov chain, padded to KP states (KP = 2, or a multiple of 4) with exact zeros, so that every
@@ -245,7 +242,7 @@ static int chains_build(chains_t *s, int64_t M, int64_t K, const double *start, 
         const int64_t NV, const int64_t NA, VT *be, VT *acc) {                                                     \
         const int64_t KP = NV * W, K = ch->K;                                                                      \
         const double *AT = ch->AT;                                                                                 \
-        const double kk = (double)((K + 1) * K) * U_MIN;                                                           \
+        const double kk = underflow_unit(K);                                                                       \
         double bound = 0.0;                                                                                        \
         const double ie = 1.0 / c_end;                                                                             \
         for (int64_t v = 0; v < NV; v++) be[v] = load_##VT(ch->fin + v * W) * ie;                                  \
@@ -630,7 +627,7 @@ static double forward_pair(int64_t L, const chain_t *ch, const double *b, double
     double v = forward_one(L, ch, b, NULL, s->ic, &l0, &c_end, &smin, &ok, s->cw);
     *flag = 1;
     if (!ok) return v;
-    const double kk = (double)((ch->K + 1) * ch->K) * U_MIN;
+    const double kk = underflow_unit(ch->K);
     if (kk * (ch->rho * (double)L / smin + s->ic[L - 1] / c_end) <= tol) { *flag = 0; return v; }
     if (l0 - v <= limit) { *flag = 0; return v; }
     double bound = backward_one(L, ch, b, c_end, s->ic, NULL, NULL, s->cw);
@@ -834,6 +831,19 @@ static void fused_free(fused_t *f) {
     chains_free(&f->cs);
 }
 
+/* Exact log P(x | model m) of one sequence x [L, D]: emissions, the scaled forward pass with its bounds, the exact
+ * log-space recursion when they do not vouch for it. */
+static double score_pair(int64_t L, const double *x, int64_t m, const chains_t *cs, const gauss_t *gs,
+                         pair_scratch_t *s, double tol) {
+    const chain_t *ch = cs->c + m;
+    double shift = gauss_emissions(L, x, NULL, gs, m, NULL, s->b, ch->KP, s->work);
+    int flag;
+    double v = forward_pair(L, ch, s->b, tol, s, &flag, loss_limit(L, cs->K));
+    if (!flag) return v + shift;
+    gauss_emissions(L, x, NULL, gs, m, s->logb, s->b, ch->KP, s->work); /* the exact recursion, on log densities */
+    return forward_log_one(L, cs->K, s->logb, ch->lstart, ch->lA, ch->lend, s->la);
+}
+
 /* gauss_score(P, T, D, K, M, X [N, T, D], seq [P], len [N], model [P], log_start [M, K], log_trans [M, K, K],
  *             log_end [M, K] or 0, means [M, K, D], cov (variances [M, K, D] or Cholesky [M, K, D, D]), full,
  *             out ll [P], tol) -> True, or False when a frame is not finite
@@ -868,19 +878,284 @@ static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
             if (z != 0.0) { bad = 1; break; }
             checked = n;
         }
-        const chain_t *ch = cs.c + m;
-        double shift = gauss_emissions(L, x, NULL, &gs, m, NULL, s.b, ch->KP, s.work);
-        int flag;
-        double v = forward_pair(L, ch, s.b, tol, &s, &flag, loss_limit(L, K));
-        if (flag) { /* the exact log-space recursion, on the log densities */
-            gauss_emissions(L, x, NULL, &gs, m, s.logb, s.b, ch->KP, s.work);
-            v = forward_log_one(L, K, s.logb, ch->lstart, ch->lA, ch->lend, s.la);
-        } else {
-            v += shift;
-        }
-        ll[p] = v;
+        ll[p] = score_pair(L, x, m, &cs, &gs, &s, tol);
     }
     Py_END_ALLOW_THREADS
+    fused_free(&f);
+    return PyBool_FromLong(!bad);
+}
+
+/* ------------------------------------------------------------------- fused Gaussian scoring, 8 lanes */
+/* gauss_score_lanes(N, T, D, K, M, X [N, T, D], len [N], order [N] (the sequences by decreasing length), log_start,
+ *                   log_trans, log_end or 0, means, cov, full, out ll [M, N], tol) -> True, or False when a frame
+ *                   is not finite
+ * Every sequence under every model (the bank's cross product): sequences sorted by length are interleaved eight
+ * to a vector once, then each model runs its recursion on eight sequences at a time (emissions in the difference
+ * form, exp(log b_k - g_max) <= 1 with g_max the model's largest log normaliser, the chain's non-zero entries
+ * only, rescaling by exact powers of two when a lane's mass falls below 2^-64). Each pair is vouched for by the
+ * mixing or the decay bound of forward_pair; the pairs neither vouches for are recomputed by score_pair. */
+typedef double v8 __attribute__((vector_size(64)));
+typedef long long v8i __attribute__((vector_size(64)));
+#define LANES 8
+#define LANES_MAX_K 32
+
+static inline v8 vsel(v8i mask, v8 a, v8 b) { return (v8)((mask & (v8i)a) | (~mask & (v8i)b)); }
+
+/* exp_nonpos on eight lanes at once, written with vector operations (the same steps and constants). */
+static inline __attribute__((always_inline)) v8 exp_v8(v8 x) {
+    const double shifter = 6755399441055744.0;
+    int64_t sbits;
+    memcpy(&sbits, &shifter, sizeof sbits);
+    const v8i small = x < EXP_FLUSH_BELOW;
+    x = vsel(small, (v8){0}, x);
+    const v8 kd = x * 1.4426950408889634 + shifter;
+    const v8 n = kd - shifter;
+    v8 r = x - n * 6.93147180369123816490e-01;
+    r = r - n * 1.90821492927058770002e-10;
+    v8 p = r * 1.6059043836821613e-10 + 2.08767569878681e-09;
+#define EXP_STEP(c) p = p * r + (c);
+    EXP_TAYLOR(EXP_STEP)
+#undef EXP_STEP
+    const v8 sc = (v8)(((v8i)kd - sbits + 1023) << 52);
+    return vsel(small, (v8){0}, p * sc);
+}
+
+/* Two exp_v8 with their steps interleaved (two independent dependency chains in flight). */
+static inline __attribute__((always_inline)) void exp2_v8(v8 *xa, v8 *xb) {
+    const double shifter = 6755399441055744.0;
+    int64_t sbits;
+    memcpy(&sbits, &shifter, sizeof sbits);
+    const v8i sa = *xa < EXP_FLUSH_BELOW, sb = *xb < EXP_FLUSH_BELOW;
+    const v8 a = vsel(sa, (v8){0}, *xa), b = vsel(sb, (v8){0}, *xb);
+    const v8 ka = a * 1.4426950408889634 + shifter, kb = b * 1.4426950408889634 + shifter;
+    const v8 na = ka - shifter, nb = kb - shifter;
+    const v8 ra = (a - na * 6.93147180369123816490e-01) - na * 1.90821492927058770002e-10;
+    const v8 rb = (b - nb * 6.93147180369123816490e-01) - nb * 1.90821492927058770002e-10;
+    v8 pa = ra * 1.6059043836821613e-10 + 2.08767569878681e-09, pb = rb * 1.6059043836821613e-10 + 2.08767569878681e-09;
+#define EXP_STEP(c) pa = pa * ra + (c); pb = pb * rb + (c);
+    EXP_TAYLOR(EXP_STEP)
+#undef EXP_STEP
+    *xa = vsel(sa, (v8){0}, pa * (v8)(((v8i)ka - sbits + 1023) << 52));
+    *xb = vsel(sb, (v8){0}, pb * (v8)(((v8i)kb - sbits + 1023) << 52));
+}
+
+typedef struct {
+    double g[LANES_MAX_K], gmax, start[LANES_MAX_K], fin[LANES_MAX_K], rho;
+} lane_model_t;
+
+static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, lane_model_t *lm) {
+    const int64_t K = ch->K;
+    lm->gmax = -INFINITY;
+    for (int64_t k = 0; k < K; k++) lm->gmax = gs->g[m * K + k] > lm->gmax ? gs->g[m * K + k] : lm->gmax;
+    for (int64_t k = 0; k < K; k++) {
+        lm->g[k] = gs->g[m * K + k] - lm->gmax;
+        lm->start[k] = ch->start[k];
+        lm->fin[k] = ch->fin[k];
+    }
+    lm->rho = ch->rho;
+}
+
+/* One model on one block of eight sequences xb [Tb, D, 8] with lengths Lb[8] (descending). Writes the complete
+ * log-likelihoods ll[8] and flag[8] (1: neither bound vouches for the pair). K is a constant in the fixed-size
+ * instances (all loops over states unrolled); BAND2 = 1: every transition goes from state j - 1 or j to j (a
+ * left-right chain with jumps of one state), so the transition step costs 2 K products instead of K^2. */
+static inline __attribute__((always_inline)) void lanes_impl(
+    int64_t Tb, int64_t D, const int64_t K, const int BAND2, const double *xb, const int64_t *Lb, const chain_t *ch,
+    const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {
+    const int64_t KP = ch->KP;
+    const double *A = ch->A, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;
+    const double *chol = gs->full ? gs->chol + m * K * D * D : NULL;
+    const double kk = underflow_unit(K);
+    v8 al[LANES_MAX_K], bk[LANES_MAX_K], nw[LANES_MAX_K], z[16];
+    v8 smin = {0}, s0 = {0}, last_scale = {0};
+    v8i E = {0}, bad = {0};
+    int64_t next = 0; /* the last `next` lanes have ended */
+    for (int64_t t = 0; t < Tb; t++) {
+        const double *xt = xb + t * D * LANES;
+        for (int64_t k = 0; k < K; k++) {
+            const double *mu = mean + k * D, *h = hp + k * D;
+            v8 acc = {0};
+            if (!chol) {
+                for (int64_t d = 0; d < D; d++) {
+                    v8 xd;
+                    memcpy(&xd, xt + d * LANES, sizeof xd);
+                    const v8 e = xd - mu[d];
+                    acc += (h[d] * e) * e;
+                }
+                acc = lm->g[k] - acc;
+            } else {
+                const double *Lk = chol + k * D * D;
+                for (int64_t i = 0; i < D; i++) {
+                    v8 zi;
+                    memcpy(&zi, xt + i * LANES, sizeof zi);
+                    zi -= mu[i];
+                    for (int64_t j = 0; j < i; j++) zi -= Lk[i * D + j] * z[j];
+                    zi *= h[i];
+                    z[i] = zi;
+                    acc += zi * zi;
+                }
+                acc = lm->g[k] - 0.5 * acc;
+            }
+            bk[k] = acc;
+        }
+        for (int64_t k = 0; k + 1 < K; k += 2) exp2_v8(bk + k, bk + k + 1);
+        if (K % 2) bk[K - 1] = exp_v8(bk[K - 1]);
+        v8 s = {0};
+        if (t == 0) {
+            for (int64_t k = 0; k < K; k++) { al[k] = lm->start[k] * bk[k]; s += al[k]; }
+            s0 = s;
+            smin = s;
+        } else {
+            if (BAND2) {
+                _Pragma("GCC unroll 16")
+                for (int64_t j = 0; j < K; j++)
+                    nw[j] = j ? A[(j - 1) * KP + j] * al[j - 1] + A[j * KP + j] * al[j] : A[0] * al[0];
+            } else {
+                for (int64_t j = 0; j < K; j++) nw[j] = (v8){0};
+                _Pragma("GCC unroll 16")
+                for (int64_t i = 0; i < K; i++) {
+                    const v8 a = al[i];
+                    const double *row = A + i * KP;
+                    _Pragma("GCC unroll 16")
+                    for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;
+                }
+            }
+            for (int64_t j = 0; j < K; j++) { al[j] = nw[j] * bk[j]; s += al[j]; }
+            smin = vsel(s < smin, s, smin);
+        }
+        /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */
+        v8i lo = (s < RESCALE_BELOW) | (t == 0 ? (v8i){-1, -1, -1, -1, -1, -1, -1, -1} : (v8i){0});
+        bad |= ~(s >= DBL_MIN) & lo;
+        v8i ex = lo & ((((v8i)s >> 52) & 0x7ff) - 1022);
+        const v8 scale = (v8)((1023 - ex) << 52);
+        for (int64_t k = 0; k < K; k++) al[k] *= scale;
+        E += ex;
+        last_scale = scale;
+        while (next < LANES && Lb[LANES - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */
+            const int l = (int)(LANES - 1 - next);
+            double c_end = 0.0;
+            for (int64_t k = 0; k < K; k++) c_end += al[k][l] * lm->fin[k];
+            const double lr = (double)E[l] * 0.6931471805599453 + log(c_end);
+            const double L = (double)Lb[l];
+            const int ok = !bad[l] && c_end > 0.0 && isfinite(lr);
+            const int mixing = kk * (lm->rho * L / smin[l] + last_scale[l] / c_end) <= tol;
+            const int decay = log(s0[l]) - lr <= loss_limit(Lb[l], K);
+            ll[l] = lr + L * lm->gmax;
+            flag[l] = !(ok && (mixing || decay));
+            next++;
+        }
+        if (next == LANES) break;
+    }
+}
+
+#define DEFINE_LANES(K_)                                                                                          \
+    MULTIVERSION static void lanes_d##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,              \
+                                         const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
+                                         double tol, double *ll, int *flag) {                                     \
+        lanes_impl(Tb, D, K_, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                           \
+    }                                                                                                             \
+    MULTIVERSION static void lanes_b##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,              \
+                                         const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
+                                         double tol, double *ll, int *flag) {                                     \
+        lanes_impl(Tb, D, K_, 1, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                           \
+    }
+DEFINE_LANES(1) DEFINE_LANES(2) DEFINE_LANES(3) DEFINE_LANES(4) DEFINE_LANES(5) DEFINE_LANES(6) DEFINE_LANES(7)
+DEFINE_LANES(8) DEFINE_LANES(9) DEFINE_LANES(10) DEFINE_LANES(11) DEFINE_LANES(12) DEFINE_LANES(13)
+DEFINE_LANES(14) DEFINE_LANES(15) DEFINE_LANES(16)
+
+MULTIVERSION static void lanes_dn(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,
+                                  const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll,
+                                  int *flag) {
+    lanes_impl(Tb, D, ch->K, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);
+}
+
+/* Whether every transition of the chain goes from state j - 1 or j to j. */
+static int band2(const chain_t *ch) {
+    for (int64_t i = 0; i < ch->K; i++)
+        for (int64_t j = 0; j < ch->K; j++)
+            if (ch->A[i * ch->KP + j] != 0.0 && (j < i || j > i + 1)) return 0;
+    return 1;
+}
+
+/* The instance for the chain: fixed K up to 16, dense or banded. */
+static void lanes_block(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,
+                        const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag,
+                        int banded) {
+    switch (ch->K * 2 + (banded != 0)) {
+#define LANES_CASE(K_) case 2 * K_: lanes_d##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break; \
+                       case 2 * K_ + 1: lanes_b##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;
+    LANES_CASE(1) LANES_CASE(2) LANES_CASE(3) LANES_CASE(4) LANES_CASE(5) LANES_CASE(6) LANES_CASE(7) LANES_CASE(8)
+    LANES_CASE(9) LANES_CASE(10) LANES_CASE(11) LANES_CASE(12) LANES_CASE(13) LANES_CASE(14) LANES_CASE(15)
+    LANES_CASE(16)
+#undef LANES_CASE
+    default: lanes_dn(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag);
+    }
+}
+
+static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
+    long long N, T, D, K, M;
+    unsigned long long px, plen, porder, pls, plt, ple, pmean, pcov, pll;
+    int full;
+    double tol;
+    if (!PyArg_ParseTuple(args, "LLLLLKKKKKKKKiKd", &N, &T, &D, &K, &M, &px, &plen, &porder, &pls, &plt, &ple, &pmean,
+                          &pcov, &full, &pll, &tol))
+        return NULL;
+    if (K > LANES_MAX_K || D > 16) { PyErr_SetString(PyExc_ValueError, "gauss_score_lanes: K <= 32, D <= 16"); return NULL; }
+    const double *X = (const double *)px;
+    const int64_t *len = (const int64_t *)plen;
+    double *ll = (double *)pll;
+    fused_t f;
+    if (!fused_setup(&f, M, T, D, K, pls, plt, ple, pmean, pcov, full)) return PyErr_NoMemory();
+    const int64_t NB = (N + LANES - 1) / LANES;
+    int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * LANES));
+    double *xb = (double *)malloc(sizeof(double) * (size_t)(NB * T * D * LANES));
+    lane_model_t *lms = (lane_model_t *)malloc(sizeof(lane_model_t) * (size_t)M);
+    int *flags = (int *)malloc(sizeof(int) * (size_t)(M * N));
+    if (!order || !xb || !lms || !flags) {
+        free(order); free(xb); free(lms); free(flags); fused_free(&f);
+        return PyErr_NoMemory();
+    }
+    int bad = 0;
+    Py_BEGIN_ALLOW_THREADS
+    double z = 0.0;
+    for (int64_t n = 0; n < N; n++)
+        for (int64_t i = 0; i < len[n] * D; i++) z += X[n * T * D + i] - X[n * T * D + i];
+    bad = z != 0.0; /* NaN unless every frame is finite */
+    if (!bad) {
+        memcpy(order, (const int64_t *)porder, sizeof(int64_t) * (size_t)N);
+        for (int64_t i = N; i < NB * LANES; i++) order[i] = order[N - 1]; /* idle lanes repeat the last sequence */
+        for (int64_t blk = 0; blk < NB; blk++) {
+            double *o = xb + blk * T * D * LANES;
+            for (int l = 0; l < LANES; l++) {
+                const int64_t n = order[blk * LANES + l], L = len[n];
+                const double *x = X + n * T * D;
+                for (int64_t t = 0; t < T; t++)
+                    for (int64_t d = 0; d < D; d++) o[(t * D + d) * LANES + l] = t < L ? x[t * D + d] : 0.0;
+            }
+        }
+        for (int64_t m = 0; m < M; m++) lane_model(f.cs.c + m, &f.gs, m, lms + m);
+        for (int64_t m = 0; m < M; m++) {
+            const int banded = band2(f.cs.c + m);
+            for (int64_t blk = 0; blk < NB; blk++) {
+                int64_t Lb[LANES];
+                double lb[LANES];
+                int fl[LANES];
+                for (int l = 0; l < LANES; l++) Lb[l] = len[order[blk * LANES + l]];
+                lanes_block(Lb[0], D, xb + blk * T * D * LANES, Lb, f.cs.c + m, lms + m, &f.gs, m, tol, lb, fl,
+                            banded);
+                for (int l = 0; l < LANES && blk * LANES + l < N; l++) {
+                    const int64_t n = order[blk * LANES + l];
+                    ll[m * N + n] = lb[l];
+                    flags[m * N + n] = fl[l];
+                }
+            }
+        }
+        for (int64_t m = 0; m < M; m++)
+            for (int64_t n = 0; n < N; n++)
+                if (flags[m * N + n]) ll[m * N + n] = score_pair(len[n], X + n * T * D, m, &f.cs, &f.gs, &f.s, tol);
+    }
+    Py_END_ALLOW_THREADS
+    free(order); free(xb); free(lms); free(flags);
     fused_free(&f);
     return PyBool_FromLong(!bad);
 }
@@ -980,6 +1255,62 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------------- frame statistics of a batch */
+/* frame_stats(B, T, D, M, X [B, T, D], len [B], owner [B], w [B], center [M, D], worst [M], count [M], mode)
+ * mode 1: center = each model's weighted mean frame (cimodel.hmm.em.frame_centers); then, both modes,
+ * worst[m] = the largest |x_d - center_d| over model m's frames (NaN when one is NaN) and count[m] = its number
+ * of frames (cimodel.hmm.em.check_magnitude). */
+static PyObject *py_frame_stats(PyObject *self, PyObject *args) {
+    long long B, T, D, M;
+    unsigned long long px, plen, powner, pw, pcenter, pworst, pcount;
+    int mode;
+    if (!PyArg_ParseTuple(args, "LLLLKKKKKKKi", &B, &T, &D, &M, &px, &plen, &powner, &pw, &pcenter, &pworst,
+                          &pcount, &mode))
+        return NULL;
+    const double *X = (const double *)px, *w = (const double *)pw;
+    const int64_t *len = (const int64_t *)plen, *owner = (const int64_t *)powner;
+    double *center = (double *)pcenter, *worst = (double *)pworst, *count = (double *)pcount;
+    double *acc = (double *)calloc((size_t)(M * (D + 2)), sizeof(double));
+    if (!acc) return PyErr_NoMemory();
+    double *wsum = acc + M * D;
+    int *nan = (int *)(wsum + M);
+    Py_BEGIN_ALLOW_THREADS
+    for (int64_t m = 0; m < M; m++) { worst[m] = -INFINITY; count[m] = 0.0; }
+    if (mode == 1) {
+        for (int64_t b = 0; b < B; b++) {
+            const int64_t m = owner[b], L = len[b];
+            const double *x = X + b * T * D;
+            double *a = acc + m * D;
+            for (int64_t t = 0; t < L; t++)
+                for (int64_t d = 0; d < D; d++) a[d] += w[b] * x[t * D + d];
+            wsum[m] += w[b] * (double)L;
+        }
+        for (int64_t m = 0; m < M; m++) {
+            const double c = wsum[m] > DBL_MIN ? wsum[m] : DBL_MIN;
+            for (int64_t d = 0; d < D; d++) center[m * D + d] = acc[m * D + d] / c;
+        }
+    }
+    for (int64_t b = 0; b < B; b++) {
+        const int64_t m = owner[b], L = len[b];
+        const double *x = X + b * T * D, *c = center + m * D;
+        double mx = worst[m];
+        int bad = 0;
+        for (int64_t t = 0; t < L; t++)
+            for (int64_t d = 0; d < D; d++) {
+                const double v = fabs(x[t * D + d] - c[d]);
+                bad |= v != v;
+                mx = v > mx ? v : mx;
+            }
+        worst[m] = mx;
+        nan[m] |= bad;
+        count[m] += (double)L;
+    }
+    for (int64_t m = 0; m < M; m++) if (nan[m]) worst[m] = NAN;
+    Py_END_ALLOW_THREADS
+    free(acc);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"forward", py_forward, METH_VARARGS, "Scaled forward pass of P pairs with an underflow bound."},
     {"forward_backward", py_forward_backward, METH_VARARGS, "Scaled forward-backward posteriors of P pairs."},
@@ -987,7 +1318,9 @@ static PyMethodDef methods[] = {
     {"forward_log", py_forward_log, METH_VARARGS, "Exact log-space forward pass of P pairs."},
     {"forward_backward_log", py_forward_backward_log, METH_VARARGS, "Exact log-space posteriors of P pairs."},
     {"gauss_score", py_gauss_score, METH_VARARGS, "Exact log-likelihoods of P (sequence, Gaussian HMM) pairs."},
+    {"gauss_score_lanes", py_gauss_score_lanes, METH_VARARGS, "Exact log-likelihoods of N sequences x M models."},
     {"gauss_estep", py_gauss_estep, METH_VARARGS, "Baum-Welch sufficient statistics of Gaussian HMMs."},
+    {"frame_stats", py_frame_stats, METH_VARARGS, "Per-model mean frame, largest deviation and frame count."},
     {NULL, NULL, 0, NULL},
 };
 

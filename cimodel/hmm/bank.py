@@ -1,15 +1,16 @@
 """``HMMBank``: many HMMs stacked so that N sequences are scored against M models in one call.
 
-This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18). Two ways, the
-same numbers:
+This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18). Gaussian HMMs on
+the CPU without autograd: one compiled call computes the emissions and the exact recursions of every pair
+(:meth:`~cimodel.hmm.params.StackedParams.score_cross`: eight sequences per vector for many pairs, one pair at a
+time for few). Otherwise (autograd, an accelerator, mixtures, the kernels off) two ways, the same numbers:
 
 * many (model, sequence) pairs of Gaussian HMMs: the fused scaled recursion
   (:func:`cimodel.hmm.scaled.forward_loglik_shared_gaussian`): each frame's emissions of all pairs come from
   one matrix product and each forward step is one batched ``[M, K, K] @ [M, K, N]`` product;
-* few pairs, long sequences, or mixture emissions: one compiled call computing the emissions and the recursion of
-  every pair (:meth:`~cimodel.hmm.params.StackedParams.score_fused`), or for mixtures the emissions of all pairs in
-  cache-sized pieces, then the compiled per-frame recursion over all pairs
-  (:func:`cimodel.hmm.scaled.forward_pairs`); no Python loop over frames.
+* few pairs, long sequences, or mixture emissions: the emissions of all pairs in cache-sized pieces, then the
+  compiled per-frame recursion over all pairs (:func:`cimodel.hmm.scaled.forward_pairs`); no Python loop over
+  frames.
 
 Both are exact (underflow bound and log-space fallback) and bounded in memory (sequences are scored in pieces).
 """
@@ -85,8 +86,16 @@ class HMMBank(nn.Module):
         """
         m0 = self.models[0]
         min_len = max(m.min_length for m in self.models)
-        seqs = validate_sequences(sequences, m0.n_features, dtype=m0.dtype, device=m0.device, min_length=min_len)
+        grad = torch.is_grad_enabled() and any(t.requires_grad for m in self.models for t in m._parameters.values())
+        # without autograd the compiled kernel checks the frames; a NaN/Inf is named by the full validation below
+        seqs = validate_sequences(sequences, m0.n_features, dtype=m0.dtype, device=m0.device, min_length=min_len,
+                                  check_finite=grad)
         X, lengths = pad_sequences(seqs)
+        if not grad:
+            ll = self.stacked().to(torch.float64).score_cross(X.to(torch.float64), lengths)
+            if ll is not None:  # emissions and recursions of all pairs in one compiled call
+                return ll.T.to(m0.dtype)
+            validate_sequences(seqs, m0.n_features, min_length=min_len)  # NaN/Inf raise here
         p = self.stacked(differentiable=True)
         N, M, K = X.shape[0], len(self.models), m0.n_states
         fused = isinstance(p, StackedParams) and (
@@ -101,11 +110,6 @@ class HMMBank(nn.Module):
         p = p.to(torch.float64)
         N, T, _ = X.shape
         M, K = p.log_startprob.shape
-        dev = X.device
-        ll = p.score_fused(X, lengths, torch.arange(N, device=dev).repeat(M),
-                           torch.arange(M, device=dev).repeat_interleave(N))
-        if ll is not None:  # emissions and recursion in one compiled call
-            return ll.reshape(M, N).T
         n = max(1, min(N, PAIRS_PIECE // max(1, M * T * K)))
         out = []
         for i in range(0, N, n):

@@ -12,6 +12,7 @@ paper's over-weighting re-estimation (Sec. IV-B). The driver follows hmmlearn's 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import fields, replace
 from typing import Any
@@ -19,6 +20,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from . import kernels
 from .init import masks
 from .monitor import ConvergenceMonitor, log
 from .mstep import Priors, Update, transition_m_step
@@ -93,8 +95,14 @@ def m_step(stats: SufficientStatistics, previous: Any, start_mask: Tensor, trans
     return replace(new, log_startprob=log_start, log_transmat=log_trans)
 
 
+def _compiled(X: Tensor, *others: Tensor) -> bool:
+    return X.dtype == torch.float64 and all(t.dtype == torch.float64 for t in others) and kernels.usable(X)
+
+
 def frame_centers(X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, n_models: int) -> Tensor:
     """Each model's weighted mean frame ``[M, D]`` (the centre its statistics' moments are taken about)."""
+    if _compiled(X, w):
+        return kernels.frame_stats(X, lengths, owner, w, n_models)[0]
     t = torch.arange(X.shape[1], device=X.device)
     valid = (t[None, :] < lengths[:, None]).to(X.dtype) * w[:, None]
     cnt = torch.zeros(n_models, dtype=X.dtype, device=X.device).index_add_(0, owner, valid.sum(1))
@@ -114,12 +122,16 @@ def check_magnitude(X: Tensor, lengths: Tensor, owner: Tensor, center: Tensor, d
     Raises:
         ValueError: naming the model, the largest deviation and the limit; suggests rescaling the features.
     """
-    t = torch.arange(X.shape[1], device=X.device)
-    valid = t[None, :] < lengths[:, None]
-    dev = ((X - center[owner].unsqueeze(1)).abs().amax(-1) * valid).amax(-1)  # [B]
     M = center.shape[0]
-    worst = torch.full((M,), float("-inf"), dtype=dev.dtype, device=dev.device).scatter_reduce_(0, owner, dev, "amax")
-    n = torch.zeros(M, dtype=dev.dtype, device=dev.device).index_add_(0, owner, lengths.to(dev.dtype))
+    if _compiled(X, center):
+        _, worst, n = kernels.frame_stats(X, lengths, owner, torch.ones(X.shape[0], dtype=X.dtype), M, center)
+    else:
+        t = torch.arange(X.shape[1], device=X.device)
+        valid = t[None, :] < lengths[:, None]
+        dev = ((X - center[owner].unsqueeze(1)).abs().amax(-1) * valid).amax(-1)  # [B]
+        worst = torch.full((M,), float("-inf"), dtype=dev.dtype, device=dev.device).scatter_reduce_(0, owner, dev,
+                                                                                                   "amax")
+        n = torch.zeros(M, dtype=dev.dtype, device=dev.device).index_add_(0, owner, lengths.to(dev.dtype))
     limit = torch.sqrt(torch.finfo(dtype).max * min(1.0, min_covar) / (16.0 * n * X.shape[-1]))
     bad = ~(worst <= limit)  # NaN (an overflowing centre) is bad too
     if bool(bad.any()):
@@ -209,7 +221,10 @@ def fit_models(
         center = frame_centers(X, lengths, owner, w, M)
         check_magnitude(X, lengths, owner, center, dt, m0.min_covar)
         frames = Frames(X, owner, center)
-        params = family.stack(models, n_states=K).to(WORK_DTYPE)
+        if M == 1 and m0.n_states == K and hasattr(m0, "stacked_work"):
+            params = m0.stacked_work()  # cached while the parameters do not change
+        else:
+            params = family.stack(models, n_states=K).to(WORK_DTYPE)
         initialised = [""] * M
         if init:
             initialised = [m.letters_to_initialise(warn=warn, who=_who(models, i)) for i, m in enumerate(models)]
@@ -220,19 +235,23 @@ def fit_models(
             _warn_degenerate(models, seqs, owners)
         priors = family.stack_priors(models, K, WORK_DTYPE, dev)
         monitors = [ConvergenceMonitor(tols[i], iters[i], m.verbose) for i, m in enumerate(models)]
-        active = torch.tensor([n > 0 for n in iters], dtype=torch.bool, device=dev)
+        active = [n > 0 for n in iters]
         final_stats: SufficientStatistics | None = None
         for it in range(max(iters)):
-            if not bool(active.any()):
+            if not any(active):
                 break
             stats = e_step(params, X, lengths, owner, w, M, center, frames)
             new = m_step(stats, params, start_mask, trans_mask, m0.min_covar, priors, fitted)
-            params = new if bool(active.all()) else new.where(active, params)
-            final_stats = stats if final_stats is None or bool(active.all()) else stats.where(active, final_stats)
-            for i in active.nonzero().flatten().tolist():
-                monitors[i].report(float(stats.loglik[i]), warn=warn, who=_who(models, i))
-                if monitors[i].converged:
-                    active[i] = False
+            if all(active):
+                params, final_stats = new, stats
+            else:
+                mask = torch.tensor(active, dtype=torch.bool, device=dev)
+                params = new.where(mask, params)
+                final_stats = stats if final_stats is None else stats.where(mask, final_stats)
+            for i, ll in enumerate(stats.loglik.tolist()):
+                if active[i]:
+                    monitors[i].report(ll, warn=warn, who=_who(models, i))
+                    active[i] = not monitors[i].converged
         if final_stats is None or max(iters) == 0 or min(iters) == 0:  # models that only initialise
             stats0 = e_step(params, X, lengths, owner, w, M, center, frames)
             zero = torch.tensor([n == 0 for n in iters], dtype=torch.bool, device=dev)
@@ -268,6 +287,11 @@ def _warn_degenerate(models: Sequence[Any], seqs: Sequence[Tensor], owners: Sequ
                         "a degenerate solution.", _who(models, i), n, data[i])
 
 
+@functools.lru_cache(maxsize=None)
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
 def check_finite(params: Any, stats: SufficientStatistics | None = None) -> None:
     """The last guard before parameters are stored: nothing non-finite reaches a model.
 
@@ -277,12 +301,16 @@ def check_finite(params: Any, stats: SufficientStatistics | None = None) -> None
         ValueError: naming the first model with a NaN/Inf parameter or statistic.
     """
     parts = []
-    for f in fields(params):
-        v = getattr(params, f.name)
+    for name in _field_names(type(params)):
+        v = getattr(params, name)
         if isinstance(v, Tensor):
-            parts.append(v.exp() if f.name.startswith("log_") else v)
+            parts.append(v.exp() if name.startswith("log_") else v)
     if stats is not None:
         parts += stats._counts()
+    # one reduction first: the sum is finite when every entry is (finite entries whose sum overflows are checked
+    # one by one below, and pass)
+    if bool(torch.isfinite(torch.cat([t.reshape(-1) for t in parts]).sum())):
+        return
     for t in parts:
         bad = ~torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
         if bool(bad.any()):

@@ -19,7 +19,9 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
     _kernels = None
 
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
-           "forward_backward_log", "gauss_score", "gauss_estep"]
+           "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "LANES_MAX_K"]
+
+LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes (and n_features <= 16)
 
 _enabled = _kernels is not None and os.environ.get("CIMODEL_KERNELS", "1") != "0"
 _F64 = torch.float64
@@ -185,6 +187,28 @@ def gauss_score(X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor, log_star
     return ll if finite else None
 
 
+def gauss_score_lanes(X: Tensor, lengths: Tensor, log_start: Tensor, log_trans: Tensor, log_end: Tensor | None,
+                      means: Tensor, covars: Tensor, tol: float = EPS) -> Tensor | None:
+    """Exact ``log P(x_n | model m)`` of every sequence under every model -> ``[M, N]`` (arguments as
+    :func:`gauss_score`), eight sequences per vector: what many pairs need (``n_states <= 32``, ``D <= 16``).
+
+    Returns:
+        ``None`` when a frame is not finite.
+    """
+    N, T, D = X.shape
+    M, K = log_start.shape
+    X, lengths = _c(X), _c(lengths, torch.int64)
+    order = torch.sort(lengths, descending=True, stable=True).indices.contiguous()
+    log_start, log_trans = _c(log_start), _c(log_trans)
+    log_end = None if log_end is None else _c(log_end)
+    means, covars, full = _gauss(means, covars)
+    ll = torch.empty(M, N, dtype=_F64)
+    finite = _kernels.gauss_score_lanes(N, T, D, K, M, X.data_ptr(), lengths.data_ptr(), order.data_ptr(),
+                                        log_start.data_ptr(), log_trans.data_ptr(), _ptr(log_end), means.data_ptr(),
+                                        covars.data_ptr(), full, ll.data_ptr(), float(tol))
+    return ll if finite else None
+
+
 def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_start: Tensor, log_trans: Tensor,
                 log_end: Tensor | None, means: Tensor, covars: Tensor, center: Tensor | None, tol: float = EPS
                 ) -> dict[str, Tensor]:
@@ -212,3 +236,18 @@ def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_
                          covars.data_ptr(), full, _ptr(center), float(tol), *(out[k].data_ptr() for k in
                          ("start", "trans", "post", "obs", "obs2", "loglik", "weight")))
     return out
+
+
+def frame_stats(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_models: int,
+                center: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Per model of a padded batch ``X [B, T, D]``: its weighted mean frame (``center [M, D]``, computed when not
+    given), the largest ``|x_d - center_d|`` over its frames (NaN when one is NaN) and its number of frames."""
+    B, T, D = X.shape
+    X, lengths, owner, weights = _c(X), _c(lengths, torch.int64), _c(owner, torch.int64), _c(weights)
+    mode = 1 if center is None else 0
+    center = torch.empty(n_models, D, dtype=_F64) if center is None else _c(center).clone()
+    worst = torch.empty(n_models, dtype=_F64)
+    count = torch.empty(n_models, dtype=_F64)
+    _kernels.frame_stats(B, T, D, n_models, X.data_ptr(), lengths.data_ptr(), owner.data_ptr(), weights.data_ptr(),
+                         center.data_ptr(), worst.data_ptr(), count.data_ptr(), mode)
+    return center, worst, count

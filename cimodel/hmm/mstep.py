@@ -9,6 +9,7 @@ Parameters whose letter is not in a model's ``params`` are copied unchanged (fro
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -17,7 +18,7 @@ from torch import Tensor
 from . import covariance as cov
 from .statistics import SufficientStatistics
 
-__all__ = ["Priors", "Update", "transition_m_step", "gaussian_m_step", "keep"]
+__all__ = ["Priors", "ModelMask", "Update", "transition_m_step", "gaussian_m_step", "keep"]
 
 
 @dataclass
@@ -42,20 +43,37 @@ class Priors:
     weights: Tensor | None = None
 
 
+class ModelMask:
+    """A per-model boolean ``[M]`` that also knows, without a tensor operation, whether it is all True or all
+    False (the common case: every model updates the same letters)."""
+
+    def __init__(self, values: Sequence[bool], device: torch.device | str | None = None) -> None:
+        self.values = [bool(v) for v in values]
+        self.all, self.any = all(self.values), any(self.values)
+        self._device = device
+        self._tensor: Tensor | None = None
+
+    @property
+    def tensor(self) -> Tensor:
+        if self._tensor is None:
+            self._tensor = torch.tensor(self.values, dtype=torch.bool, device=self._device)
+        return self._tensor
+
+
 @dataclass
 class Update:
     """Which parameters each of ``M`` models re-estimates (hmmlearn's ``params`` letters), as ``[M]`` masks."""
 
-    s: Tensor
-    t: Tensor
-    m: Tensor
-    c: Tensor
-    w: Tensor | None = None
+    s: ModelMask
+    t: ModelMask
+    m: ModelMask
+    c: ModelMask
+    w: ModelMask | None = None
 
     @staticmethod
     def from_letters(letters: list[str], device: torch.device | str | None = None) -> "Update":
-        def mask(ch: str) -> Tensor:
-            return torch.tensor([ch in p for p in letters], dtype=torch.bool, device=device)
+        def mask(ch: str) -> ModelMask:
+            return ModelMask([ch in p for p in letters], device)
 
         return Update(mask("s"), mask("t"), mask("m"), mask("c"), mask("w"))
 
@@ -64,13 +82,13 @@ class Update:
         return Update.from_letters(["stmcw"] * M, device)
 
 
-def keep(mask: Tensor, new: Tensor, old: Tensor) -> Tensor:
+def keep(mask: ModelMask, new: Tensor, old: Tensor) -> Tensor:
     """``new`` where ``mask [M]`` is True, ``old`` (bit for bit) elsewhere."""
-    if bool(mask.all()):
+    if mask.all:
         return new
-    if not bool(mask.any()):
+    if not mask.any:
         return old
-    return torch.where(mask.reshape(-1, *([1] * (new.dim() - 1))), new, old)
+    return torch.where(mask.tensor.reshape(-1, *([1] * (new.dim() - 1))), new, old)
 
 
 def _dirichlet_map(counts: Tensor, prior: Tensor, mask: Tensor, previous_log: Tensor) -> Tensor:

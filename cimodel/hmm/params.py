@@ -29,6 +29,11 @@ __all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatibl
            "scatter", "pad_states", "version_key"]
 
 
+# Sequences from which the bank's kernel runs eight sequences per vector (gauss_score_lanes) rather than one pair at
+# a time (gauss_score): the crossover measured over T = 100 and 2,000, K = 2-10, 10 models (one thread)
+LANES_MIN = 5
+
+
 def bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, Tensor]:
     """Allowed start states ``[K]`` and transitions ``[K, K]`` (False = structural zero).
 
@@ -102,6 +107,11 @@ class StackedChain:
         """Log-likelihoods ``[P]`` of the pairs (``X[seq[p]]``, model ``model[p]``) in one compiled call, or
         ``None`` where there is no such call (this emission model, the kernels off, autograd, a non-CPU or
         non-float64 input, a non-finite frame): the caller then runs its PyTorch path."""
+        return None
+
+    def score_cross(self, X: Tensor, lengths: Tensor) -> Tensor | None:
+        """Every sequence of ``X [N, T, D]`` under every model -> ``[M, N]`` in one compiled call, or ``None``
+        (as :meth:`score_fused`)."""
         return None
 
     def statistics_fused(self, X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_models: int,
@@ -183,6 +193,20 @@ class StackedParams(StackedChain):
             return None
         return kernels.gauss_score(X, lengths, seq, model, self.log_startprob, self.log_transmat, self.log_endprob,
                                    self.means, self.emission_covars())
+
+    def score_cross(self, X: Tensor, lengths: Tensor) -> Tensor | None:
+        """Eight sequences per vector (:func:`cimodel.hmm.kernels.gauss_score_lanes`) from :data:`LANES_MIN`
+        sequences on, one pair at a time (:meth:`score_fused`) below."""
+        if not self._fusable(X):
+            return None
+        N, D = X.shape[0], X.shape[-1]
+        M, K = self.log_startprob.shape
+        if N >= LANES_MIN and K <= kernels.LANES_MAX_K and D <= 16:
+            return kernels.gauss_score_lanes(X, lengths, self.log_startprob, self.log_transmat, self.log_endprob,
+                                             self.means, self.emission_covars())
+        ll = self.score_fused(X, lengths, torch.arange(N, device=X.device).repeat(M),
+                              torch.arange(M, device=X.device).repeat_interleave(N))
+        return None if ll is None else ll.reshape(M, N)
 
     def statistics_fused(self, X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_models: int,
                          center: Tensor | None) -> SufficientStatistics | None:
@@ -360,8 +384,11 @@ def stack_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any)
     Raises:
         ValueError: a prior whose shape does not broadcast to its parameter's.
     """
-    out: dict[str, list[Tensor]] = {k: [] for k in ("startprob", "transmat", "means", "means_weight", "covars",
-                                                   "covars_weight")}
+    names = ("startprob", "transmat", "means", "means_weight", "covars", "covars_weight")
+    scalar = _scalar_priors(models, K, dtype, device, names)
+    if scalar is not None:
+        return scalar
+    out: dict[str, list[Tensor]] = {k: [] for k in names}
     for m in models:
         k, D, ct = m.n_states, m.n_features, m.covariance_type
         cshape = {"spherical": (k, D), "diag": (k, D), "full": (k, D, D), "tied": (D, D)}[ct]
@@ -377,6 +404,30 @@ def stack_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any)
         for name, (t, dims, fill) in parts.items():
             out[name].append(pad_states(t, K, dims, fill))
     return Priors(**{k: torch.stack(v) for k, v in out.items()})
+
+
+def _scalar_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any, names: Sequence[str]
+                   ) -> Priors | None:
+    """:func:`stack_priors` when every prior is a plain number and no model is padded: a few ``full`` tensors
+    (broadcast views) instead of a dozen operations per model. ``None`` otherwise."""
+    if any(m.n_states != K for m in models):
+        return None
+    values = [[getattr(m, a) for m in models] for a in ("startprob_prior", "transmat_prior", "means_prior",
+                                                          "means_weight", "covars_prior", "covars_weight")]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for a in values for v in a):
+        return None
+    m0 = models[0]
+    M, D, ct = len(models), m0.n_features, m0.covariance_type
+    cshape = {"spherical": (K, D), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[ct]
+    shapes = [(K,), (K, K), (K, D), (K,), cshape, (K,)]
+
+    def stacked(vals: list[float], shape: tuple[int, ...]) -> Tensor:
+        if all(v == vals[0] for v in vals):
+            return torch.full((M, *shape), float(vals[0]), dtype=dtype, device=device)
+        t = torch.tensor([float(v) for v in vals], dtype=dtype, device=device)
+        return t.reshape(M, *([1] * len(shape))).expand(M, *shape)
+
+    return Priors(**{n: stacked(v, sh) for n, v, sh in zip(names, values, shapes)})
 
 
 def version_key(models: Sequence[Any]) -> tuple | None:

@@ -84,9 +84,10 @@ def validate_sequences(
             raise ValueError(f"{name.format(i=i)} has {t.shape[1]} features, {name.format(i=0)} has {d0}")
     if not check_finite:
         return out
-    # one finiteness check for the whole batch (same dtype/device), then locate the culprit
+    # one finiteness check for the whole batch (same dtype/device): the sum is finite when every frame is (finite
+    # frames whose sum overflows are checked one by one, and pass); then locate the culprit
     same = all(t.dtype == out[0].dtype and t.device == out[0].device for t in out)
-    if not same or not bool(torch.isfinite(out[0] if len(out) == 1 else torch.cat(out)).all()):
+    if not same or not bool(torch.isfinite((out[0] if len(out) == 1 else torch.cat(out)).sum())):
         for i, t in enumerate(out):
             if not torch.isfinite(t).all():
                 bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
