@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import os
 from collections.abc import Sequence
 from typing import Any, BinaryIO, Literal
@@ -49,7 +50,7 @@ from .params import (
 from .sampling import default_generator, sample_stacked
 from .trajectory import generalized_trajectory
 from .sequences import pad_sequences, sequence_weights, validate_sequences
-from .records import check_gaussian_record
+from .records import DTYPES, check_gaussian_record
 from .serialization import CheckpointError, atomic_save, load_checked
 
 CovarianceType = Literal["diag", "full"]
@@ -97,14 +98,12 @@ class GaussianHMM(nn.Module):
         seed: int = 0,
     ) -> None:
         super().__init__()
-        if n_states < 1 or n_features < 1:
-            raise ValueError(f"n_states and n_features must be >= 1, got {n_states}, {n_features}")
+        _check_settings(n_states=n_states, n_features=n_features, max_jump=max_jump, min_covar=min_covar,
+                        n_iter=n_iter, tol=tol, dtype=dtype, seed=seed)
         if covariance_type not in ("diag", "full"):
             raise ValueError(f"covariance_type must be 'diag' or 'full', got {covariance_type!r}")
         if strict and topology != "left-right":
             raise ValueError("strict=True (end in the last state) needs topology='left-right'")
-        if min_covar <= 0:
-            raise ValueError(f"min_covar must be positive, got {min_covar}")
         self.n_states = int(n_states)
         self.n_features = int(n_features)
         self.covariance_type = covariance_type
@@ -124,10 +123,11 @@ class GaussianHMM(nn.Module):
         tm = trans_mask.to(dtype=dtype, device=device)
         self.trans_logits = nn.Parameter(torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4))
         self.means = nn.Parameter(torch.zeros(K, D, **fk))
+        log_var = math.log(max(1.0, self.min_covar))  # unit variances, or the floor if it is above 1
         if covariance_type == "diag":
-            self.cov_raw = nn.Parameter(torch.zeros(K, D, **fk))  # log variances
-        else:
-            self.cov_raw = nn.Parameter(torch.zeros(K, D, D, **fk))  # Cholesky factor, log diagonal
+            self.cov_raw = nn.Parameter(torch.full((K, D), log_var, **fk))  # log variances
+        else:  # Cholesky factor, log diagonal
+            self.cov_raw = nn.Parameter(torch.diag_embed(torch.full((K, D), 0.5 * log_var, **fk)))
         self.n_sequences_: float = 0.0
         self.monitor_: list[float] = []
         self.converged_: bool = False
@@ -226,14 +226,15 @@ class GaussianHMM(nn.Module):
             torch.diagonal(self.cov_raw, dim1=-2, dim2=-1).clamp_(min=0.5 * floor)
 
     # ------------------------------------------------------------------ validation
-    def validate(self, sequences: Sequence[Tensor] | Tensor) -> list[Tensor]:
-        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`).
+    def validate(self, sequences: Sequence[Tensor] | Tensor, name: str = "sequence {i}") -> list[Tensor]:
+        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`; ``name``
+        is how messages name a sequence).
 
         Raises:
             ValueError: naming the problem (empty, wrong feature dimension, NaN/Inf, too short).
         """
         return validate_sequences(
-            sequences, self.n_features, dtype=self.dtype, device=self.device, min_length=self.min_length
+            sequences, self.n_features, dtype=self.dtype, device=self.device, min_length=self.min_length, name=name
         )
 
     # ------------------------------------------------------------------ scoring
@@ -267,7 +268,7 @@ class GaussianHMM(nn.Module):
     def score(self, x: Tensor | np.ndarray) -> float:
         """Log-likelihood of one ``[T, D]`` sequence as a float (hmmlearn's ``score``)."""
         with torch.no_grad():
-            return float(self.log_likelihood([torch.as_tensor(x)])[0])
+            return float(self.log_likelihood(self.validate([x], name="x"))[0])
 
     def predict(self, x: Tensor | np.ndarray) -> Tensor:
         """Viterbi state path ``[T]`` of one sequence."""
@@ -276,7 +277,7 @@ class GaussianHMM(nn.Module):
     @torch.no_grad()
     def decode(self, x: Tensor | np.ndarray) -> tuple[Tensor, float]:
         """Viterbi path and its log-probability for one sequence."""
-        X, lengths = pad_sequences(self.validate([torch.as_tensor(x)]))
+        X, lengths = pad_sequences(self.validate([x], name="x"))
         ls, lt, lb, le = self._log_terms(X)
         path, score = inf.viterbi(ls, lt, lb, lengths, le, self.band)
         return path[0], float(score[0])
@@ -284,7 +285,7 @@ class GaussianHMM(nn.Module):
     @torch.no_grad()
     def predict_proba(self, x: Tensor | np.ndarray) -> Tensor:
         """State posteriors ``[T, K]`` of one sequence."""
-        X, lengths = pad_sequences(self.validate([torch.as_tensor(x)]))
+        X, lengths = pad_sequences(self.validate([x], name="x"))
         ls, lt, lb, le = self._log_terms(X)
         gamma, _, _ = inf.posteriors(ls, lt, lb, lengths, le, self.band)
         return gamma[0].to(self.dtype)
@@ -582,6 +583,29 @@ class GaussianHMM(nn.Module):
 
 
 # ---------------------------------------------------------------------- helpers
+def _check_settings(*, n_states: Any, n_features: Any, max_jump: Any, min_covar: Any, n_iter: Any, tol: Any,
+                    dtype: Any, seed: Any) -> None:
+    """Raise ``ValueError`` naming the first constructor argument of the wrong type or out of range."""
+    def is_int(v: Any) -> bool:
+        return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+    def is_real(v: Any) -> bool:
+        return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+    for name, v, low in (("n_states", n_states, 1), ("n_features", n_features, 1), ("max_jump", max_jump, 1),
+                         ("n_iter", n_iter, 0)):
+        if not is_int(v) or v < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+    if not is_real(min_covar) or not (math.isfinite(min_covar) and min_covar > 0):
+        raise ValueError(f"min_covar must be a positive finite number, got {min_covar!r}")
+    if not is_real(tol) or math.isnan(tol):
+        raise ValueError(f"tol must be a number, got {tol!r}")
+    if dtype not in DTYPES.values():
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)} (torch.float32 / torch.float64), got {dtype!r}")
+    if not is_int(seed):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+
+
 def _check_stochastic(P: Tensor, name: str) -> None:
     if bool((P < 0).any()):
         raise ValueError(f"{name} has negative probabilities")

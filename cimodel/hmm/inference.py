@@ -238,6 +238,9 @@ def posteriors(
     Returns:
         State posteriors ``gamma [..., T, K]`` (zero on padding), summed transition posteriors
         ``xi_sum [..., K, K]`` (expected transition counts) and log-likelihoods ``[...]``.
+
+    Raises:
+        ValueError: a sequence's posteriors cannot be resolved (see :func:`_check_normalised`).
     """
     lengths = check_lengths(log_emission, lengths)
     log_alpha, loglik = forward(log_startprob, log_transmat, log_emission, lengths, log_endprob, band)
@@ -247,6 +250,7 @@ def posteriors(
     valid = t_idx < lengths.unsqueeze(-1)  # [..., T]
     ll = loglik.unsqueeze(-1).unsqueeze(-1)
     gamma = torch.exp(log_alpha + log_beta - ll) * valid.unsqueeze(-1)
+    _check_normalised(gamma, valid, loglik)
     batch = log_emission.shape[:-2]
     xi_sum = torch.zeros((*batch, K, K), dtype=log_emission.dtype, device=log_emission.device)
     if T == 1:
@@ -276,6 +280,21 @@ def posteriors(
     r = torch.exp(lr - mr)
     xi_sum = (a.transpose(-1, -2) @ r) * torch.exp(log_transmat)
     return gamma, xi_sum, loglik
+
+
+def _check_normalised(gamma: Tensor, valid: Tensor, loglik: Tensor) -> None:
+    """Raise ``ValueError`` unless every valid frame's posteriors sum to 1.
+
+    They do not for a sequence of probability 0 (log-likelihood ``-inf``: frames beyond every state's reach,
+    e.g. ``1e160`` against unit variances) or one so improbable (log-likelihood below about ``-1e10``) that
+    ``exp(log alpha + log beta - log P)`` loses its normalisation to the rounding of ``log P``: the state
+    posteriors of such a sequence cannot be resolved in this dtype."""
+    tol = max(1e-6, 1e3 * torch.finfo(gamma.dtype).eps)
+    off = (~((gamma.sum(-1) - 1).abs() <= tol) & valid).any(-1)  # NaN counts as off
+    if bool(off.any()):
+        worst = float(loglik[off].min())
+        raise ValueError(f"the state posteriors of {int(off.sum())} sequence(s) cannot be resolved: log-likelihood "
+                         f"{worst:.3g} (frames far outside every state's reach)")
 
 
 def viterbi(

@@ -21,6 +21,7 @@ __all__ = ["check_gaussian_record", "MAX_STATES", "MAX_FEATURES", "MAX_ITER", "D
 MAX_STATES = 10_000  # bounds a tampered config cannot exceed (far above any model this engine is meant for)
 MAX_FEATURES = 10_000
 MAX_ITER = 10_000_000
+COVAR_FLOOR_RTOL = 1e-5  # stored variances may sit this far (relatively) under min_covar: float32 rounding
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 STATISTICS_KEYS = ("start", "trans", "post", "obs", "obs2", "weight", "loglik")
 
@@ -134,7 +135,12 @@ def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
     _tensor(d, "startprob", (K,), what)
     _tensor(d, "transmat", (K, K), what)
     _tensor(d, "means", (K, D), what)
-    _tensor(d, "covars", (K, D, D) if full else (K, D), what)
+    covars = _tensor(d, "covars", (K, D, D) if full else (K, D), what)
+    floor = cfg.get("min_covar", 1e-3) * (1 - COVAR_FLOOR_RTOL)
+    variances = torch.diagonal(covars, dim1=-2, dim2=-1) if full else covars
+    if bool((variances < floor).any()):  # every variance (full: diagonal entry, >= the least eigenvalue) >= floor
+        raise _fail(what, f"covars go down to {float(variances.min()):.3g}, below the covariance floor min_covar = "
+                          f"{cfg.get('min_covar', 1e-3)!r}")
     n = d.get("n_sequences")
     if not (_is_real(n) and math.isfinite(n) and n >= 0):
         raise _fail(what, f"n_sequences = {n!r} is not a finite number >= 0")

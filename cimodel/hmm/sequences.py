@@ -38,10 +38,13 @@ def validate_sequences(
 
     Raises:
         ValueError: empty input, a sequence that is not 2-D, empty or too short, a wrong feature dimension,
-            NaN or Inf.
+            complex, NaN or Inf.
+        TypeError: None, or something that is not an array of numbers.
     """
+    if sequences is None:
+        raise TypeError("sequences is None; expected a [T, D] array/tensor or a list of them")
     if isinstance(sequences, Tensor) or hasattr(sequences, "__array__"):
-        arr = torch.as_tensor(sequences)
+        arr = _as_tensor(sequences, "the sequences")
         if arr.dim() == 2:
             sequences = [arr]
         elif arr.dim() == 3:
@@ -53,7 +56,7 @@ def validate_sequences(
         raise ValueError("no sequences given (empty list)")
     out: list[Tensor] = []
     for i, s in enumerate(sequences):
-        t = torch.as_tensor(s)
+        t = _as_tensor(s, name.format(i=i))
         if dtype is not None or device is not None:
             t = t.to(dtype=dtype or (t.dtype if t.is_floating_point() else torch.get_default_dtype()), device=device)
         if not t.is_floating_point():
@@ -83,6 +86,20 @@ def validate_sequences(
                 bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
                 raise ValueError(f"{name.format(i=i)} contains NaN or Inf (frames {bad}...)")
     return out
+
+
+def _as_tensor(s: object, what: str) -> Tensor:
+    """``torch.as_tensor(s)``; ``TypeError`` naming ``what`` for None, strings and other non-numeric input,
+    ``ValueError`` for complex numbers (a Gaussian HMM models real frames)."""
+    if s is None or isinstance(s, (str, bytes)):
+        raise TypeError(f"{what} is a {type(s).__name__}, not an array of numbers")
+    try:
+        t = torch.as_tensor(s)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise TypeError(f"{what} is not an array of numbers ({type(s).__name__}: {exc})") from None
+    if t.is_complex():
+        raise ValueError(f"{what} is complex ({t.dtype}); the frames must be real numbers")
+    return t
 
 
 def pad_sequences(sequences: Sequence[Tensor], *, pad_value: float = 0.0) -> tuple[Tensor, Tensor]:

@@ -14,7 +14,8 @@ module knows no model: each file's owner builds and checks its own payload.
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
+import stat
 from collections.abc import Collection
 from typing import Any, BinaryIO
 
@@ -39,8 +40,12 @@ def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
         return
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".partial", dir=folder)
+    fd, tmp = _create_temporary(folder, os.path.basename(path))
     try:
+        try:  # a replaced file keeps its permissions
+            os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))
+        except FileNotFoundError:
+            pass
         with os.fdopen(fd, "wb") as fh:
             torch.save(payload, fh)
             fh.flush()
@@ -64,8 +69,37 @@ def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
         os.close(dfd)
 
 
+def _create_temporary(folder: str, base: str) -> tuple[int, str]:
+    """A new file ``folder/.base.XXXX.partial`` opened for writing, with the mode a new file gets from the
+    umask (``tempfile.mkstemp`` would give 0600)."""
+    for _ in range(100):
+        tmp = os.path.join(folder, f".{base}.{secrets.token_hex(4)}.partial")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary file name for {base!r} in {folder!r}")
+
+
 def _name(path: Any) -> str:
     return repr(os.fspath(path)) if isinstance(path, (str, os.PathLike)) else f"<{type(path).__name__}>"
+
+
+def _load_failure(exc: Exception) -> str:
+    """One line saying why ``torch.load(weights_only=True)`` failed, without torch's advice to load the file
+    with ``weights_only=False`` (which would run whatever code an untrusted file holds)."""
+    text = str(exc)
+    if "WeightsUnpickler error:" in text:  # objects other than tensors and primitives, or not a pickle at all
+        detail = next((ln.strip() for ln in text.split("WeightsUnpickler error:", 1)[1].splitlines() if ln.strip()),
+                      "")
+        detail = detail.split(" was not an allowed global")[0].split(". ")[0]
+        return f"holds objects other than tensors and primitives ({detail})" if "global" in detail.lower() else \
+            f"not a tensors-and-primitives file ({detail or 'unpickling failed'})"
+    first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    first = first.split(". ")[0]
+    if not first:
+        return "the file ends early (empty or truncated)" if isinstance(exc, EOFError) else "unreadable"
+    return first if len(first) <= 200 else first[:200] + "..."
 
 
 def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: int | Collection[int],
@@ -91,7 +125,8 @@ def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: in
     except FileNotFoundError:
         raise
     except Exception as exc:  # corrupt zip, truncated file, pickle of foreign objects...
-        raise error(f"{_name(path)} is not a readable {what} file ({type(exc).__name__}: {exc})") from None
+        raise error(f"{_name(path)} is not a readable {what} file ({type(exc).__name__}: "
+                    f"{_load_failure(exc)})") from None
     if not isinstance(payload, dict) or payload.get("format") != format:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise error(f"{_name(path)} is not a {what} file (format {found!r}, expected {format!r})")
