@@ -21,7 +21,9 @@ from typing import Any, Literal
 
 import torch
 
-__all__ = ["LearnerConfig", "DTYPES"]
+from cimodel.hmm.records import MAX_FEATURES, MAX_ITER, MAX_STATES
+
+__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH"]
 
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
 """The parameter dtypes a learner may use, by name."""
@@ -33,6 +35,12 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
 }
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
+MAX_DISTANCE_SAMPLES = 1_000
+"""Most sequences sampled per model for eq. 18 (a tampered file must not make a clustering allocate gigabytes)."""
+MAX_DISTANCE_LENGTH = 100_000
+"""Longest sampled sequence for eq. 18 (frames)."""
+_UPPER_BOUNDS = {"n_states": MAX_STATES, "n_features": MAX_FEATURES, "n_iter": MAX_ITER,
+                 "n_distance_samples": MAX_DISTANCE_SAMPLES, "distance_length": MAX_DISTANCE_LENGTH}
 
 
 def _is_int(v: Any) -> bool:
@@ -133,7 +141,11 @@ class LearnerConfig:
         return dataclasses.replace(self, **overrides)
 
     def check(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
+        """Raise ``ValueError`` naming the first setting that is out of range.
+
+        Sizes have upper bounds (``n_states``, ``n_features``, ``n_iter``: those of HMM files,
+        :mod:`cimodel.hmm.records`; :data:`MAX_DISTANCE_SAMPLES`, :data:`MAX_DISTANCE_LENGTH`), so a tampered
+        learner file is refused on load instead of allocating gigabytes at its first step."""
         for name, allowed in _CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {allowed}")
@@ -145,6 +157,9 @@ class LearnerConfig:
             raise ValueError(f"num_th must be an int >= 0, got {self.num_th!r}")
         if self.distance_length is not None and (not _is_int(self.distance_length) or self.distance_length < 2):
             raise ValueError(f"distance_length must be None or an int >= 2, got {self.distance_length!r}")
+        for name, most in _UPPER_BOUNDS.items():  # the HMM files' bounds (cimodel.hmm.records), one definition
+            if getattr(self, name) is not None and getattr(self, name) > most:
+                raise ValueError(f"{name}={getattr(self, name)!r} is above the maximum {most}")
         if isinstance(self.k_cutoff, bool) or not isinstance(self.k_cutoff, (int, float)) \
                 or not math.isfinite(self.k_cutoff):
             raise ValueError(f"k_cutoff must be a finite number, got {self.k_cutoff!r}")

@@ -163,7 +163,7 @@ class MultimodalRecognizer:
         if not names:
             raise ValueError("an item perceives no modality")
         for i, p in enumerate(perceptions):
-            if list(p) != names:
+            if set(p) != set(names):  # the same modalities, in any order
                 raise ValueError(f"item {i} perceives modalities {list(p)}, item 0 perceives {names}")
         unknown = [n for n in names if n not in self.learners]
         if unknown:

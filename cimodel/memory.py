@@ -386,9 +386,11 @@ def _model_problem(m: Any, config: LearnerConfig | None) -> str | None:
     if not isinstance(m, GaussianHMM):
         return f"is a {type(m).__name__}, not a GaussianHMM"
     if config is not None:
-        for name in ("n_features", "n_states", "covariance_type", "topology", "max_jump"):
+        for name in ("n_features", "n_states", "covariance_type", "topology", "max_jump", "min_covar"):
             if getattr(m, name) != getattr(config, name):
                 return f"has {name}={getattr(m, name)!r}, the learner's config {getattr(config, name)!r}"
+        if m.dtype != config.torch_dtype:
+            return f"has dtype {m.dtype}, the learner's config {config.dtype}"
     if not all(torch.isfinite(t).all() for t in m.parameters()):
         return "has NaN/Inf parameters"
     if not (math.isfinite(m.n_sequences_) and m.n_sequences_ >= 0):

@@ -12,6 +12,7 @@ concept's stored motor program a_y.
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 from typing import Hashable, Literal, Sequence
 
@@ -171,6 +172,8 @@ def regenerate(memory: ConceptMemory, target: int | Recognition, length: int | N
             if scored:
                 proto = memory.ltm[max(scored, key=lambda t: (t[0], -t[1]))[1]]
     else:
+        if isinstance(target, bool) or not isinstance(target, numbers.Integral):
+            raise TypeError(f"regenerate: target must be a concept id (int) or a Recognition, got {target!r}")
         concept = int(target)
         if concept not in memory.concepts:
             raise ValueError(f"regenerate: unknown concept {concept}")
@@ -178,6 +181,9 @@ def regenerate(memory: ConceptMemory, target: int | Recognition, length: int | N
         proto = max(percs, key=lambda p: (len(p.sequences), -p.id)) if percs else None
     if proto is None and concept not in memory.concepts:
         raise ValueError(f"regenerate: unknown concept {concept}")
+    if length is not None and (isinstance(length, bool) or not isinstance(length, numbers.Integral)
+                               or length < 1):
+        raise ValueError(f"regenerate: length must be None or an int >= 1, got {length!r}")
     if proto is not None:
         t = int(length) if length is not None else _length_of(proto.sequences)
         traj = proto.model.generalized_trajectory(t)

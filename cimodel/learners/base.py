@@ -90,6 +90,7 @@ class ConceptLearner:
         self.history: list[StepRecord] = []
         self._seed_counter = 0
         self._bank_cache: tuple[int, str, HMMBank] | None = None
+        self._in_step = False  # a learning step is running (steps cannot nest)
 
     # ------------------------------------------------------------------ small helpers
     @property
@@ -136,9 +137,14 @@ class ConceptLearner:
         """One learning step as a transaction: if anything raises inside (a teacher hook, an interrupt, a
         numerical failure) the memory, history, RNG counter and scoring cache are put back exactly as they were.
         A step whose new or updated models are not finite is undone and raises ``ValueError``: no NaN is ever
-        kept in memory."""
+        kept in memory. A step started inside another (a teacher calling ``observe`` on the learner it judges)
+        raises ``RuntimeError`` before changing anything, and so undoes the outer step too."""
+        if self._in_step:
+            raise RuntimeError(f"{type(self).__name__}.observe was called again while a step of the same learner was "
+                               "running (e.g. from its teacher): steps cannot nest; that step is undone")
         mem = self.memory
         saved = (mem.checkpoint(), len(self.history), self._seed_counter, self._bank_cache)
+        self._in_step = True
 
         def undo() -> None:
             mem.restore(saved[0])
@@ -159,6 +165,8 @@ class ConceptLearner:
         except BaseException:
             undo()
             raise
+        finally:
+            self._in_step = False
 
     def _validate_action(self, a: Any, what: str) -> torch.Tensor:
         if not isinstance(a, torch.Tensor):
@@ -463,13 +471,25 @@ class ConceptLearner:
             config = LearnerConfig(**dict(payload["config"]))
             learner = klass(config, motor_inverse=motor_inverse, **kwargs)
             learner.memory = ConceptMemory.from_dict(payload["memory"], config)
-            learner._seed_counter = int(payload["seed_counter"])
-            if learner._seed_counter < 0:
-                raise ValueError(f"seed_counter {learner._seed_counter} < 0")
+            learner._seed_counter = payload["seed_counter"]
+            if isinstance(learner._seed_counter, bool) or not isinstance(learner._seed_counter, int) \
+                    or learner._seed_counter < 0:
+                raise ValueError(f"seed_counter {learner._seed_counter!r} is not an int >= 0")
             learner.history = [StepRecord.from_dict(d) for d in payload["history"]]
+            _check_history(learner.history, learner.memory)
             learner._load_extra_state(payload["extra"])
         except MemoryFileError as exc:
             raise MemoryFileError(f"{path!r}: {exc}") from None
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{path!r}: malformed learner payload: {exc}") from exc
         return learner
+
+
+def _check_history(history: list[StepRecord], memory: ConceptMemory) -> None:
+    """Raise ``ValueError`` unless the records are steps 0, 1, 2, ... naming concepts of ``memory``."""
+    for k, rec in enumerate(history):
+        if rec.step != k:
+            raise ValueError(f"history record {k} has step {rec.step}")
+        unknown = sorted({rec.concept, *rec.tried} - set(memory.concepts))
+        if unknown:
+            raise ValueError(f"history record {k} names unknown concept(s) {unknown}")

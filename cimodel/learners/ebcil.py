@@ -1,6 +1,8 @@
 """Effect-Based Conceptual Imitation Learning, EBCIL (Sec. IV-C)."""
 from __future__ import annotations
 
+import numbers
+import operator
 from typing import Any, Callable, Hashable
 
 import torch
@@ -34,9 +36,13 @@ class EBCIL(ConceptLearner):
 
     @staticmethod
     def _check_label(label: Any) -> Hashable:
-        if isinstance(label, bool) or not isinstance(label, (str, int)):
-            raise ValueError(f"effect label must be a str or int, got {label!r} ({type(label).__name__})")
-        return label
+        """The label as a plain ``str`` or ``int`` (what a learner file holds): ``np.str_``, ``np.int64``,
+        ``IntEnum`` members and other str/int subclasses are converted; anything else raises ``ValueError``."""
+        if isinstance(label, str):
+            return str.__str__(label)  # the characters, whatever the subclass's __str__ says (str enums)
+        if isinstance(label, numbers.Integral) and not isinstance(label, bool):
+            return operator.index(label)
+        raise ValueError(f"effect label must be a str or int, got {label!r} ({type(label).__name__})")
 
     def _concept_of_label(self, label: Hashable) -> int | None:
         return next((cid for cid, lab in self.memory.concept_labels.items() if lab == label), None)

@@ -1,8 +1,8 @@
 """Per-step learning records (what the paper's Figs. 6(a), 6(b), 11(a), 11(b) plot)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal, get_args
 
 Branch = Literal["absorbed", "exemplar", "new_concept"]
 
@@ -63,4 +63,35 @@ class StepRecord:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "StepRecord":
-        return cls(**d)
+        """Rebuild a record from :meth:`to_dict`, checking every field's type and range.
+
+        Raises:
+            TypeError: not a dict, or unknown or missing fields.
+            ValueError: a field of the wrong type or out of range (e.g. ``n_tries`` < 0, an unknown branch).
+        """
+        if not isinstance(d, dict):
+            raise TypeError(f"a step record must be a dict, got {type(d).__name__}")
+        rec = cls(**d)
+        for f in fields(cls):
+            v = getattr(rec, f.name)
+            if f.name in ("created_concept", "clustered"):
+                ok = isinstance(v, bool)
+            elif f.name == "first_reward":
+                ok = _is_int(v) and v in (1, -1)
+            elif f.name == "branch":
+                ok = v in get_args(Branch)
+            elif f.name == "winning_model":
+                ok = v is None or (isinstance(v, str) and len(v) < 100)
+            elif f.name == "tried":
+                ok = isinstance(v, list) and all(_is_int(y) and y >= 0 for y in v)
+            else:  # counts, sizes, ids
+                ok = _is_int(v) and v >= 0
+            if not ok:
+                raise ValueError(f"step record field {f.name} = {v!r} is not valid")
+        if rec.n_tries != len(rec.tried):
+            raise ValueError(f"step record: n_tries = {rec.n_tries} but {len(rec.tried)} concepts tried")
+        return rec
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
