@@ -9,6 +9,7 @@ from typing import Callable, NoReturn
 
 import torch
 
+from cimodel.experiments.data import DataError
 from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
 from cimodel.experiments.reproduction import ReproduceConfig, ReproduceConfigError
@@ -200,13 +201,15 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command; a user mistake ends as one line ``cimodel: error: ...`` with status 2, Ctrl-C as one
-    line with status 130."""
+    """Run the command; a user mistake or bad data (:class:`~cimodel.experiments.data.DataError`) ends as one line
+    ``cimodel: error: ...`` with status 2, Ctrl-C as one line with status 130."""
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except ReproduceConfigError as exc:
         _fail(str(exc))
+    except DataError as exc:  # bad data found while running (a corrupt file, too few demonstrations...)
+        _fail(" ".join(str(exc).split()))
     except KeyboardInterrupt:
         print("cimodel: interrupted (nothing of this run was kept)", file=sys.stderr)
         return 130

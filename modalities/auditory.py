@@ -2,8 +2,9 @@
 
 The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and keeps the first four.  Here:
 
-* :func:`read_wav` reads a WAV file with ``scipy.io.wavfile`` (not ``torchaudio.load``, which needs
-  torchcodec/ffmpeg) into a mono float waveform in [-1, 1] at its own sample rate;
+* :func:`read_wav` reads a WAV file (a path, bytes or a file object) with ``scipy.io.wavfile`` (not
+  ``torchaudio.load``, which needs torchcodec/ffmpeg) into a mono float waveform in [-1, 1] at its own sample
+  rate; it is the one WAV reader (the teaching app decodes uploads with it too);
 * :func:`trim_silence` removes leading and trailing silence by frame energy: frames (``frame_ms`` long, every
   ``hop_ms``) whose RMS level is more than ``top_db`` dB below the loudest frame's are silent; the waveform is
   cut to the span from the first to the last non-silent frame (pauses inside the utterance are kept);
@@ -17,10 +18,12 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
 
 from __future__ import annotations
 
+import io
 import numbers
 import os
+import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch
@@ -38,15 +41,35 @@ MIN_SPEECH_DBFS = -80.0
 (a constant or near-constant signal); its MFCCs would be numerical noise."""
 
 
-def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
-    """WAV file -> ``(waveform [N] float64 in [-1, 1], sample_rate)``; multi-channel audio is averaged to mono."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"WAV file not found: {path}")
+def read_wav(source: str | os.PathLike | bytes | bytearray | BinaryIO, *,
+             max_channels: int | None = None) -> tuple[np.ndarray, int]:
+    """WAV file -> ``(waveform [N] float64 in [-1, 1], sample_rate)``; multi-channel audio is averaged to mono.
+
+    Args:
+        source: a path, the file's bytes, or a binary file object (read from memory, never from a path).
+        max_channels: refuse audio with more channels.
+
+    Raises:
+        ValueError: no such file, not a readable WAV file, too many channels, no samples, NaN/Inf samples, or
+            float samples outside [-1, 1] (the full scale of a float WAV).
+    """
+    if isinstance(source, (bytes, bytearray)):
+        name, handle = "WAV data", io.BytesIO(bytes(source))
+    elif hasattr(source, "read"):
+        name, handle = "WAV data", source
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ValueError(f"WAV file not found: {path}")
+        name, handle = f"WAV file {path}", str(path)
     try:
-        sr, data = wavfile.read(str(path))
-    except (ValueError, OSError, EOFError) as exc:
-        raise ValueError(f"cannot read WAV file {path}: {exc}") from None
+        with warnings.catch_warnings():  # unknown chunks are skipped; what matters is checked below
+            warnings.simplefilter("ignore", wavfile.WavFileWarning)
+            sr, data = wavfile.read(handle)
+    except Exception as exc:  # scipy raises ValueError, struct.error, EOFError... on malformed files
+        raise ValueError(f"cannot read {name}: not a readable WAV file ({type(exc).__name__}: {exc})") from None
+    if max_channels is not None and data.ndim == 2 and data.shape[1] > max_channels:
+        raise ValueError(f"{name} has {data.shape[1]} channels; at most {max_channels} are accepted")
     if data.dtype == np.uint8:
         x = (data.astype(np.float64) - 128.0) / 128.0
     elif np.issubdtype(data.dtype, np.integer):
@@ -56,9 +79,12 @@ def read_wav(path: str | os.PathLike) -> tuple[np.ndarray, int]:
     if x.ndim == 2:
         x = x.mean(axis=1)
     if x.size == 0:
-        raise ValueError(f"WAV file {path} has no samples")
+        raise ValueError(f"{name} has no samples")
     if not np.isfinite(x).all():
-        raise ValueError(f"WAV file {path} contains NaN or Inf samples")
+        raise ValueError(f"{name} contains NaN or Inf samples")
+    peak = float(np.abs(x).max())
+    if peak > 1.0:
+        raise ValueError(f"{name} has float samples up to {peak:.3g}; a float WAV holds samples in [-1, 1]")
     return x, int(sr)
 
 

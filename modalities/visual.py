@@ -30,6 +30,7 @@ from ._checks import as_float_array
 
 __all__ = [
     "DEFAULT_RATE_HZ",
+    "MAX_RESAMPLED_FRAMES",
     "SKIN_YCRCB_LOWER",
     "SKIN_YCRCB_UPPER",
     "Track",
@@ -44,6 +45,9 @@ __all__ = [
 
 DEFAULT_RATE_HZ: float = 60.0
 """Default resampling rate of ``[T, 3]`` timestamped input (the $1 stylus logs are sampled at ~70 Hz median)."""
+
+MAX_RESAMPLED_FRAMES: int = 1_000_000
+"""Most frames :func:`resample` returns (4.6 hours at 60 Hz, 16 MB): a longer span is a unit or rate mistake."""
 
 SKIN_YCRCB_LOWER = (0, 133, 77)
 SKIN_YCRCB_UPPER = (255, 173, 127)
@@ -276,6 +280,10 @@ def resample(xyt: Any, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
     """Irregular samples ``[T, 3]`` = (u, v, t in ms, strictly increasing) -> ``[T', 2]`` at ``rate_hz``.
 
     Linear interpolation at ``t0 + k / rate_hz`` for every ``k`` with the instant inside the recording.
+
+    Raises:
+        ValueError: bad samples or rate, or more than :data:`MAX_RESAMPLED_FRAMES` output frames (checked before
+            anything is allocated).
     """
     a = as_float_array(xyt, "resample: xyt", ndim=2, last_dim=3, min_len=2)
     if not (np.isfinite(rate_hz) and rate_hz > 0):
@@ -284,7 +292,11 @@ def resample(xyt: Any, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
     if (np.diff(t) <= 0).any():
         raise ValueError("resample: timestamps must be strictly increasing")
     step = 1000.0 / rate_hz
-    n = int(np.floor((t[-1] - t[0]) / step + 1e-9)) + 1
+    frames = np.floor((t[-1] - t[0]) / step + 1e-9) + 1
+    if not frames <= MAX_RESAMPLED_FRAMES:
+        raise ValueError(f"resample: {(t[-1] - t[0]) / 1000:.6g} s at {rate_hz:g} Hz would give {frames:.6g} frames, "
+                         f"more than the maximum of {MAX_RESAMPLED_FRAMES} (timestamps not in ms, or a wrong rate?)")
+    n = int(frames)
     tq = t[0] + step * np.arange(n)
     return np.stack([np.interp(tq, t, a[:, 0]), np.interp(tq, t, a[:, 1])], axis=1)
 

@@ -408,8 +408,10 @@ def test_autosave_restart_and_load(tmp_path, hearts, ticks):
 
 def test_failed_autosave_undoes_the_step(tmp_path, hearts):
     blocker = tmp_path / "file"
-    blocker.write_text("x")
-    session = TeachingSession("visual", memory=blocker / "memory.pt")  # its folder is a file
+    blocker.mkdir()
+    session = TeachingSession("visual", memory=blocker / "memory.pt")
+    blocker.rmdir()
+    blocker.write_text("x")  # its folder is now a file (a missing folder is refused at start)
     c = client(session)
     before = fingerprint(session)
     r = c.post("/api/demonstrate", json={"stroke": hearts[0]})

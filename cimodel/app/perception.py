@@ -9,13 +9,10 @@ learner sees anything, so a rejected request leaves the memory as it was.
 
 from __future__ import annotations
 
-import io
-import warnings
-
 import modalities
 import numpy as np
 import torch
-from scipy.io import wavfile
+from modalities.auditory import read_wav
 
 __all__ = ["PerceptionError", "MAX_POINTS", "MAX_STROKE_MS", "MAX_COORDINATE", "MAX_AUDIO_S", "MIN_SAMPLE_RATE",
            "MAX_SAMPLE_RATE", "MAX_WAV_BYTES", "stroke_sequence", "decode_wav", "speech_sequence"]
@@ -77,7 +74,8 @@ def decode_wav(data: bytes) -> tuple[np.ndarray, int]:
 
     Raises:
         PerceptionError: not a WAV file, too large, a sample rate outside [8, 48] kHz, more than
-            :data:`MAX_AUDIO_S` seconds, more than 2 channels, or non-finite samples.
+            :data:`MAX_AUDIO_S` seconds, more than 2 channels, non-finite samples or float samples outside
+            [-1, 1] (:func:`modalities.auditory.read_wav`).
     """
     if not isinstance(data, (bytes, bytearray)) or len(data) == 0:
         raise PerceptionError("audio is empty")
@@ -85,28 +83,13 @@ def decode_wav(data: bytes) -> tuple[np.ndarray, int]:
         raise PerceptionError(f"audio file is {len(data)} bytes; at most {MAX_WAV_BYTES} "
                               f"({MAX_AUDIO_S:g} s) are accepted")
     try:
-        with warnings.catch_warnings():  # unknown chunks are skipped; what matters is checked below
-            warnings.simplefilter("ignore", wavfile.WavFileWarning)
-            sr, x = wavfile.read(io.BytesIO(bytes(data)))
-    except Exception as exc:  # scipy raises ValueError, struct.error, EOFError... on malformed files
-        raise PerceptionError(f"audio is not a readable WAV file ({type(exc).__name__}: {exc})") from None
+        w, sr = read_wav(bytes(data), max_channels=2)  # the one WAV reader: mono float64 in [-1, 1]
+    except ValueError as exc:
+        raise PerceptionError(f"audio: {exc}") from None
     if not MIN_SAMPLE_RATE <= sr <= MAX_SAMPLE_RATE:
         raise PerceptionError(f"audio sample rate {sr} Hz is outside [{MIN_SAMPLE_RATE}, {MAX_SAMPLE_RATE}] Hz")
-    if x.ndim == 2 and x.shape[1] > 2:
-        raise PerceptionError(f"audio has {x.shape[1]} channels; mono or stereo only")
-    n = x.shape[0]
-    if n / sr > MAX_AUDIO_S:
-        raise PerceptionError(f"audio lasts {n / sr:.1f} s; at most {MAX_AUDIO_S:g} s are accepted")
-    if x.dtype == np.uint8:
-        w = (x.astype(np.float64) - 128.0) / 128.0
-    elif np.issubdtype(x.dtype, np.integer):
-        w = x.astype(np.float64) / float(-np.iinfo(x.dtype).min)
-    else:
-        w = x.astype(np.float64)
-    if w.ndim == 2:
-        w = w.mean(axis=1)
-    if not np.isfinite(w).all():
-        raise PerceptionError("audio contains NaN or infinite samples")
+    if w.shape[0] / sr > MAX_AUDIO_S:
+        raise PerceptionError(f"audio lasts {w.shape[0] / sr:.1f} s; at most {MAX_AUDIO_S:g} s are accepted")
     return w, int(sr)
 
 

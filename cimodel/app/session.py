@@ -22,6 +22,7 @@ trace.
 from __future__ import annotations
 
 import copy
+import tempfile
 import threading
 import unicodedata
 from dataclasses import dataclass, field
@@ -113,6 +114,17 @@ def default_learner(modality: str) -> RBCIL:
     return modalities.get(modality).learner(RBCIL)
 
 
+def _check_writable_folder(path: Path) -> None:
+    """Raise :class:`SessionError` unless a file can be written beside ``path`` (where every step autosaves)."""
+    folder = path.absolute().parent
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".cimodel-write-check-"):
+            pass
+    except OSError as exc:
+        raise SessionError(f"cannot save the memory to {path}: the folder {str(folder)!r} is not writable "
+                           f"({exc.strerror or exc})", 409, "memory_file") from None
+
+
 def _clean_name(name) -> str:
     if not isinstance(name, str):
         raise SessionError(f"a concept name must be a string, got {type(name).__name__}", 422, "invalid_name")
@@ -136,8 +148,8 @@ class TeachingSession:
             :func:`default_learner`).
 
     Raises:
-        SessionError: an unknown mode, or memory files that are unreadable, of the wrong modality, or
-            disagree with each other.
+        SessionError: an unknown mode, memory files in a folder that is missing or not writable, or memory
+            files that are unreadable, of the wrong modality, or disagree with each other.
     """
 
     def __init__(self, mode: str = "visual", memory: str | Path | None = None,
@@ -147,6 +159,8 @@ class TeachingSession:
         self.mode = mode
         self.modalities = MODES[mode]
         self.files = memory_files(memory, mode)
+        for path in self.files.values():
+            _check_writable_folder(path)
         self._factory = learner_factory or default_learner
         self._lock = threading.RLock()
         self._pending: _Pending | None = None

@@ -14,7 +14,13 @@ from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
-__all__ = ["Demonstration", "Dataset", "Fold", "ar1_noise"]
+__all__ = ["Demonstration", "Dataset", "Fold", "DataError", "ar1_noise"]
+
+
+class DataError(ValueError):
+    """A data set's contents cannot be used as asked: a corrupt or unreadable file, a missing class folder, too
+    few demonstrations for the folds. Raised by the loaders and splitters; the message names the file or folder
+    (the ``cimodel`` command prints it as one line, status 2)."""
 
 
 def ar1_noise(rng: np.random.Generator, T: int, std: float, dim: int, phi: float) -> np.ndarray:
@@ -160,7 +166,7 @@ class Dataset(Sequence[Demonstration]):
         if k < 2:
             raise ValueError(f"k must be >= 2, got {k}")
         if len(self) < k:
-            raise ValueError(f"cannot split {len(self)} demonstrations into {k} folds")
+            raise DataError(f"cannot split {len(self)} demonstrations into {k} folds")
         rng = np.random.default_rng(seed)
         fold_of = np.empty(len(self), dtype=np.int64)
         pos = 0
@@ -189,7 +195,7 @@ class Dataset(Sequence[Demonstration]):
         """
         subjects = sorted(self.by_subject())
         if len(subjects) < 2:
-            raise ValueError(f"leave-subjects-out needs at least 2 subjects, got {subjects}")
+            raise DataError(f"leave-subjects-out needs at least 2 subjects, got {subjects}")
         n = len(subjects) if n_groups is None else int(n_groups)
         if not 2 <= n <= len(subjects):
             raise ValueError(f"n_groups must be in [2, {len(subjects)}], got {n_groups}")

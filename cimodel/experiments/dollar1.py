@@ -30,7 +30,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .data import Demonstration
+from .data import DataError, Demonstration
 
 __all__ = [
     "DOLLAR1_GESTURES", "DOLLAR1_CONCEPTS", "DOLLAR1_CONCEPT_NAMES", "DOLLAR1_SPEEDS", "DOLLAR1_SCREEN",
@@ -69,21 +69,21 @@ def read_dollar1_xml(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
         text = path.read_bytes().decode("utf-8-sig")   # strip the byte-order mark
         root = ET.fromstring(text)
     except (ET.ParseError, UnicodeDecodeError, OSError) as exc:
-        raise ValueError(f"cannot parse $1 gesture log {str(path)!r}: {exc}") from exc
+        raise DataError(f"cannot parse $1 gesture log {str(path)!r}: {exc}") from exc
     if root.tag != "Gesture":
-        raise ValueError(f"{str(path)!r}: root element is <{root.tag}>, expected <Gesture>")
+        raise DataError(f"{str(path)!r}: root element is <{root.tag}>, expected <Gesture>")
     try:
         pts = np.array([[float(p.attrib["X"]), float(p.attrib["Y"]), float(p.attrib["T"])]
                         for p in root.iter("Point")], dtype=np.float64)
     except (KeyError, ValueError) as exc:
-        raise ValueError(f"{str(path)!r}: a <Point> lacks a numeric X, Y or T ({exc})") from exc
+        raise DataError(f"{str(path)!r}: a <Point> lacks a numeric X, Y or T ({exc})") from exc
     if len(pts) < 2:
-        raise ValueError(f"{str(path)!r}: {len(pts)} points; at least 2 needed")
+        raise DataError(f"{str(path)!r}: {len(pts)} points; at least 2 needed")
     if not np.all(np.isfinite(pts)):
-        raise ValueError(f"{str(path)!r}: non-finite point values")
+        raise DataError(f"{str(path)!r}: non-finite point values")
     t = pts[:, 2] - pts[0, 2]
     if np.any(np.diff(t) <= 0):
-        raise ValueError(f"{str(path)!r}: timestamps do not strictly increase")
+        raise DataError(f"{str(path)!r}: timestamps do not strictly increase")
     return pts[:, :2].copy(), t, dict(root.attrib)
 
 
@@ -145,13 +145,13 @@ def load_dollar1(
             for p in sorted(vdir.glob("*.xml")):
                 m = _FILE.match(p.name)
                 if m is None or m["gesture"] not in DOLLAR1_CONCEPTS:
-                    raise ValueError(f"unexpected file {str(p)!r} in a $1 log folder")
+                    raise DataError(f"unexpected file {str(p)!r} in a $1 log folder")
                 gesture = m["gesture"]
                 if want_g is not None and gesture not in want_g:
                     continue
                 xy, t, attrs = read_dollar1_xml(p)
                 if attrs.get("Speed", speed) != speed:
-                    raise ValueError(f"{str(p)!r}: Speed={attrs.get('Speed')!r} disagrees with its folder")
+                    raise DataError(f"{str(p)!r}: Speed={attrs.get('Speed')!r} disagrees with its folder")
                 demos.append(Demonstration(
                     concept=DOLLAR1_CONCEPTS[gesture], variant=gesture, subject=sdir.name,
                     trajectory=to_image_frame(xy) if image_frame else xy, timestamps_ms=t,
@@ -159,8 +159,8 @@ def load_dollar1(
                           "frame": "image640x480" if image_frame else "stylus240x320"},
                 ))
     if not demos:
-        raise ValueError(f"no $1 gesture files matched in {str(logs)!r} "
-                         f"(gestures={gestures}, subjects={subjects}, speeds={speeds})")
+        raise DataError(f"no $1 gesture files matched in {str(logs)!r} "
+                        f"(gestures={gestures}, subjects={subjects}, speeds={speeds})")
     demos.sort(key=lambda d: (d.subject, DOLLAR1_SPEEDS.index(d.meta["speed"]), d.variant, d.meta["rep"]))
     return demos
 
@@ -174,10 +174,10 @@ def dollar1_subject_folders(folder: str | Path) -> tuple[Path, list[Path]]:
     folder = Path(folder)
     logs = folder / "xml_logs" if (folder / "xml_logs").is_dir() else folder
     if not logs.is_dir():
-        raise ValueError(f"$1 folder {str(folder)!r} does not exist")
+        raise DataError(f"$1 folder {str(folder)!r} does not exist")
     subject_dirs = sorted(p for p in logs.iterdir() if p.is_dir() and _SUBJECT.match(p.name))
     if not subject_dirs:
-        raise ValueError(f"no subject folders (sNN) in {str(logs)!r}: not a $1 xml_logs folder")
+        raise DataError(f"no subject folders (sNN) in {str(logs)!r}: not a $1 xml_logs folder")
     return logs, subject_dirs
 
 

@@ -18,7 +18,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 from scipy.io import wavfile
 
-from .data import Demonstration
+from .data import DataError, Demonstration
 from .signs import PAPER_COUNTS
 
 __all__ = [
@@ -65,7 +65,7 @@ def scan_fsdd(folder: str | Path) -> FSDDScan:
     """List the FSDD-named WAV files of a folder (not recursive). Raises ValueError if there are none."""
     folder = Path(folder)
     if not folder.is_dir():
-        raise ValueError(f"FSDD folder {str(folder)!r} does not exist or is not a directory")
+        raise DataError(f"FSDD folder {str(folder)!r} does not exist or is not a directory")
     files, skipped = [], []
     for p in sorted(folder.iterdir()):
         if not p.is_file():
@@ -77,7 +77,7 @@ def scan_fsdd(folder: str | Path) -> FSDDScan:
             continue
         files.append(FSDDFile(int(m["digit"]), m["speaker"], int(m["index"]), p))
     if not files:
-        raise ValueError(
+        raise DataError(
             f"no FSDD files ('{{digit}}_{{speaker}}_{{index}}.wav') in {str(folder)!r}"
             + (f"; found {len(skipped)} other files, e.g. {skipped[:3]}" if skipped else ""))
     files.sort(key=lambda f: (f.digit, f.speaker, f.index))
@@ -89,11 +89,11 @@ def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
     try:
         sr, data = wavfile.read(str(path))
     except (ValueError, OSError, EOFError) as exc:
-        raise ValueError(f"cannot read WAV file {str(path)!r}: {exc}") from exc
+        raise DataError(f"cannot read WAV file {str(path)!r}: {exc}") from exc
     if data.ndim != 1:
-        raise ValueError(f"WAV file {str(path)!r} has {data.shape[1]} channels; mono expected")
+        raise DataError(f"WAV file {str(path)!r} has {data.shape[1]} channels; mono expected")
     if data.size < 2:
-        raise ValueError(f"WAV file {str(path)!r} holds {data.size} samples")
+        raise DataError(f"WAV file {str(path)!r} holds {data.size} samples")
     if data.dtype == np.uint8:
         wave = (data.astype(np.float32) - 128.0) / 128.0
     elif np.issubdtype(data.dtype, np.integer):
@@ -101,7 +101,7 @@ def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
     else:
         wave = data.astype(np.float32)
     if not np.all(np.isfinite(wave)):
-        raise ValueError(f"WAV file {str(path)!r} contains NaN or Inf samples")
+        raise DataError(f"WAV file {str(path)!r} contains NaN or Inf samples")
     return wave, int(sr)
 
 
@@ -156,8 +156,8 @@ def load_fsdd(
                 seen[(f.digit, f.speaker)] = n + 1
         files = kept
     if not files:
-        raise ValueError(f"no FSDD files left in {str(scan.folder)!r} after filtering "
-                         f"(digits={digits}, speakers={speakers})")
+        raise DataError(f"no FSDD files left in {str(scan.folder)!r} after filtering "
+                        f"(digits={digits}, speakers={speakers})")
     demos = []
     for f in files:
         demos.append(Demonstration(
@@ -196,7 +196,7 @@ def select_paper_counts(
         digit = SIGN_TO_DIGIT[key]
         pool = [d for d in audio_demos if d.meta.get("digit") == digit]
         if len(pool) < n:
-            raise ValueError(f"need {n} recordings of digit {digit} for {key}, only {len(pool)} available")
+            raise DataError(f"need {n} recordings of digit {digit} for {key}, only {len(pool)} available")
         by_speaker: dict[str, list[Demonstration]] = {}
         for d in pool:
             by_speaker.setdefault(d.subject, []).append(d)

@@ -32,7 +32,7 @@ from cimodel.fusion import MissingRule, MultimodalRecognizer, recognition_confid
 from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, StepRecord
 from cimodel.recall import RECALL_MODES, candidates
 
-from .data import Dataset, Demonstration, Fold
+from .data import DataError, Dataset, Demonstration, Fold
 
 __all__ = [
     "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "confusion_matrix",
@@ -58,7 +58,11 @@ SETTINGS_SUMMARY = ("n_states", "k_cutoff", "num_th", "covariance_type", "topolo
 
 def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs: Any) -> list[torch.Tensor]:
     """Perception sequences of ``demos`` in ``modality`` through the registry's extractors (keyword arguments
-    go to the extractor, e.g. ``smoothing=0`` for the visual one)."""
+    go to the extractor, e.g. ``smoothing=0`` for the visual one).
+
+    Raises:
+        DataError: the extractor refused a demonstration's signal (naming it).
+    """
     m = modalities.get(modality)
     out = []
     for i, d in enumerate(demos):
@@ -75,7 +79,10 @@ def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs
             raise ValueError(f"features_for: no raw signal mapping for modality {modality!r}")
         if raw is None:
             raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {modality} signal")
-        out.append(m.extract(raw, **extract_kwargs))
+        try:
+            out.append(m.extract(raw, **extract_kwargs))
+        except ValueError as exc:  # the extractor refused this recording (silent, too short, out of range...)
+            raise DataError(f"demonstration {i} ({d.audio_path or f'{d.concept}/{d.variant}'}): {exc}") from None
     return out
 
 

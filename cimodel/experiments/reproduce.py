@@ -30,7 +30,7 @@ from cimodel.config import LearnerConfig
 from modalities.effects import FacialOrTouchEffect
 from modalities.emotion import EigenfacesClassifier, render_face
 
-from .data import Dataset
+from .data import DataError, Dataset
 from .dollar1 import load_dollar1
 from .fsdd import load_fsdd, pair_with_gestures, select_paper_counts
 from .protocol import features_for, run_experiment, run_fusion
@@ -60,11 +60,11 @@ def build_effect_recognizer(seed: int = 0, n_per_class: int = 20, faces_dir: Pat
             for f in sorted(sub.glob("*.png"))[::2]:
                 img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
                 if img is None:
-                    raise ValueError(f"cannot read face image {f}")
+                    raise DataError(f"cannot read face image {f}")
                 images.append(img)
                 labels.append(sub.name)
         if not images:
-            raise ValueError(f"no <expression>/*.png face images under {faces_dir}")
+            raise DataError(f"no <expression>/*.png face images under {faces_dir}")
     else:
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0xFACE]))
         for expr in ("angry", "unhappy", "happy", "neutral"):

@@ -14,6 +14,8 @@ from typing import Any
 from .dollar1 import dollar1_subject_folders
 from .fsdd import scan_fsdd
 from .protocol import ExperimentResult, FusionResult
+from .scenario2 import ACTIONS, _face_files
+from .signs import PAPER_COUNTS
 
 __all__ = ["ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
 
@@ -72,6 +74,18 @@ class ReproduceConfig:
             raise ReproduceConfigError(str(exc)) from None
         if self.faces_dir is not None and not Path(self.faces_dir).is_dir():
             raise ReproduceConfigError(f"the faces folder {str(self.faces_dir)!r} does not exist")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ReproduceConfigError(f"the seed must be an int >= 0, got {self.seed!r}")
+        try:
+            if self.faces_dir is not None and self.scenario2:
+                _face_files(Path(self.faces_dir))  # every expression folder holds images (listing only)
+        except ValueError as exc:
+            raise ReproduceConfigError(str(exc)) from None
+        sizes = {"Scenario 1": sum((self.sign_counts or PAPER_COUNTS).values()) if wanted else None,
+                 "Scenario 2": len(ACTIONS) * self.scenario2_per_action if self.scenario2 else None}
+        for name, n in sizes.items():
+            if n is not None and n < self.k:
+                raise ReproduceConfigError(f"{self.k} folds need at least {self.k} demonstrations; {name} has {n}")
 
 
 @dataclass

@@ -35,7 +35,7 @@ from scipy.interpolate import PchipInterpolator
 
 from modalities import emotion, tactile
 
-from .data import Demonstration, ar1_noise
+from .data import DataError, Demonstration, ar1_noise
 from .signs import canonical_path
 
 __all__ = [
@@ -120,12 +120,12 @@ def effect_label(concept: str) -> str:
 
 def _face_files(faces_dir: Path) -> dict[str, list[Path]]:
     if not faces_dir.is_dir():
-        raise ValueError(f"faces_dir {str(faces_dir)!r} does not exist")
+        raise DataError(f"faces_dir {str(faces_dir)!r} does not exist")
     out = {}
     for e in FACE_EXPRESSIONS:
         files = sorted((faces_dir / e).glob("*.png")) if (faces_dir / e).is_dir() else []
         if not files:
-            raise ValueError(f"faces_dir {str(faces_dir)!r} has no {e}/*.png images")
+            raise DataError(f"faces_dir {str(faces_dir)!r} has no {e}/*.png images")
         out[e] = files
     return out
 
@@ -143,7 +143,7 @@ def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list
         path = files[int(rng.integers(len(files)))]
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
-            raise ValueError(f"cannot read face image {str(path)!r}")
+            raise DataError(f"cannot read face image {str(path)!r}")
         return {"face": img, "face_path": str(path)}
     return {"face": emotion.render_face(label, rng)}
 
