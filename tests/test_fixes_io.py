@@ -180,3 +180,29 @@ def test_app_refuses_float_wav_outside_full_scale():
         decode_wav(_wav(loud))
     with pytest.raises(PerceptionError, match="not a readable WAV"):
         decode_wav(b"RIFF1234WAVEjunk")
+
+
+# ------------------------------------------------------------------ F1, F6 through the app
+def test_app_refuses_tampered_and_garbage_memory_files_in_one_line(tmp_path):
+    pytest.importorskip("fastapi", reason="the [app] extra (fastapi) is not installed")
+    pytest.importorskip("httpx2", reason="the test client needs httpx2 (dev extra)")
+    import torch
+    from fastapi.testclient import TestClient
+
+    from cimodel.app.server import create_app
+    from cimodel.app.session import SessionError, TeachingSession
+    from cimodel.learners import RBCIL
+
+    path = tmp_path / "m.pt"
+    RBCIL(2).save(str(path))
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["n_states"] = 50_000
+    torch.save(payload, path)
+    with pytest.raises(SessionError, match="above the maximum"):
+        TeachingSession("visual", memory=path)
+    good = tmp_path / "good.pt"
+    session = TeachingSession("visual", memory=good)
+    good.write_bytes(b"garbage")
+    r = TestClient(create_app(session), raise_server_exceptions=False).post("/api/load", json={})
+    message = r.json()["error"]["message"]
+    assert r.status_code in (409, 422) and "\n" not in message and "weights_only" not in message, message
