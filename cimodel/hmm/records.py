@@ -16,11 +16,13 @@ from torch import Tensor
 
 from .serialization import CheckpointError
 
-__all__ = ["check_gaussian_record", "MAX_STATES", "MAX_FEATURES", "MAX_ITER", "DTYPES", "STATISTICS_KEYS"]
+__all__ = ["check_gaussian_record", "check_floor", "MAX_STATES", "MAX_FEATURES", "MAX_ITER", "COVAR_FLOOR_RTOL",
+           "DTYPES", "STATISTICS_KEYS"]
 
 MAX_STATES = 10_000  # bounds a tampered config cannot exceed (far above any model this engine is meant for)
 MAX_FEATURES = 10_000
 MAX_ITER = 10_000_000
+COVAR_FLOOR_RTOL = 1e-5  # stored variances may sit this far (relatively) under min_covar: float32 rounding
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 STATISTICS_KEYS = ("start", "trans", "post", "obs", "obs2", "weight", "loglik")
 
@@ -156,9 +158,20 @@ def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
     full = ct in ("full", "tied")
     check_chain(d, K, what)
     check_tensor(d, "means", (K, D), what)
-    check_tensor(d, "covars", {"spherical": (K,), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[ct], what)
+    covars = check_tensor(d, "covars", {"spherical": (K,), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[ct],
+                          what)
+    check_floor(covars, full, cfg.get("min_covar", 1e-3), what)
     check_common(d, K, D, full, what)
     return cfg, DTYPES[d["dtype"]]
+
+
+def check_floor(covars: Tensor, full: bool, min_covar: float, what: str) -> None:
+    """Every stored variance (full/tied: every diagonal entry, which bounds the least eigenvalue from above) is at
+    least the covariance floor ``min_covar`` (up to :data:`COVAR_FLOOR_RTOL`), as EM and fine-tuning keep it."""
+    variances = torch.diagonal(covars, dim1=-2, dim2=-1) if full else covars
+    if bool((variances < min_covar * (1 - COVAR_FLOOR_RTOL)).any()):
+        raise _fail(what, f"covars go down to {float(variances.min()):.3g}, below the covariance floor "
+                          f"min_covar = {min_covar!r}")
 
 
 def check_chain(d: dict[str, Any], K: int, what: str) -> None:

@@ -42,10 +42,13 @@ def validate_sequences(
 
     Raises:
         ValueError: empty input, a sequence that is not 2-D, empty or too short, a wrong feature dimension,
-            NaN or Inf.
+            complex, NaN or Inf.
+        TypeError: None, or something that is not an array of numbers.
     """
+    if sequences is None:
+        raise TypeError("sequences is None; expected a [T, D] array/tensor or a list of them")
     if isinstance(sequences, Tensor) or hasattr(sequences, "__array__"):
-        arr = torch.as_tensor(sequences)
+        arr = _as_tensor(sequences, "the sequences")
         if arr.dim() == 2:
             sequences = [arr]
         elif arr.dim() == 3:
@@ -57,7 +60,7 @@ def validate_sequences(
         raise ValueError("no sequences given (empty list)")
     out: list[Tensor] = []
     for i, s in enumerate(sequences):
-        t = torch.as_tensor(s)
+        t = _as_tensor(s, name.format(i=i))
         if dtype is not None or device is not None:
             t = t.to(dtype=dtype or (t.dtype if t.is_floating_point() else torch.get_default_dtype()), device=device)
         if not t.is_floating_point():
@@ -87,6 +90,21 @@ def validate_sequences(
                 bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
                 raise ValueError(f"{name.format(i=i)} contains NaN or Inf (frames {bad}...)")
     return out
+
+
+def _as_tensor(s: object, what: str) -> Tensor:
+    """``torch.as_tensor(s)``; ``TypeError`` naming ``what`` for None, strings and other non-numeric input,
+    ``ValueError`` for complex numbers (a Gaussian HMM models real frames)."""
+    if s is None or isinstance(s, (str, bytes)):
+        raise TypeError(f"{what} is a {type(s).__name__}, not an array of numbers")
+    try:
+        # arrays and nested lists via numpy, so Python floats stay float64 (torch.as_tensor would round to float32)
+        t = s if isinstance(s, Tensor) else torch.as_tensor(np.asarray(s))
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise TypeError(f"{what} is not an array of numbers ({type(s).__name__}: {exc})") from None
+    if t.is_complex():
+        raise ValueError(f"{what} is complex ({t.dtype}); the frames must be real numbers")
+    return t
 
 
 def pad_sequences(sequences: Sequence[Tensor], *, pad_value: float = 0.0) -> tuple[Tensor, Tensor]:
@@ -146,7 +164,7 @@ def split_lengths(x: Any, lengths: Sequence[int] | None) -> Any:
     """
     if lengths is None:
         return x
-    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    t = _as_tensor(x, "x") if not isinstance(x, Tensor) else x
     lengths = [int(v) for v in lengths]
     if sum(lengths) != t.shape[0] or min(lengths, default=1) < 1:
         raise ValueError(f"lengths {lengths} do not split {t.shape[0]} frames into non-empty sequences")
@@ -157,5 +175,5 @@ def as_sequence_list(x: Any) -> Any:
     """One ``[T, D]`` sequence as a list of one; lists and ``[N, T, D]`` tensors unchanged."""
     if isinstance(x, (list, tuple)):
         return x
-    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    t = _as_tensor(x, "x")
     return [t] if t.dim() == 2 else t
