@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import os
 from collections.abc import Sequence
 from typing import Any, BinaryIO, ClassVar
@@ -22,12 +23,14 @@ import torch
 from torch import Tensor, nn
 
 from .em import WORK_DTYPE, absorb, check_finite, check_magnitude, e_step, fit_models, frame_centers, m_step
+from .inference import check_normalised
 from .monitor import ConvergenceMonitor, log
 from .mstep import Update
 from .params import bakis_masks, check_compatible, masked_log_softmax, min_length, version_key
 from .sampling import default_generator, sample_stacked
 from .scaled import forward_pairs, posteriors_pairs, viterbi_pairs
 from .sequences import as_sequence_list, pad_sequences, sequence_weights, split_lengths, validate_sequences
+from .records import DTYPES
 from .serialization import CheckpointError, atomic_save, load_checked
 from .statistics import SufficientStatistics
 
@@ -70,14 +73,10 @@ class BaseHMM(nn.Module):
                  startprob_prior: Any = 1.0, transmat_prior: Any = 1.0, algorithm: str = "viterbi",
                  dtype: torch.dtype = torch.float64, device: torch.device | str | None = None, seed: int = 0) -> None:
         super().__init__()
-        if n_states < 1 or n_features < 1:
-            raise ValueError(f"n_states and n_features must be >= 1, got {n_states}, {n_features}")
+        _check_settings(n_states=n_states, n_features=n_features, max_jump=max_jump, min_covar=min_covar,
+                        n_iter=n_iter, tol=tol, dtype=dtype, seed=seed)
         if strict and topology != "left-right":
             raise ValueError("strict=True (end in the last state) needs topology='left-right'")
-        if not min_covar > 0:
-            raise ValueError(f"min_covar must be positive, got {min_covar}")
-        if int(n_iter) < 0:
-            raise ValueError(f"n_iter must be >= 0, got {n_iter}")
         if algorithm not in ("viterbi", "map"):
             raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
         self.n_states, self.n_features = int(n_states), int(n_features)
@@ -243,14 +242,17 @@ class BaseHMM(nn.Module):
         return np.real(vec / vec.sum())
 
     # ------------------------------------------------------------------ scoring and decoding
-    def validate(self, sequences: Sequence[Tensor] | Tensor, *, check_finite: bool = True) -> list[Tensor]:
-        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`).
+    def validate(self, sequences: Sequence[Tensor] | Tensor, name: str = "sequence {i}", *,
+                 check_finite: bool = True) -> list[Tensor]:
+        """Sequences converted to the model's dtype/device (see :func:`~cimodel.hmm.validate_sequences`; ``name``
+        is how messages name a sequence; ``check_finite=False`` skips the NaN/Inf scan for callers that did it).
 
         Raises:
-            ValueError: naming the problem (empty, wrong feature dimension, NaN/Inf, too short).
+            ValueError: naming the problem (empty, wrong feature dimension, complex, NaN/Inf, too short).
+            TypeError: None or non-numeric input.
         """
         return validate_sequences(sequences, self.n_features, dtype=self.dtype, device=self.device,
-                                  min_length=self.min_length, check_finite=check_finite)
+                                  min_length=self.min_length, name=name, check_finite=check_finite)
 
     def _terms(self, sequences: Any) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor | None, Tensor]:
         """log pi, log A, log b [N, T, K], lengths, the end constraint (float64) and the owner index.
@@ -300,6 +302,7 @@ class BaseHMM(nn.Module):
         ls, lt, lb, L, le, owner = self._terms(as_sequence_list(split_lengths(x, lengths)))
         gamma, _, ll = posteriors_pairs(ls[None], lt[None], lb, L, owner, None if le is None else le[None], self.band)
         valid = torch.arange(lb.shape[1], device=lb.device) < L.unsqueeze(-1)
+        check_normalised(gamma, valid, ll)  # a sequence of probability ~0 has no posteriors: say so, not NaN
         return float(ll.sum()), gamma[valid].to(self.dtype)
 
     def predict_proba(self, x: Any, lengths: Sequence[int] | None = None) -> Tensor:
@@ -595,3 +598,26 @@ def _check_stochastic(P: Tensor, name: str) -> None:
     sums = P.sum(-1)
     if not torch.allclose(sums, torch.ones_like(sums), atol=1e-6):
         raise ValueError(f"{name} rows must sum to 1, got sums {sums.tolist()}")
+
+
+def _check_settings(*, n_states: Any, n_features: Any, max_jump: Any, min_covar: Any, n_iter: Any, tol: Any,
+                    dtype: Any, seed: Any) -> None:
+    """Raise ``ValueError`` naming the first constructor argument of the wrong type or out of range."""
+    def is_int(v: Any) -> bool:
+        return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+    def is_real(v: Any) -> bool:
+        return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+    for name, v, low in (("n_states", n_states, 1), ("n_features", n_features, 1), ("max_jump", max_jump, 1),
+                         ("n_iter", n_iter, 0)):
+        if not is_int(v) or v < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+    if not is_real(min_covar) or not (math.isfinite(min_covar) and min_covar > 0):
+        raise ValueError(f"min_covar must be a positive finite number, got {min_covar!r}")
+    if not is_real(tol) or math.isnan(tol):
+        raise ValueError(f"tol must be a number, got {tol!r}")
+    if dtype not in DTYPES.values():
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)} (torch.float32 / torch.float64), got {dtype!r}")
+    if not is_int(seed):
+        raise ValueError(f"seed must be an int, got {seed!r}")

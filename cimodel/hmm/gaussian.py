@@ -9,6 +9,7 @@ Section IV-B — without storing past sequences.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -92,8 +93,15 @@ class GaussianHMM(BaseHMM):
         K, D = self.n_states, self.n_features
         fk = dict(dtype=dtype, device=device)
         self.means = nn.Parameter(torch.zeros(K, D, **fk))
-        # log variances (spherical, diag) or a Cholesky factor with log diagonal (full, tied)
-        self.cov_raw = nn.Parameter(torch.zeros(cov.raw_shape(covariance_type, K, D), **fk))
+        # log variances (spherical, diag) or a Cholesky factor with log diagonal (full, tied): unit variances, or
+        # the floor when it is above 1 (so that an unfitted model still satisfies its own floor, e.g. on load)
+        raw = torch.zeros(cov.raw_shape(covariance_type, K, D), **fk)
+        log_var = math.log(max(1.0, self.min_covar))
+        if cov.is_full(covariance_type):
+            torch.diagonal(raw, dim1=-2, dim2=-1).fill_(0.5 * log_var)
+        else:
+            raw.fill_(log_var)
+        self.cov_raw = nn.Parameter(raw)
 
     # ------------------------------------------------------------------ the family's batched hooks
     def stack_family(self) -> tuple:

@@ -25,7 +25,7 @@ from .emissions import log_emission_cross, log_emission_diag, log_emission_full
 from .init import hard_assignments, initial_transitions, pooled_moments
 from .mstep import Priors, Update, keep
 from .params import StackedChain, check_compatible, common_band, masked_log_softmax, pad_states, scatter
-from .records import check_chain, check_common, check_config, check_tensor
+from .records import check_chain, check_common, check_config, check_floor, check_tensor
 from .serialization import CheckpointError
 from .statistics import SufficientStatistics
 from .trajectory import generalized_trajectory
@@ -458,7 +458,8 @@ class GMMHMM(BaseHMM):
         check_chain(d, K, FORMAT)
         check_tensor(d, "weights", (K, C), FORMAT)
         check_tensor(d, "means", (K, C, D), FORMAT)
-        check_tensor(d, "covars", (K, C, D, D) if full else (K, C, D), FORMAT)
+        covars = check_tensor(d, "covars", (K, C, D, D) if full else (K, C, D), FORMAT)
+        check_floor(covars, full, cfg.get("min_covar", 1e-3), FORMAT)
         check_common(d, K, D, full, FORMAT, n_mix=C)
         dtype = torch.float64 if d["dtype"] == "float64" else torch.float32
         return cls._rebuild(cfg, dtype, d, ("weights", "means", "covars"))
