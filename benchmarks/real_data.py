@@ -1,0 +1,392 @@
+"""Real-data study of the incremental learner (issue 10): RBCIL against the batch HMMs of Sec. V-A3 on real
+recordings, the same folds, features and HMM settings for both.
+
+    .venv/bin/python benchmarks/real_data.py [--quick] [--splits NAME,...] [--option KEY=VALUE ...]
+                                             [--json FILE] [--plots DIR]
+
+Data (read from ``../shared/data``; nothing is copied or downloaded):
+
+* FSDD spoken digits (4 speakers), the auditory modality (MFCC c0..c3), the paper's digit -> sign concepts:
+  ``fsdd-mixed`` (the paper's 210 recordings, speakers round-robin, 5-fold stratified; what
+  ``cimodel run scenario1 --modality auditory --fsdd ../shared/data/fsdd`` learns), ``fsdd-speaker-out``
+  (the same 210, each speaker left out in turn), ``fsdd-2spk-A`` / ``fsdd-2spk-B`` (two speakers x 10 digits
+  x 10 recordings, 5-fold: the size of issue 10's held-out speakers; A = george + jackson, B = nicolas + theo).
+* $1 unistroke stylus gestures (7 writers), the ``visual`` modality (the settings of the generated signs),
+  the 7 relational concepts of :mod:`cimodel.experiments.dollar1`: ``dollar1-mixed`` (2 medium-speed
+  repetitions per gesture and writer, 224 gestures, 5-fold; what ``cimodel run dollar1 --dollar1 auto``
+  learns), ``dollar1-writers-out`` (the same 224, writers dealt into 5 groups, each left out),
+  ``dollar1-3wr-A`` / ``dollar1-3wr-B`` (three writers x 16 gestures x 4 medium repetitions, 5-fold: the size
+  of issue 10's held-out writers; A = s02 s03 s05, B = s06 s08 s09).
+
+Per fold it reports test accuracy of RBCIL (all prototypes, the paper's recall; perceptual prototypes only;
+prototypes + exemplars) and of BatchConceptual / BatchPerceptual / BatchBoth; the memory over the stream
+(WM size; exemplars never abstracted = bare WM exemplars at the end, as a share of the training
+demonstrations); perceptual prototypes per concept against its number of variants, and each prototype's purity
+(largest share of one variant among the demonstrations it encodes); the learner's time per demonstration.
+With ``--plots DIR`` it also draws the WM size over the stream and the eq. 19 distances between one-demonstration
+exemplars within a variant and between the variants of a concept, against that concept's D_cutoff (eq. 20).
+
+``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others). ``--option KEY=VALUE`` passes a
+learner option (e.g. ``ll_min_mode=per_frame``); ``--setting KEY=VALUE`` changes the modality settings of the
+learner AND of the batch baselines (e.g. ``n_states=8``). One torch thread (``torch.set_num_threads(1)``).
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import sys
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+torch.set_num_threads(1)
+
+from cimodel.experiments.data import Dataset, Fold  # noqa: E402
+from cimodel.experiments.dollar1 import default_dollar1_folder, load_dollar1  # noqa: E402
+from cimodel.experiments.fsdd import default_fsdd_folder, load_fsdd, select_paper_counts  # noqa: E402
+from cimodel.experiments.protocol import features_for, run_rbcil_fold, settings_for  # noqa: E402
+from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
+from cimodel.experiments.signs import generate_signs  # noqa: E402
+
+__all__ = ["Split", "build_split", "SPLITS", "fold_metrics", "run_split", "main"]
+
+
+# ------------------------------------------------------------------------------------------------ the data
+@dataclass
+class Split:
+    """One dataset with its modality, features and cross-validation folds."""
+
+    name: str
+    modality: str
+    dataset: Dataset
+    features: list[torch.Tensor]
+    folds: list[Fold]
+    note: str = ""
+
+
+def _fsdd_two_speakers(folder: Path, speakers: tuple[str, str], per_digit: int = 10, seed: int = 0) -> Dataset:
+    """``per_digit`` seeded recordings of every digit by each of two speakers (issue 10's held-out size)."""
+    demos = load_fsdd(folder, speakers=speakers)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x25B]))
+    groups: dict[tuple, list] = defaultdict(list)
+    for d in demos:
+        groups[(d.meta["digit"], d.subject)].append(d)
+    picked = []
+    for key in sorted(groups):
+        g = groups[key]
+        picked.extend(g[i] for i in sorted(rng.choice(len(g), size=min(per_digit, len(g)), replace=False)))
+    return Dataset(picked, f"fsdd {'+'.join(speakers)}")
+
+
+def _dollar1_writers(folder: Path, writers: tuple[str, ...], reps: int = 4) -> Dataset:
+    """``reps`` medium-speed repetitions of all 16 gestures by each writer (issue 10's held-out size)."""
+    demos = load_dollar1(folder, subjects=writers, speeds=("medium",))
+    kept = [d for d in demos if d.meta["rep"] <= reps]
+    return Dataset(kept, f"dollar1 {'+'.join(writers)}")
+
+
+SPLITS = ("fsdd-mixed", "fsdd-speaker-out", "fsdd-2spk-A", "fsdd-2spk-B",
+          "dollar1-mixed", "dollar1-writers-out", "dollar1-3wr-A", "dollar1-3wr-B", "signs-visual", "signs-motor")
+"""The real-data splits, then the default reproduction's generated signs (visual, motor) as the guard that the
+one set of settings per modality still holds the paper's accuracies there."""
+
+
+def build_split(name: str, cache: dict[str, Any], seed: int = 0) -> Split:
+    """Build one of :data:`SPLITS` (feature extraction shared through ``cache``)."""
+    if name.startswith("signs"):
+        modality = name.split("-")[1]
+        ds = Dataset(generate_signs(seed=seed, with_motor=modality == "motor"), "scenario1")
+        return Split(name, modality, ds, features_for(ds, modality), ds.split_kfold(5, seed),
+                     "the default reproduction's 210 generated signs, 5-fold")
+    if name.startswith("fsdd"):
+        folder = default_fsdd_folder()
+        if folder is None:
+            raise SystemExit("real_data.py: ../shared/data/fsdd not found")
+        if name in ("fsdd-mixed", "fsdd-speaker-out"):
+            if "fsdd210" not in cache:
+                ds = Dataset(select_paper_counts(load_fsdd(folder), seed=seed), "fsdd 210")
+                cache["fsdd210"] = (ds, features_for(ds, "auditory"))
+            ds, feats = cache["fsdd210"]
+            folds = ds.split_kfold(5, seed) if name == "fsdd-mixed" else ds.split_by_subject()
+            note = ("5-fold stratified, speakers mixed" if name == "fsdd-mixed"
+                    else f"leave one speaker out ({', '.join(sorted(ds.by_subject()))})")
+        else:
+            spk = ("george", "jackson") if name.endswith("A") else ("nicolas", "theo")
+            ds = _fsdd_two_speakers(folder, spk, seed=seed)
+            feats = features_for(ds, "auditory")
+            folds = ds.split_kfold(5, seed)
+            note = f"{' + '.join(spk)}, 10 recordings per digit and speaker, 5-fold"
+        return Split(name, "auditory", ds, feats, folds, note)
+    folder = default_dollar1_folder()
+    if folder is None:
+        raise SystemExit("real_data.py: ../shared/data/dollar1_unistroke not found")
+    if name in ("dollar1-mixed", "dollar1-writers-out"):
+        if "dollar224" not in cache:
+            ds = dollar1_dataset(folder, 2, ("medium",), seed)
+            cache["dollar224"] = (ds, features_for(ds, "visual"))
+        ds, feats = cache["dollar224"]
+        if name == "dollar1-mixed":
+            folds, note = ds.split_kfold(5, seed), "2 medium repetitions per gesture and writer, 5-fold"
+        else:
+            folds = ds.split_by_subject(n_groups=5, seed=seed)
+            note = "7 writers dealt into 5 groups, each group left out"
+    else:
+        wr = ("s02", "s03", "s05") if name.endswith("A") else ("s06", "s08", "s09")
+        ds = _dollar1_writers(folder, wr)
+        feats = features_for(ds, "visual")
+        folds = ds.split_kfold(5, seed)
+        note = f"writers {' '.join(wr)}, 16 gestures x 4 medium repetitions, 5-fold"
+    return Split(name, "visual", ds, feats, folds, note)
+
+
+# ------------------------------------------------------------------------------------------------ metrics
+def _key(x: torch.Tensor) -> bytes:
+    return x.detach().to(torch.float64).contiguous().numpy().tobytes()
+
+
+def fold_metrics(split: Split, fr) -> dict[str, Any]:
+    """Everything the study reports about one learned fold (see the module docstring)."""
+    ds, learner = split.dataset, fr.learner
+    mem = learner.memory
+    variant_of = {_key(split.features[i]): ds[i].key for i in fr.train_index}
+    train_counts = Counter(ds[i].key for i in fr.train_index)
+    variants_per_concept = Counter(c for c, _v in train_counts)
+    protos: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for p in sorted(mem.ltm.perceptual(), key=lambda p: p.id):
+        members = Counter(variant_of.get(_key(s), ("?", "?")) for s in p.sequences)
+        top, n_top = members.most_common(1)[0]
+        protos[str(fr.founders.get(p.concept, "?"))].append({
+            "n": int(sum(members.values())), "purity": n_top / sum(members.values()), "variant": top[1],
+            "variants": {f"{k[1]}": v for k, v in members.items()}})
+    n_train = len(fr.train_index)
+    per_concept = {c: len(protos.get(c, [])) for c in variants_per_concept}
+    off = {c: per_concept[c] - variants_per_concept[c] for c in variants_per_concept}
+    purities = [q["purity"] for v in protos.values() for q in v]
+    return {
+        "fold": fr.fold,
+        "n_train": n_train,
+        "n_test": len(fr.test_index),
+        "accuracy": {"rbcil": fr.accuracy["prototypes"], "rbcil_perceptual": fr.accuracy["perceptual"],
+                     "rbcil_with_exemplars": fr.accuracy["prototypes+exemplars"], **fr.baselines},
+        "final_wm": fr.wm_sizes[-1],
+        "bare_fraction": fr.wm_sizes[-1] / n_train,
+        "wm_sizes": fr.wm_sizes,
+        "n_concepts_learned": mem.n_concepts,
+        "perceptual_per_concept": per_concept,
+        "variants_per_concept": dict(variants_per_concept),
+        "count_within_1": all(abs(v) <= 1 for v in off.values()),
+        "prototypes": dict(protos),
+        "min_purity": min(purities) if purities else float("nan"),
+        "share_pure": float(np.mean([q >= 0.9 for q in purities])) if purities else float("nan"),
+        "seconds_per_demo": fr.learn_seconds / n_train,
+    }
+
+
+def run_split(split: Split, folds: list[int] | None, learner_options: dict[str, Any], settings_overrides: dict[str, Any],
+              seed: int = 0, baselines: bool = True, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    settings = settings_for(split.modality, **settings_overrides)
+    chosen = range(len(split.folds)) if folds is None else [f for f in folds if f < len(split.folds)]
+    out = []
+    for f in chosen:
+        fr = run_rbcil_fold(split.features, split.dataset, split.folds[f], settings, seed=seed,
+                            compare_without_cp=False, baselines=baselines, learner_options=learner_options)
+        m = fold_metrics(split, fr)
+        out.append(m)
+        a = m["accuracy"]
+        log(f"  {split.name} fold {f + 1}: rbcil {a['rbcil']:.3f} (perc {a['rbcil_perceptual']:.3f}, +ex "
+            f"{a['rbcil_with_exemplars']:.3f}) | batch c {a.get('batch_conceptual', float('nan')):.3f} "
+            f"p {a.get('batch_perceptual', float('nan')):.3f} b {a.get('batch_both', float('nan')):.3f} | "
+            f"bare {m['bare_fraction']:.2f} protos {sum(m['perceptual_per_concept'].values())}"
+            f"/{sum(m['variants_per_concept'].values())} +-1 {m['count_within_1']} purity>=0.9 "
+            f"{m['share_pure']:.2f} | {m['seconds_per_demo'] * 1e3:.0f} ms/demo")
+    return out
+
+
+def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    acc = defaultdict(list)
+    for r in rows:
+        for k, v in r["accuracy"].items():
+            acc[k].append(v)
+    return {
+        "split": name, "folds": [r["fold"] + 1 for r in rows],
+        "accuracy": {k: (float(np.mean(v)), float(np.std(v))) for k, v in acc.items()},
+        "bare_fraction": float(np.mean([r["bare_fraction"] for r in rows])),
+        "perceptual_total": [sum(r["perceptual_per_concept"].values()) for r in rows],
+        "variants_total": [sum(r["variants_per_concept"].values()) for r in rows],
+        "count_within_1": float(np.mean([r["count_within_1"] for r in rows])),
+        "share_pure": float(np.nanmean([r["share_pure"] for r in rows])),
+        "min_purity": float(np.nanmin([r["min_purity"] for r in rows])),
+        "ms_per_demo": float(np.mean([r["seconds_per_demo"] for r in rows]) * 1e3),
+    }
+
+
+def print_table(summaries: list[dict[str, Any]], log: Callable[[str], None] = print) -> None:
+    log("| split | folds | RBCIL | perceptual only | +exemplars | batch conceptual | batch perceptual | batch both "
+        "| RBCIL - batch perc. | bare WM | protos / variants | concepts with variants +-1 | protos purity>=0.9 "
+        "| ms/demo |")
+    log("|" + "---|" * 14)
+    for s in summaries:
+        a = s["accuracy"]
+        f = lambda k: f"{a[k][0]:.3f} +- {a[k][1]:.3f}" if k in a else "-"
+        gap = a["rbcil"][0] - a["batch_perceptual"][0] if "batch_perceptual" in a else float("nan")
+        log(f"| {s['split']} | {','.join(map(str, s['folds']))} | {f('rbcil')} | {f('rbcil_perceptual')} | "
+            f"{f('rbcil_with_exemplars')} | {f('batch_conceptual')} | {f('batch_perceptual')} | {f('batch_both')} | "
+            f"{gap:+.3f} | {s['bare_fraction']:.2f} | {sum(s['perceptual_total'])}/{sum(s['variants_total'])} | "
+            f"{s['count_within_1']:.2f} | {s['share_pure']:.2f} (min {s['min_purity']:.2f}) | {s['ms_per_demo']:.0f} |")
+
+
+# ------------------------------------------------------------------------------------------------ distances
+def exemplar_distances(split: Split, fold: int, learner_options: dict[str, Any], settings_overrides: dict[str, Any],
+                       per_variant: int = 8, seed: int = 0) -> dict[str, Any]:
+    """Eq. 19 distances between one-demonstration exemplars (New_W) of each concept's training demonstrations,
+    within a variant and between its variants, and the concept's D_cutoff (eq. 20) over all those pairs."""
+    from cimodel.clustering import d_cutoff
+    from cimodel.distance import symmetric_distance_matrix
+    from cimodel.learners.rbcil import RBCIL
+
+    settings = settings_for(split.modality, **settings_overrides)
+    learner = RBCIL(int(split.features[0].shape[1]), seed=seed, **{**settings.learner_kwargs(), **learner_options})
+    rng = np.random.default_rng(seed)
+    ds, fo = split.dataset, split.folds[fold]
+    by_concept: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
+    for i in fo.train:
+        by_concept[ds[i].concept][ds[i].variant].append(int(i))
+    within, between, cutoffs = [], [], {}
+    c = learner.config
+    for concept, variants in sorted(by_concept.items()):
+        idx, lab = [], []
+        for v, members in sorted(variants.items()):
+            pick = rng.choice(members, size=min(per_variant, len(members)), replace=False)
+            idx.extend(int(i) for i in pick)
+            lab.extend([v] * len(pick))
+        seqs = [split.features[i] for i in idx]
+        models = learner._fit_groups([[s] for s in seqs])
+        length = c.distance_length or max(2, int(round(np.mean([s.shape[0] for s in seqs]))))
+        gen = torch.Generator().manual_seed(seed)
+        d = symmetric_distance_matrix(models, source=c.distance_source, n_samples=c.n_distance_samples,
+                                      length=length, generator=gen, sequences=[[s] for s in seqs]).numpy()
+        cutoffs[concept] = d_cutoff(d, c.k_cutoff)
+        iu = np.triu_indices(len(idx), 1)
+        for a, b in zip(*iu):
+            (within if lab[a] == lab[b] else between).append((concept, float(d[a, b])))
+    w = np.array([v for _, v in within])
+    b = np.array([v for _, v in between])
+    auc = float(np.mean(b[:, None] > w[None, :]) + 0.5 * np.mean(b[:, None] == w[None, :])) if len(b) else float("nan")
+    below_w = float(np.mean([v < cutoffs[cn] for cn, v in within]))
+    below_b = float(np.mean([v < cutoffs[cn] for cn, v in between])) if between else float("nan")
+    return {"within": within, "between": between, "cutoffs": cutoffs, "auc": auc,
+            "within_below_cutoff": below_w, "between_below_cutoff": below_b}
+
+
+def plot_distances(results: dict[str, dict[str, Any]], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    n = len(results)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+    for ax, (name, r) in zip(axes[0], results.items()):
+        # distances relative to each concept's D_cutoff, so that one line marks every concept's cutoff
+        w = [v - r["cutoffs"][c] for c, v in r["within"]]
+        b = [v - r["cutoffs"][c] for c, v in r["between"]]
+        lo, hi = np.percentile(w + b, [1, 99])
+        bins = np.linspace(lo, hi, 40)
+        ax.hist(w, bins=bins, alpha=0.6, density=True, label="within a variant")
+        if b:
+            ax.hist(b, bins=bins, alpha=0.6, density=True, label="between variants of a concept")
+        ax.axvline(0.0, color="k", lw=1, ls="--", label="D_cutoff (eq. 20)")
+        ax.set_title(f"{name}\nAUC {r['auc']:.2f}; below cutoff: within {r['within_below_cutoff']:.2f}, "
+                     f"between {r['between_below_cutoff']:.2f}", fontsize=8)
+        ax.set_xlabel("eq. 19 distance - the concept's D_cutoff")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_wm(rows_by_split: dict[str, list[dict[str, Any]]], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    n = len(rows_by_split)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.0), squeeze=False)
+    for ax, (name, rows) in zip(axes[0], rows_by_split.items()):
+        for r in rows:
+            ax.plot(np.arange(1, len(r["wm_sizes"]) + 1), r["wm_sizes"], lw=1, label=f"fold {r['fold'] + 1}")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("training demonstration")
+        ax.set_ylabel("WM size (exemplars)")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def _parse_kv(items: list[str]) -> dict[str, Any]:
+    out = {}
+    for it in items:
+        k, _, v = it.partition("=")
+        try:
+            out[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            out[k] = v
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--splits", default=",".join(SPLITS), help=f"comma-separated, from {SPLITS}")
+    ap.add_argument("--quick", action="store_true", help="two folds per split (folds 1-2)")
+    ap.add_argument("--folds", default=None, help="comma-separated fold numbers (1-based) to run")
+    ap.add_argument("--option", action="append", default=[], help="learner option KEY=VALUE (repeatable)")
+    ap.add_argument("--setting", action="append", default=[], help="modality setting KEY=VALUE for learner and baselines")
+    ap.add_argument("--no-baselines", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="write all per-fold results here")
+    ap.add_argument("--plots", default=None, help="folder for the WM and distance plots")
+    args = ap.parse_args(argv)
+    names = [s.strip() for s in args.splits.split(",") if s.strip()]
+    unknown = sorted(set(names) - set(SPLITS))
+    if unknown:
+        ap.error(f"unknown splits {unknown}; known: {SPLITS}")
+    folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else ([0, 1] if args.quick else None)
+    options, overrides = _parse_kv(args.option), _parse_kv(args.setting)
+    print(f"real-data study: splits {names}, folds {'all' if folds is None else [f + 1 for f in folds]}, "
+          f"learner options {options}, settings overrides {overrides}, 1 torch thread", flush=True)
+    cache: dict[str, Any] = {}
+    rows_by_split, summaries, dists = {}, [], {}
+    t0 = time.perf_counter()
+    for name in names:
+        split = build_split(name, cache, args.seed)
+        print(f"{name}: {len(split.dataset)} demonstrations, {len(split.dataset.concept_names)} concepts, "
+              f"{len(split.dataset.variant_keys)} variants; {split.note}", flush=True)
+        rows = run_split(split, folds, options, overrides, args.seed, baselines=not args.no_baselines,
+                         log=lambda s: print(s, flush=True))
+        rows_by_split[name] = rows
+        summaries.append(summarize(name, rows))
+        if args.plots and name in ("fsdd-mixed", "fsdd-2spk-A", "dollar1-mixed", "dollar1-3wr-A"):
+            dists[name] = exemplar_distances(split, 0, options, overrides, seed=args.seed)
+    print(f"\nall splits in {time.perf_counter() - t0:.0f} s\n")
+    print_table(summaries)
+    if args.plots:
+        out = Path(args.plots)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_wm(rows_by_split, out / "real_data_wm.png")
+        if dists:
+            plot_distances(dists, out / "real_data_distances.png")
+            for k, r in dists.items():
+                print(f"distances {k}: AUC within<between {r['auc']:.3f}; share below D_cutoff: within "
+                      f"{r['within_below_cutoff']:.2f}, between {r['between_below_cutoff']:.2f}")
+        print(f"plots in {out}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"options": options, "overrides": overrides, "summaries": summaries,
+                                               "folds": rows_by_split}, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
