@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from cimodel.hmm import CheckpointError, GaussianHMM
+import cimodel.hmm.serialization as ser
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners import RBCIL, MemoryFileError, SimulatedTeacher
 
@@ -36,14 +37,12 @@ def test_failed_learner_save_keeps_previous_file(tmp_path):
 
 
 def test_failed_hmm_save_keeps_previous_file(tmp_path, monkeypatch):
-    import cimodel.hmm.serialization as ser
-
     m = GaussianHMM(3, 2).fit([torch.randn(20, 2, dtype=torch.float64)])
     path = tmp_path / "hmm.pt"
     m.save(path)
     before = path.read_bytes()
-    real = ser.model_to_dict
-    monkeypatch.setattr(ser, "model_to_dict", lambda model: {**real(model), "extra": _Unpicklable()})
+    real = GaussianHMM.to_dict
+    monkeypatch.setattr(GaussianHMM, "to_dict", lambda model: {**real(model), "extra": _Unpicklable()})
     with pytest.raises(RuntimeError, match="on purpose"):
         m.save(path)  # fails while writing: the old file must survive
     assert path.read_bytes() == before
