@@ -26,9 +26,10 @@ demonstrations); perceptual prototypes per concept against its number of variant
 With ``--plots DIR`` it also draws the WM size over the stream and the eq. 19 distances between one-demonstration
 exemplars within a variant and between the variants of a concept, against that concept's D_cutoff (eq. 20).
 
-``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others). ``--option KEY=VALUE`` passes a
-learner option (e.g. ``ll_min_mode=per_frame``); ``--setting KEY=VALUE`` changes the modality settings of the
-learner AND of the batch baselines (e.g. ``n_states=8``). One torch thread (``torch.set_num_threads(1)``).
+``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others). ``--option KEY=VALUE`` sets a
+:class:`~cimodel.config.LearnerConfig` setting over every modality's defaults (e.g. ``ll_min_mode=per_frame``); the
+batch baselines train with the same config (they use its HMM structure: states, covariances, topology, floor).
+One torch thread (``torch.set_num_threads(1)``).
 """
 from __future__ import annotations
 
@@ -50,7 +51,9 @@ torch.set_num_threads(1)
 from cimodel.experiments.data import Dataset, Fold  # noqa: E402
 from cimodel.experiments.dollar1 import default_dollar1_folder, load_dollar1  # noqa: E402
 from cimodel.experiments.fsdd import default_fsdd_folder, load_fsdd, select_paper_counts  # noqa: E402
-from cimodel.experiments.protocol import features_for, run_rbcil_fold, settings_for  # noqa: E402
+import modalities  # noqa: E402
+from cimodel.config import LearnerConfig  # noqa: E402
+from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E402
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
 
@@ -152,7 +155,7 @@ def _key(x: torch.Tensor) -> bytes:
 
 def fold_metrics(split: Split, fr) -> dict[str, Any]:
     """Everything the study reports about one learned fold (see the module docstring)."""
-    ds, learner = split.dataset, fr.learner
+    ds, learner, names = split.dataset, fr.learner, fr.concept_labels
     mem = learner.memory
     variant_of = {_key(split.features[i]): ds[i].key for i in fr.train_index}
     train_counts = Counter(ds[i].key for i in fr.train_index)
@@ -161,7 +164,7 @@ def fold_metrics(split: Split, fr) -> dict[str, Any]:
     for p in sorted(mem.ltm.perceptual(), key=lambda p: p.id):
         members = Counter(variant_of.get(_key(s), ("?", "?")) for s in p.sequences)
         top, n_top = members.most_common(1)[0]
-        protos[str(fr.founders.get(p.concept, "?"))].append({
+        protos[str(names.get(p.concept, "?"))].append({
             "n": int(sum(members.values())), "purity": n_top / sum(members.values()), "variant": top[1],
             "variants": {f"{k[1]}": v for k, v in members.items()}})
     n_train = len(fr.train_index)
@@ -188,15 +191,21 @@ def fold_metrics(split: Split, fr) -> dict[str, Any]:
     }
 
 
-def run_split(split: Split, folds: list[int] | None, learner_options: dict[str, Any], settings_overrides: dict[str, Any],
-              seed: int = 0, baselines: bool = True, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    settings = settings_for(split.modality, **settings_overrides)
+def split_config(split: Split, options: dict[str, Any]) -> LearnerConfig:
+    """The modality's learner settings with ``options`` over them."""
+    return modalities.get(split.modality).config(**options)
+
+
+def run_split(split: Split, folds: list[int] | None, options: dict[str, Any], seed: int = 0,
+              baselines: bool = True, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """RBCIL (and the batch baselines) on the chosen folds of ``split``; one :func:`fold_metrics` row per fold."""
     chosen = range(len(split.folds)) if folds is None else [f for f in folds if f < len(split.folds)]
     out = []
     for f in chosen:
-        fr = run_rbcil_fold(split.features, split.dataset, split.folds[f], settings, seed=seed,
-                            compare_without_cp=False, baselines=baselines, learner_options=learner_options)
-        m = fold_metrics(split, fr)
+        exp = run_experiment(split.name, split.dataset, split.modality, settings=split_config(split, options),
+                             seed=seed, folds=[f], features=split.features, splits=split.folds,
+                             compare_without_cp=False, baselines=baselines)
+        m = fold_metrics(split, exp.folds[0])
         out.append(m)
         a = m["accuracy"]
         log(f"  {split.name} fold {f + 1}: rbcil {a['rbcil']:.3f} (perc {a['rbcil_perceptual']:.3f}, +ex "
@@ -242,16 +251,15 @@ def print_table(summaries: list[dict[str, Any]], log: Callable[[str], None] = pr
 
 
 # ------------------------------------------------------------------------------------------------ distances
-def exemplar_distances(split: Split, fold: int, learner_options: dict[str, Any], settings_overrides: dict[str, Any],
-                       per_variant: int = 8, seed: int = 0) -> dict[str, Any]:
+def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_variant: int = 8,
+                       seed: int = 0) -> dict[str, Any]:
     """Eq. 19 distances between one-demonstration exemplars (New_W) of each concept's training demonstrations,
     within a variant and between its variants, and the concept's D_cutoff (eq. 20) over all those pairs."""
     from cimodel.clustering import d_cutoff
     from cimodel.distance import symmetric_distance_matrix
     from cimodel.learners.rbcil import RBCIL
 
-    settings = settings_for(split.modality, **settings_overrides)
-    learner = RBCIL(int(split.features[0].shape[1]), seed=seed, **{**settings.learner_kwargs(), **learner_options})
+    learner = RBCIL(split_config(split, options).replace(seed=seed))
     rng = np.random.default_rng(seed)
     ds, fo = split.dataset, split.folds[fold]
     by_concept: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
@@ -342,8 +350,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--splits", default=",".join(SPLITS), help=f"comma-separated, from {SPLITS}")
     ap.add_argument("--quick", action="store_true", help="two folds per split (folds 1-2)")
     ap.add_argument("--folds", default=None, help="comma-separated fold numbers (1-based) to run")
-    ap.add_argument("--option", action="append", default=[], help="learner option KEY=VALUE (repeatable)")
-    ap.add_argument("--setting", action="append", default=[], help="modality setting KEY=VALUE for learner and baselines")
+    ap.add_argument("--option", action="append", default=[],
+                    help="LearnerConfig setting KEY=VALUE over the modality defaults (repeatable)")
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="write all per-fold results here")
@@ -354,9 +362,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown splits {unknown}; known: {SPLITS}")
     folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else ([0, 1] if args.quick else None)
-    options, overrides = _parse_kv(args.option), _parse_kv(args.setting)
+    options = _parse_kv(args.option)
     print(f"real-data study: splits {names}, folds {'all' if folds is None else [f + 1 for f in folds]}, "
-          f"learner options {options}, settings overrides {overrides}, 1 torch thread", flush=True)
+          f"learner settings over the modality defaults {options}, 1 torch thread", flush=True)
     cache: dict[str, Any] = {}
     rows_by_split, summaries, dists = {}, [], {}
     t0 = time.perf_counter()
@@ -364,12 +372,12 @@ def main(argv: list[str] | None = None) -> int:
         split = build_split(name, cache, args.seed)
         print(f"{name}: {len(split.dataset)} demonstrations, {len(split.dataset.concept_names)} concepts, "
               f"{len(split.dataset.variant_keys)} variants; {split.note}", flush=True)
-        rows = run_split(split, folds, options, overrides, args.seed, baselines=not args.no_baselines,
+        rows = run_split(split, folds, options, args.seed, baselines=not args.no_baselines,
                          log=lambda s: print(s, flush=True))
         rows_by_split[name] = rows
         summaries.append(summarize(name, rows))
         if args.plots and name in ("fsdd-mixed", "fsdd-2spk-A", "dollar1-mixed", "dollar1-3wr-A"):
-            dists[name] = exemplar_distances(split, 0, options, overrides, seed=args.seed)
+            dists[name] = exemplar_distances(split, 0, options, seed=args.seed)
     print(f"\nall splits in {time.perf_counter() - t0:.0f} s\n")
     print_table(summaries)
     if args.plots:
@@ -383,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{r['within_below_cutoff']:.2f}, between {r['between_below_cutoff']:.2f}")
         print(f"plots in {out}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"options": options, "overrides": overrides, "summaries": summaries,
+        Path(args.json).write_text(json.dumps({"options": options, "summaries": summaries,
                                                "folds": rows_by_split}, indent=1, default=str))
     return 0
 
