@@ -149,20 +149,16 @@ def build_split(name: str, cache: dict[str, Any], seed: int = 0) -> Split:
 
 
 # ------------------------------------------------------------------------------------------------ metrics
-def _key(x: torch.Tensor) -> bytes:
-    return x.detach().to(torch.float64).contiguous().numpy().tobytes()
-
-
 def fold_metrics(split: Split, fr) -> dict[str, Any]:
     """Everything the study reports about one learned fold (see the module docstring)."""
     ds, learner, names = split.dataset, fr.learner, fr.concept_labels
     mem = learner.memory
-    variant_of = {_key(split.features[i]): ds[i].key for i in fr.train_index}
+    variant_at = [ds[i].key for i in fr.train_index]  # a prototype's members are learning steps
     train_counts = Counter(ds[i].key for i in fr.train_index)
     variants_per_concept = Counter(c for c, _v in train_counts)
     protos: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for p in sorted(mem.ltm.perceptual(), key=lambda p: p.id):
-        members = Counter(variant_of.get(_key(s), ("?", "?")) for s in p.sequences)
+        members = Counter(variant_at[t] for t in p.members)
         top, n_top = members.most_common(1)[0]
         protos[str(names.get(p.concept, "?"))].append({
             "n": int(sum(members.values())), "purity": n_top / sum(members.values()), "variant": top[1],

@@ -31,12 +31,17 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "update_mode": ("overweight", "retrain"), "ll_min_mode": ("raw", "per_frame"),
     "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
+    "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"),
 }
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
 
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,19 @@ class LearnerConfig:
         distance_source: ``"generated"`` (eq. 18 on sampled sequences) or ``"training"``.
         n_distance_samples: sequences sampled per model for eq. 18.
         distance_length: length of those sequences (None: the mean training length).
+        covariance_prior: pseudo-frames per state of a shrinkage prior on every HMM covariance, toward the
+            stream's frame-to-frame noise (:mod:`cimodel.learners.estimation`); 0 is plain maximum likelihood
+            (the paper).
+        ll_min_quantile: ll_min is this quantile of the log-likelihoods of the prototype's sequences; 0 is
+            their minimum (the paper).
+        absorb_test: ``"ll_min"`` (line 7 as written) or ``"competitive"`` (also: the candidate perceptual
+            prototype must explain x better than its concept's conceptual prototype).
+        conceptual_fit: ``"absorb"`` (the conceptual prototype is updated like the others, the paper) or
+            ``"refit"`` (Baum-Welch on its stored sequences at every update).
+        reabsorb: at every Try_Clustering, test the concept's WM exemplars again against its perceptual
+            prototypes (lines 7-8 with the same test) before clustering what is left.
+        reservoir: at most this many sequences kept per prototype for ll_min, refits and merges, a uniform
+            reservoir sample of what it encodes (None: keep them all, the paper).
         seed: seeds every HMM initialisation and distance sample of the learner.
         dtype: ``"float64"`` or ``"float32"`` (a ``torch.dtype`` is accepted and stored by name).
     """
@@ -85,6 +103,12 @@ class LearnerConfig:
     distance_source: Literal["generated", "training"] = "generated"
     n_distance_samples: int = 5
     distance_length: int | None = None
+    covariance_prior: float = 0.0
+    ll_min_quantile: float = 0.0
+    absorb_test: Literal["ll_min", "competitive"] = "ll_min"
+    conceptual_fit: Literal["absorb", "refit"] = "absorb"
+    reabsorb: bool = False
+    reservoir: int | None = None
     seed: int = 0
     dtype: str = "float64"
 
@@ -151,8 +175,16 @@ class LearnerConfig:
         if isinstance(self.min_covar, bool) or not isinstance(self.min_covar, (int, float)) \
                 or not (math.isfinite(self.min_covar) and self.min_covar > 0):
             raise ValueError(f"min_covar must be a positive finite number, got {self.min_covar!r}")
-        if not isinstance(self.conceptual_prototypes, bool):
-            raise ValueError(f"conceptual_prototypes must be a bool, got {self.conceptual_prototypes!r}")
+        for name in ("conceptual_prototypes", "reabsorb"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if not _is_real(self.covariance_prior) or not self.covariance_prior >= 0:
+            raise ValueError(f"covariance_prior must be a finite number >= 0 (pseudo-frames), "
+                             f"got {self.covariance_prior!r}")
+        if not _is_real(self.ll_min_quantile) or not 0 <= self.ll_min_quantile < 1:
+            raise ValueError(f"ll_min_quantile must be a number in [0, 1), got {self.ll_min_quantile!r}")
+        if self.reservoir is not None and (not _is_int(self.reservoir) or self.reservoir < 2):
+            raise ValueError(f"reservoir must be None or an int >= 2, got {self.reservoir!r}")
         if not _is_int(self.seed):
             raise ValueError(f"seed must be an int, got {self.seed!r}")
 

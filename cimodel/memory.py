@@ -79,9 +79,12 @@ class Prototype:
         concept: its concept c^L (eq. 14).
         kind: ``"conceptual"`` (all the concept's variants) or ``"perceptual"`` (one variant).
         model: the HMM.
-        sequences: the demonstrations encoded in it.
+        sequences: the demonstrations encoded in it, or a uniform reservoir sample of them when the learner
+            bounds them (``LearnerConfig.reservoir``).
         ll_min: the lowest log-likelihood of those sequences (Alg. 1 line 7; perceptual prototypes only).
         step: the learning step that made it.
+        n_encoded: how many demonstrations it encodes (default: ``len(sequences)``).
+        members: the learning steps of the demonstrations it encodes (provenance for studies; an int each).
     """
 
     id: int
@@ -91,6 +94,12 @@ class Prototype:
     sequences: list[torch.Tensor] = field(default_factory=list)
     ll_min: float | None = None
     step: int = 0
+    n_encoded: int = 0
+    members: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.n_encoded == 0:
+            self.n_encoded = len(self.sequences)
 
     @property
     def ref(self) -> ModelRef:
@@ -276,7 +285,8 @@ class ConceptMemory:
             ],
             "prototypes": [
                 {"id": p.id, "concept": p.concept, "kind": p.kind, "model": p.model.to_dict(),
-                 "sequences": list(p.sequences), "ll_min": p.ll_min, "step": p.step}
+                 "sequences": list(p.sequences), "ll_min": p.ll_min, "step": p.step, "n_encoded": p.n_encoded,
+                 "members": torch.tensor(p.members, dtype=torch.int64)}
                 for p in self.ltm
             ],
             "concepts": [
@@ -313,8 +323,16 @@ class ConceptMemory:
                 if not all(isinstance(s, torch.Tensor) for s in p["sequences"]):
                     raise TypeError("prototype sequence is not a tensor")
                 ll_min = None if p["ll_min"] is None else float(p["ll_min"])
+                members = p.get("members", torch.zeros(0, dtype=torch.int64))
+                if not isinstance(members, torch.Tensor) or members.dim() != 1 or members.is_floating_point():
+                    raise TypeError("prototype members is not a 1-D integer tensor")
+                n_encoded = int(p.get("n_encoded", len(p["sequences"])))
+                if n_encoded < len(p["sequences"]):
+                    raise ValueError(f"prototype {p['id']} encodes {n_encoded} demonstrations but stores "
+                                     f"{len(p['sequences'])}")
                 mem.ltm.add(Prototype(int(p["id"]), int(p["concept"]), p["kind"], GaussianHMM.from_dict(p["model"]),
-                                      list(p["sequences"]), ll_min, int(p["step"])))
+                                      list(p["sequences"]), ll_min, int(p["step"]), n_encoded,
+                                      [int(v) for v in members.tolist()]))
         except CheckpointError as exc:
             raise MemoryFileError(f"malformed memory: {exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:

@@ -31,6 +31,7 @@ from cimodel.config import LearnerConfig
 from cimodel.distance import symmetric_distance_matrix
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
+from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.records import StepOutcome, StepRecord
 from cimodel.memory import Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype
 from cimodel.recall import RecallMode, Recognition, Regeneration, best_per_concept, recognize_batch, regenerate
@@ -85,6 +86,7 @@ class ConceptLearner:
         self.motor_inverse = motor_inverse
         self.memory = ConceptMemory()
         self.history: list[StepRecord] = []
+        self.noise = NoiseStatistics(self.n_features)
         self._seed_counter = 0
         self._bank_cache: tuple[int, str, HMMBank] | None = None
 
@@ -130,18 +132,52 @@ class ConceptLearner:
     def _new_hmm(self) -> GaussianHMM:
         return GaussianHMM(**self.config.hmm_kwargs(), seed=self._next_seed())
 
-    def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]]) -> list[GaussianHMM]:
-        """Train one fresh HMM per group of sequences in ONE batched ``fit_models`` call (Baum-Welch)."""
+    def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]],
+                    weights: Sequence[Sequence[float] | None] | None = None) -> list[GaussianHMM]:
+        """Train one fresh HMM per group of sequences in ONE batched ``fit_models`` call (Baum-Welch), each
+        sequence with its weight (default 1), covariances then shrunk toward the noise prior."""
         if not groups:
             return []
         models = [self._new_hmm() for _ in groups]
-        return list(fit_models(models, [list(g) for g in groups]))
+        fitted = list(fit_models(models, [list(g) for g in groups], None if weights is None else list(weights)))
+        return [self._shrink(m) for m in fitted]
+
+    def _perceive(self, x: torch.Tensor) -> None:
+        """Add a validated demonstration to the noise statistics behind ``covariance_prior``."""
+        self.noise.perceive(x)
+
+    def _shrink(self, model: GaussianHMM) -> GaussianHMM:
+        """``covariance_prior``: shrink the model's covariances toward the stream's noise (estimation.py)."""
+        tau = float(self.config.covariance_prior)
+        if tau <= 0:
+            return model
+        return shrink_covariances_(model, tau, self.noise.covariance(self.config.min_covar))
+
+    def _encode(self, p: Prototype, seqs: Sequence[torch.Tensor], steps: Sequence[int]) -> None:
+        """Record that ``p`` now encodes ``seqs`` (learning steps ``steps``): keep them all, or a uniform
+        reservoir sample of ``reservoir`` sequences (Vitter's algorithm R, seeded by the learner)."""
+        cap = self.config.reservoir
+        for s in seqs:
+            p.n_encoded += 1
+            if cap is None or len(p.sequences) < cap:
+                p.sequences.append(s)
+            else:
+                g = torch.Generator().manual_seed(self._next_seed())
+                j = int(torch.randint(p.n_encoded, (1,), generator=g))
+                if j < cap:
+                    p.sequences[j] = s
+        p.members.extend(int(t) for t in steps)
+
+    def _weights(self, p: Prototype) -> list[float]:
+        """Per-sequence weights that make ``p``'s stored sequences stand for all it encodes."""
+        return [p.n_encoded / len(p.sequences)] * len(p.sequences)
 
     def _ll_value(self, ll: float, length: int) -> float:
         return ll / length if self.config.ll_min_mode == "per_frame" else ll
 
     def _refresh_ll_min(self, protos: Sequence[Prototype]) -> None:
-        """ll_min = min log-likelihood of each prototype's own sequences (one bank call for all of them)."""
+        """ll_min = min (or the ``ll_min_quantile``) log-likelihood of each prototype's own (stored) sequences,
+        one bank call for all of them."""
         protos = [p for p in protos if p.kind == "perceptual"]
         if not protos:
             return
@@ -157,21 +193,28 @@ class ConceptLearner:
         vals: list[list[float]] = [[] for _ in protos]
         for r, (k, s) in enumerate(zip(owner, flat)):
             vals[k].append(self._ll_value(float(ll[r, k]), int(s.shape[0])))
+        q = float(self.config.ll_min_quantile)
         for p, v in zip(protos, vals):
-            p.ll_min = min(v)
+            p.ll_min = min(v) if q == 0 else float(torch.quantile(torch.tensor(v, dtype=torch.float64), q))
 
-    def _update(self, protos_and_seqs: Sequence[tuple[Prototype, list[torch.Tensor]]]) -> None:
-        """Update prototypes with new sequences: over-weighting absorb, or batched Baum-Welch retraining."""
+    def _refits(self, p: Prototype) -> bool:
+        """Whether an update of ``p`` is a Baum-Welch refit (``update_mode``, ``conceptual_fit``)."""
+        c = self.config
+        return c.update_mode == "retrain" or (p.kind == "conceptual" and c.conceptual_fit == "refit")
+
+    def _update(self, updates: Sequence[tuple[Prototype, list[torch.Tensor], list[int]]]) -> None:
+        """Update prototypes with new sequences (and their learning steps): over-weighting absorb, or batched
+        Baum-Welch refits on the stored sequences (weighted to stand for all the prototype encodes)."""
         pending = []
-        for p, seqs in protos_and_seqs:
-            p.sequences.extend(seqs)
-            if self.config.update_mode == "overweight":
-                p.model = p.model.absorb(list(seqs)) or p.model
-            else:
+        for p, seqs, steps in updates:
+            self._encode(p, seqs, steps)
+            if self._refits(p):
                 pending.append(p)
-        for p, m in zip(pending, self._fit_groups([p.sequences for p in pending])):
+            else:
+                p.model = self._shrink(p.model.absorb(list(seqs)) or p.model)
+        for p, m in zip(pending, self._fit_groups([p.sequences for p in pending], [self._weights(p) for p in pending])):
             p.model = m
-        self._refresh_ll_min([p for p, _ in protos_and_seqs])
+        self._refresh_ll_min([p for p, _, _ in updates])
         self.memory.touch()
 
     # ------------------------------------------------------------------ scoring (one bank call)
@@ -238,21 +281,24 @@ class ConceptLearner:
     def _new_concept(self, x: torch.Tensor, motor: torch.Tensor, step: int, label: Hashable = None) -> int:
         """Lines 22-24: New_W(x), New_L(lambda_e) as conceptual prototype, New_C, a_y = m*."""
         mem = self.memory
+        self._perceive(x)
         model = self._fit_groups([[x]])[0]
         y = mem.new_concept_id()
         mem.concepts[y] = Concept(y, motor, label, step)
         mem.wm.add(Exemplar(mem.new_model_id(), y, model, x, step))
         if self.config.conceptual_prototypes:
-            mem.ltm.add(Prototype(mem.new_model_id(), y, "conceptual", model.clone(), [x], None, step))
+            mem.ltm.add(Prototype(mem.new_model_id(), y, "conceptual", model.clone(), [x], None, step, members=[step]))
         mem.touch()
         return y
 
     def _learn(self, x: torch.Tensor, y: int, winner: ModelRef | None, scores: Scores, step: int) -> StepOutcome:
         """Lines 6-17 for the rewarded (RBCIL) or recognised-effect (EBCIL) concept y.
 
-        The candidate is the winner if perceptual (line 6), else (line 15) y's best perceptual prototype.
+        The candidate is the winner if perceptual (line 6), else (line 15) y's best perceptual prototype; it
+        absorbs x if :meth:`_absorbs` says so.
         """
         mem = self.memory
+        self._perceive(x)
         cand: Prototype | None = None
         if winner is not None and winner.kind == "perceptual":
             cand = mem.ltm[winner.id]
@@ -262,25 +308,60 @@ class ConceptLearner:
                 cand = mem.ltm[max(percs, key=lambda t: (t[0], -t[1].id))[1].id]
         conceptual = mem.ltm.conceptual(y) if self.config.conceptual_prototypes else None
         if cand is not None:
-            ll = scores[cand.ref][1]
-            if cand.ll_min is not None and self._ll_value(ll, int(x.shape[0])) >= cand.ll_min:  # line 7
-                updates = [(cand, [x])]  # line 8
+            ll_conc = None if conceptual is None else scores.get(conceptual.ref, (y, None))[1]
+            if self._absorbs(cand, scores[cand.ref][1], ll_conc, int(x.shape[0])):  # line 7
+                updates = [(cand, [x], [step])]  # line 8
                 if conceptual is not None and self.config.conceptual_update == "all":
-                    updates.append((conceptual, [x]))
+                    updates.append((conceptual, [x], [step]))
                 self._update(updates)
                 return StepOutcome("absorbed")
         # lines 10-12
         mem.wm.add(Exemplar(mem.new_model_id(), y, self._fit_groups([[x]])[0], x, step))
         mem.touch()
         if conceptual is not None:
-            self._update([(conceptual, [x])])
+            self._update([(conceptual, [x], [step])])
         return self._try_clustering(y, step)
+
+    def _absorbs(self, cand: Prototype, ll: float, ll_conceptual: float | None, length: int) -> bool:
+        """Line 7: log P(x|cand) >= ll_min (raw or per frame); with ``absorb_test="competitive"`` x must also be
+        explained better by ``cand`` than by its concept's conceptual prototype (``ll_conceptual``, when the
+        concept has one): a likelihood-ratio test of "this variant" against "this concept"."""
+        if cand.ll_min is None or self._ll_value(ll, length) < cand.ll_min:
+            return False
+        return not (self.config.absorb_test == "competitive" and ll_conceptual is not None and ll_conceptual > ll)
+
+    def _reabsorb(self, y: int) -> int:
+        """``reabsorb``: lines 7-8 again for concept y's WM exemplars against its current perceptual prototypes
+        (each to its best one, the same test as line 7), in one bank call; returns how many left WM."""
+        mem = self.memory
+        percs = sorted(mem.ltm.perceptual(y), key=lambda p: p.id)
+        exemplars = sorted(mem.wm.of_concept(y), key=lambda e: e.id)
+        if not percs or not exemplars:
+            return 0
+        conceptual = mem.ltm.conceptual(y) if self.config.conceptual_prototypes else None
+        models = [p.model for p in percs] + ([conceptual.model] if conceptual is not None else [])
+        with torch.no_grad():
+            ll = HMMBank(models).log_likelihood([e.sequence for e in exemplars]).to(torch.float64)
+        moves: dict[int, tuple[Prototype, list[Exemplar]]] = {}
+        for e, row in zip(exemplars, ll):
+            k = int(torch.argmax(row[:len(percs)]))
+            ll_conc = float(row[-1]) if conceptual is not None else None
+            if self._absorbs(percs[k], float(row[k]), ll_conc, int(e.sequence.shape[0])):
+                moves.setdefault(percs[k].id, (percs[k], []))[1].append(e)
+        for p, es in moves.values():
+            for e in es:
+                mem.wm.remove(e.id)
+        if moves:
+            self._update([(p, [e.sequence for e in es], [e.step for e in es]) for p, es in moves.values()])
+        return sum(len(es) for _, es in moves.values())
 
     def _try_clustering(self, y: int, step: int) -> StepOutcome:
         """Try_Clustering(q_y): if y has more than Num_th exemplars, complete-link cluster its exemplars and
         perceptual prototypes (eqs. 18-20) and make / update / merge perceptual prototypes."""
         mem, c = self.memory, self.config
         res = StepOutcome("exemplar")
+        if c.reabsorb:
+            res.consumed += self._reabsorb(y)
         exemplars = sorted(mem.wm.of_concept(y), key=lambda e: e.id)
         if len(exemplars) <= c.num_th:
             return res
@@ -296,46 +377,66 @@ class ConceptLearner:
         plan = plan_clusters(dist, [isinstance(el, Prototype) for el in elements], c.k_cutoff,
                              c.min_cluster_exemplars)
         res.clustered = True
-        new_groups: list[list[torch.Tensor]] = []
-        updates: list[tuple[Prototype, list[torch.Tensor]]] = []
+        new_groups: list[tuple[list[torch.Tensor], list[float], int, list[int]]] = []  # seqs, weights, n, steps
+        updates: list[tuple[Prototype, list[torch.Tensor], list[int]]] = []
         for cl in plan.qualifying:
-            ex_seqs = [elements[i].sequence for i in cl.exemplars]
+            ex = [elements[i] for i in cl.exemplars]
+            ex_seqs, ex_steps = [e.sequence for e in ex], [e.step for e in ex]
             if cl.action == "new":
-                new_groups.append(ex_seqs)
+                new_groups.append((ex_seqs, [1.0] * len(ex), len(ex), ex_steps))
                 res.created += 1
             elif cl.action == "update":
-                updates.append((elements[cl.prototypes[0]], ex_seqs))
+                updates.append((elements[cl.prototypes[0]], ex_seqs, ex_steps))
                 res.updated += 1
             else:  # merge: New_L over all the cluster's elements, the old prototypes leave LTM
-                merged = [s for i in cl.prototypes for s in elements[i].sequences] + ex_seqs
-                for i in cl.prototypes:
-                    mem.ltm.remove(elements[i].id)
-                new_groups.append(merged)
+                olds = [elements[i] for i in cl.prototypes]
+                new_groups.append(([s for p in olds for s in p.sequences] + ex_seqs,
+                                   [w for p in olds for w in self._weights(p)] + [1.0] * len(ex),
+                                   sum(p.n_encoded for p in olds) + len(ex),
+                                   [t for p in olds for t in p.members] + ex_steps))
+                for p in olds:
+                    mem.ltm.remove(p.id)
                 res.merged += 1
-            for i in cl.exemplars:
-                mem.wm.remove(elements[i].id)
+            for e in ex:
+                mem.wm.remove(e.id)
                 res.consumed += 1
         if self.config.update_mode == "retrain":
             # every (re)training of this clustering in one batched fit_models call
-            for p, s in updates:
-                p.sequences.extend(s)
-            models = self._fit_groups([p.sequences for p, _ in updates] + new_groups)
-            for (p, _), m in zip(updates, models):
+            for p, seqs, steps in updates:
+                self._encode(p, seqs, steps)
+            olds = [p for p, _, _ in updates]
+            models = self._fit_groups([p.sequences for p in olds] + [g[0] for g in new_groups],
+                                      [self._weights(p) for p in olds] + [g[1] for g in new_groups])
+            for p, m in zip(olds, models):
                 p.model = m
             new_models = models[len(updates):]
-            touched = [p for p, _ in updates]
+            touched = olds
         else:
             if updates:
                 self._update(updates)
-            new_models = self._fit_groups(new_groups)
+            new_models = self._fit_groups([g[0] for g in new_groups], [g[1] for g in new_groups])
             touched = []
-        for g, m in zip(new_groups, new_models):
-            p = Prototype(mem.new_model_id(), y, "perceptual", m, list(g), None, step)
+        for (seqs, _w, n, steps), m in zip(new_groups, new_models):
+            p = Prototype(mem.new_model_id(), y, "perceptual", m, [], None, step)
+            p.n_encoded, p.members = 0, []
+            self._encode_all(p, seqs, n, steps)
             mem.ltm.add(p)
             touched.append(p)
         self._refresh_ll_min(touched)
         mem.touch()
         return res
+
+    def _encode_all(self, p: Prototype, seqs: Sequence[torch.Tensor], n: int, steps: Sequence[int]) -> None:
+        """A new prototype encoding ``n`` demonstrations, ``seqs`` those that stand for them (a merge's
+        stored sequences may be fewer than it encodes): keeps them within the reservoir."""
+        cap = self.config.reservoir
+        keep = list(seqs)
+        if cap is not None and len(keep) > cap:
+            g = torch.Generator().manual_seed(self._next_seed())
+            keep = [keep[i] for i in sorted(torch.randperm(len(keep), generator=g)[:cap].tolist())]
+        p.sequences = keep
+        p.n_encoded = int(n)
+        p.members = [int(t) for t in steps]
 
     def _record(self, step: int, y: int, created: bool, first_reward: int, tried: list[int],
                 winner: ModelRef | None, out: StepOutcome) -> StepRecord:
@@ -396,6 +497,7 @@ class ConceptLearner:
             "format": LEARNER_FORMAT, "version": LEARNER_VERSION, "class": type(self).__name__,
             "config": self.config.to_dict(), "memory": self.memory.to_dict(), "seed_counter": self._seed_counter,
             "history": [r.to_dict() for r in self.history], "extra": self._extra_state(),
+            "noise": self.noise.to_dict(),
         }
         atomic_save(payload, path)
 
@@ -423,6 +525,8 @@ class ConceptLearner:
             learner.memory = ConceptMemory.from_dict(payload["memory"])
             learner._seed_counter = int(payload["seed_counter"])
             learner.history = [StepRecord.from_dict(d) for d in payload["history"]]
+            if "noise" in payload:
+                learner.noise = NoiseStatistics.from_dict(payload["noise"], learner.n_features)
             learner._load_extra_state(payload["extra"])
         except MemoryFileError as exc:
             raise MemoryFileError(f"{path!r}: {exc}") from None
