@@ -2,6 +2,8 @@
 the paper's settings (10 states, K_cutoff 0.5, Num_th 3), on one CPU thread.
 
     .venv/bin/python benchmarks/rbcil_bench.py [--variants] [--profile] [--seed 0]
+    .venv/bin/python benchmarks/rbcil_bench.py --before-after [--repeats 3]   # time per demo, paper vs defaults
+    .venv/bin/python benchmarks/rbcil_bench.py --long 10000 [--long-paper 2000]  # flat cost (issue 11 item 11)
 
 Prints the wall time, where it went (scoring / exemplar & prototype fitting / distance matrix / clustering),
 the final memory and a short learning summary. ``--variants`` also runs the options of the points the paper
@@ -70,6 +72,57 @@ def make_demo(name: str, variant: int, T: int, g: torch.Generator, noise: float 
     p = p @ rot.T * (0.7 + 0.6 * r())
     feats = p.diff(dim=0) * (T / 10.0)
     return feats + noise * torch.randn(T, 2, generator=g, dtype=torch.float64)
+
+
+LONG_CONCEPTS = [(c, v, quarter) for quarter in (0, 1) for c in ("heart", "rectangle", "infinity", "tick", "arc", "eight")
+                 for v in (0, 1)][:20]
+"""The 20 concepts of the long stream: the 6 signs x 2 drawing directions x (upright, turned a quarter)."""
+
+
+def make_long_stream(n: int, seed: int = 0, t_range=(60, 150)):
+    """A generator of ``n`` demonstrations (x, concept index) spread uniformly at random over the 20
+    :data:`LONG_CONCEPTS` (made on the fly: the stream itself is not held in memory)."""
+    g = torch.Generator().manual_seed(seed)
+    quarter = torch.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=torch.float64)
+    for _ in range(n):
+        k = int(torch.randint(len(LONG_CONCEPTS), (1,), generator=g))
+        c, v, q = LONG_CONCEPTS[k]
+        T = int(torch.randint(t_range[0], t_range[1] + 1, (1,), generator=g))
+        x = make_demo(c, v, T, g)
+        yield (x @ quarter.T if q else x), k
+
+
+def rss_mib() -> float:
+    """Resident memory of this process now (MiB), from /proc/self/statm."""
+    import os
+
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def long_run(n: int, seed: int, marks=(100, 1000, 10000), window: int = 50, **kw) -> list[dict]:
+    """Learn ``n`` demonstrations of the long stream; at each mark the mean time per demonstration over the
+    last ``window`` of them, the resident memory, the memory's sizes and the sequences it stores."""
+    from cimodel.learners import RBCIL, SimulatedTeacher
+
+    learner = RBCIL(2, seed=seed, **kw)
+    teacher = SimulatedTeacher()
+    out, times = [], []
+    for i, (x, k) in enumerate(make_long_stream(n, seed), start=1):
+        t0 = time.perf_counter()
+        learner.observe(x, teacher.judging(k))
+        times.append(time.perf_counter() - t0)
+        if i in marks or i == n:
+            mem = learner.memory
+            stored = sum(len(p.sequences) for p in mem.ltm) + mem.wm_size
+            out.append({"demos": i, "ms_per_demo": 1e3 * sum(times[-window:]) / len(times[-window:]),
+                        "rss_mib": rss_mib(), "wm": mem.wm_size, "ltm": mem.ltm_size,
+                        "stored_sequences": stored, "concepts": mem.n_concepts})
+            print(f"    {i:6d} demos: {out[-1]['ms_per_demo']:7.1f} ms/demo over the last {window}, RSS "
+                  f"{out[-1]['rss_mib']:7.1f} MiB, WM {mem.wm_size}, LTM {mem.ltm_size}, stored sequences "
+                  f"{stored}, concepts {mem.n_concepts}", flush=True)
+    return out
 
 
 def make_stream(seed: int = 0, counts=PAPER_COUNTS, t_range=(60, 150)):
@@ -197,6 +250,49 @@ def compare(n_seeds: int) -> None:
               f"(of which holding two variants {mixed})")
 
 
+def _real_streams():
+    """One training stream of each held-out-size real split (fold 1 of fsdd-2spk-A and dollar1-3wr-A of
+    benchmarks/real_data.py), when ../shared/data is present: (name, modality config, sequences, labels)."""
+    import modalities
+    from real_data import build_split
+
+    out, cache = [], {}
+    for name in ("fsdd-2spk-A", "dollar1-3wr-A"):
+        try:
+            sp = build_split(name, cache)
+        except SystemExit:
+            continue
+        train = sp.folds[0].train
+        out.append((name, modalities.get(sp.modality).config(), [sp.features[i] for i in train],
+                    [sp.dataset[i].concept for i in train]))
+    return out
+
+
+def before_after(seed: int, repeats: int) -> None:
+    """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
+    issue 10) and of today's defaults on the same streams, best of ``repeats``, one thread; ratio after/before."""
+    from cimodel.config import LearnerConfig
+    from cimodel.learners import RBCIL, SimulatedTeacher
+
+    syn = make_stream(seed)
+    streams = [("synthetic signs (210)", LearnerConfig(2, seed=seed), [x for x, _, _ in syn], [c for _, c, _ in syn])]
+    streams += _real_streams()
+    for name, cfg, xs, ys in streams:
+        best = {}
+        for label, c in (("paper reading", LearnerConfig.paper(cfg)), ("defaults", cfg)):
+            times = []
+            for _ in range(repeats):
+                learner, teacher = RBCIL(c), SimulatedTeacher()
+                c0 = time.process_time()
+                for x, y in zip(xs, ys):
+                    learner.observe(x, teacher.judging(y))
+                times.append((time.process_time() - c0) / len(xs))
+            best[label] = min(times)
+        print(f"{name:24s} paper reading {1e3 * best['paper reading']:6.1f} ms/demo, defaults "
+              f"{1e3 * best['defaults']:6.1f} ms/demo (CPU, best of {repeats}): ratio "
+              f"{best['defaults'] / best['paper reading']:.2f} (target <= 1.5)", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seed", type=int, default=0)
@@ -205,8 +301,29 @@ def main() -> None:
     ap.add_argument("--compare-seeds", type=int, default=0,
                     help="Fig. 6(a)-style: first reward per 30 demos with / without conceptual prototypes, "
                          "averaged over this many streams (seeds 0..N-1), and nothing else")
+    ap.add_argument("--before-after", action="store_true",
+                    help="time per demonstration, the paper's literal reading against today's defaults, on the "
+                         "synthetic stream and (with ../shared/data) one real FSDD and one $1 stream")
+    ap.add_argument("--repeats", type=int, default=3, help="--before-after: best of this many passes")
+    ap.add_argument("--long", type=int, default=0, metavar="N",
+                    help="a stream of N demonstrations over 20 concepts: time per demonstration and resident "
+                         "memory at 10^2, 10^3, 10^4 (issue 11 item 11); --long-paper also runs the paper reading")
+    ap.add_argument("--long-paper", type=int, default=0, metavar="N",
+                    help="with --long: the paper's literal reading (every sequence kept) on the first N")
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.before_after:
+        before_after(args.seed, args.repeats)
+        return
+    if args.long:
+        from cimodel.config import PAPER_READING
+
+        print(f"long stream: {args.long} demonstrations over {len(LONG_CONCEPTS)} concepts, defaults, 1 thread")
+        long_run(args.long, args.seed)
+        if args.long_paper:
+            print(f"the paper's literal reading (no reservoir, ...) on the first {args.long_paper}")
+            long_run(args.long_paper, args.seed, **PAPER_READING)
+        return
     if args.compare_seeds:
         compare(args.compare_seeds)
         return

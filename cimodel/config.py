@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 import torch
 
-__all__ = ["LearnerConfig", "DTYPES"]
+__all__ = ["LearnerConfig", "DTYPES", "PAPER_READING"]
 
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
 """The parameter dtypes a learner may use, by name."""
@@ -33,6 +33,12 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
     "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"),
 }
+PAPER_READING: dict[str, Any] = {
+    "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
+    "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None,
+}
+"""The paper's literal reading of every point where the defaults are our measured choice (benchmarks/README.md,
+"Real recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
 
 
@@ -76,7 +82,9 @@ class LearnerConfig:
         absorb_test: ``"ll_min"`` (line 7 as written) or ``"competitive"`` (also: the candidate perceptual
             prototype must explain x better than its concept's conceptual prototype).
         conceptual_fit: ``"absorb"`` (the conceptual prototype is updated like the others, the paper) or
-            ``"refit"`` (Baum-Welch on its stored sequences at every update).
+            ``"refit"`` (Baum-Welch on its stored sequences whenever the number of demonstrations it encodes
+            has grown by ``refit_growth`` since the last refit; over-weighting updates in between).
+        refit_growth: the growth factor of that schedule (>= 1; 1 refits at every update).
         reabsorb: at every Try_Clustering, test the concept's WM exemplars again against its perceptual
             prototypes (lines 7-8 with the same test) before clustering what is left.
         reservoir: at most this many sequences kept per prototype for ll_min, refits and merges, a uniform
@@ -97,18 +105,19 @@ class LearnerConfig:
     n_iter: int = 20
     conceptual_prototypes: bool = True
     update_mode: Literal["overweight", "retrain"] = "overweight"
-    ll_min_mode: Literal["raw", "per_frame"] = "raw"
+    ll_min_mode: Literal["raw", "per_frame"] = "per_frame"
     conceptual_update: Literal["new_exemplars", "all"] = "new_exemplars"
     untried_order: Literal["creation", "exemplars"] = "creation"
     distance_source: Literal["generated", "training"] = "generated"
     n_distance_samples: int = 5
     distance_length: int | None = None
-    covariance_prior: float = 0.0
-    ll_min_quantile: float = 0.0
-    absorb_test: Literal["ll_min", "competitive"] = "ll_min"
-    conceptual_fit: Literal["absorb", "refit"] = "absorb"
-    reabsorb: bool = False
-    reservoir: int | None = None
+    covariance_prior: float = 10.0
+    ll_min_quantile: float = 0.25
+    absorb_test: Literal["ll_min", "competitive"] = "competitive"
+    conceptual_fit: Literal["absorb", "refit"] = "refit"
+    refit_growth: float = 1.25
+    reabsorb: bool = True
+    reservoir: int | None = 30
     seed: int = 0
     dtype: str = "float64"
 
@@ -151,6 +160,11 @@ class LearnerConfig:
         if unknown:
             raise TypeError(f"unknown learner setting(s) {unknown}; LearnerConfig has {list(cls.field_names())}")
 
+    @classmethod
+    def paper(cls, base: "LearnerConfig | int | None" = None, **overrides: Any) -> "LearnerConfig":
+        """:meth:`build` with :data:`PAPER_READING` under ``overrides``: Algorithm 1 read literally."""
+        return cls.build(base, **{**PAPER_READING, **overrides})
+
     def replace(self, **overrides: Any) -> "LearnerConfig":
         """A copy with ``overrides`` (checked like a new config)."""
         self._check_names(overrides)
@@ -183,6 +197,8 @@ class LearnerConfig:
                              f"got {self.covariance_prior!r}")
         if not _is_real(self.ll_min_quantile) or not 0 <= self.ll_min_quantile < 1:
             raise ValueError(f"ll_min_quantile must be a number in [0, 1), got {self.ll_min_quantile!r}")
+        if not _is_real(self.refit_growth) or not self.refit_growth >= 1:
+            raise ValueError(f"refit_growth must be a finite number >= 1, got {self.refit_growth!r}")
         if self.reservoir is not None and (not _is_int(self.reservoir) or self.reservoir < 2):
             raise ValueError(f"reservoir must be None or an int >= 2, got {self.reservoir!r}")
         if not _is_int(self.seed):

@@ -51,7 +51,8 @@ def make_stream(seed=0, n=8, kinds=("A0", "B0", "B1", "C0")):
 
 
 def run_rbcil(stream, **kw):
-    learner = RBCIL(2, n_states=N_STATES, **kw)
+    """Algorithm 1 read literally (the paper's reading of every open point) unless ``kw`` says otherwise."""
+    learner = RBCIL(LearnerConfig.paper(2, n_states=N_STATES, **kw))
     teacher = SimulatedTeacher()
     for x, c, _ in stream:
         learner.observe(x, teacher.judging(c))
@@ -101,7 +102,7 @@ def test_first_demo_founds_concept_lines_22_24():
 
 
 def _three_concepts(**kw):
-    learner = RBCIL(2, n_states=N_STATES, **kw)
+    learner = RBCIL(LearnerConfig.paper(2, n_states=N_STATES, **kw))
     g = _g(3)
     for k, kind in enumerate(("A0", "B0", "C0")):
         learner.observe(demo(kind, 38, g), ScriptedTeacher([-1] * k))

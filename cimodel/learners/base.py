@@ -22,6 +22,7 @@ Line 15 without any perceptual prototype of the rewarded concept (i' is Null) fo
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, ClassVar, Hashable, NamedTuple, Sequence
 
 import torch
@@ -197,18 +198,27 @@ class ConceptLearner:
         for p, v in zip(protos, vals):
             p.ll_min = min(v) if q == 0 else float(torch.quantile(torch.tensor(v, dtype=torch.float64), q))
 
-    def _refits(self, p: Prototype) -> bool:
-        """Whether an update of ``p`` is a Baum-Welch refit (``update_mode``, ``conceptual_fit``)."""
+    def _refits(self, p: Prototype, n_before: int) -> bool:
+        """Whether the update of ``p`` that took it from ``n_before`` to ``p.n_encoded`` demonstrations is a
+        Baum-Welch refit (``update_mode="retrain"``; ``conceptual_fit="refit"`` on its growth schedule)."""
         c = self.config
-        return c.update_mode == "retrain" or (p.kind == "conceptual" and c.conceptual_fit == "refit")
+        if c.update_mode == "retrain":
+            return True
+        if p.kind != "conceptual" or c.conceptual_fit != "refit":
+            return False
+        due = 1  # the schedule 1, 2, 3, ... each next point max(t + 1, ceil(t * refit_growth))
+        while due <= n_before:
+            due = max(due + 1, math.ceil(due * c.refit_growth))
+        return due <= p.n_encoded
 
     def _update(self, updates: Sequence[tuple[Prototype, list[torch.Tensor], list[int]]]) -> None:
         """Update prototypes with new sequences (and their learning steps): over-weighting absorb, or batched
         Baum-Welch refits on the stored sequences (weighted to stand for all the prototype encodes)."""
         pending = []
         for p, seqs, steps in updates:
+            n_before = p.n_encoded
             self._encode(p, seqs, steps)
-            if self._refits(p):
+            if self._refits(p, n_before):
                 pending.append(p)
             else:
                 p.model = self._shrink(p.model.absorb(list(seqs)) or p.model)
@@ -360,7 +370,7 @@ class ConceptLearner:
         perceptual prototypes (eqs. 18-20) and make / update / merge perceptual prototypes."""
         mem, c = self.memory, self.config
         res = StepOutcome("exemplar")
-        if c.reabsorb:
+        if c.reabsorb:  # every time an exemplar is stored, whatever the number of exemplars
             res.consumed += self._reabsorb(y)
         exemplars = sorted(mem.wm.of_concept(y), key=lambda e: e.id)
         if len(exemplars) <= c.num_th:

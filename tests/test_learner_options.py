@@ -1,0 +1,176 @@
+"""The learner's options for real recordings (issue 10): bad values rejected, each option's behaviour, the
+clustering keeping clearly different variants apart and merging near-duplicates, the bounded memory."""
+import math
+
+import pytest
+import torch
+
+from cimodel import LearnerConfig
+from cimodel.config import PAPER_READING
+from cimodel.learners import RBCIL, SimulatedTeacher
+from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
+from cimodel.memory import Prototype
+
+N_STATES = 6
+
+
+def _demo(kind: str, T: int, g: torch.Generator, noise: float = 0.05) -> torch.Tensor:
+    s = torch.linspace(0, 1, T + 1, dtype=torch.float64)
+    if kind == "arc":
+        p = torch.stack([-torch.cos(math.pi * s), torch.sin(math.pi * s)], 1)
+    elif kind == "circle":
+        p = torch.stack([torch.cos(2 * math.pi * s), torch.sin(2 * math.pi * s)], 1)
+    elif kind == "stroke":
+        p = torch.stack([s, -s], 1)
+    else:
+        raise KeyError(kind)
+    p = p * (0.9 + 0.2 * torch.rand((), generator=g, dtype=torch.float64))
+    return p.diff(dim=0) * (T / 10) + noise * torch.randn(T, 2, generator=g, dtype=torch.float64)
+
+
+def _stream(kinds: dict[str, str], n: int, seed: int = 0, noise: float = 0.05):
+    """(x, concept, variant) in a seeded order; ``kinds`` maps each variant to its concept."""
+    g = torch.Generator().manual_seed(seed)
+    items = [v for v in kinds for _ in range(n)]
+    order = torch.randperm(len(items), generator=g).tolist()
+    return [(_demo(items[i], int(torch.randint(30, 46, (1,), generator=g)), g, noise), kinds[items[i]], items[i])
+            for i in order]
+
+
+def _learn(stream, **kw) -> tuple[RBCIL, SimulatedTeacher]:
+    learner = RBCIL(2, n_states=N_STATES, **kw)
+    teacher = SimulatedTeacher()
+    for x, c, _ in stream:
+        learner.observe(x, teacher.judging(c))
+    return learner, teacher
+
+
+# --------------------------------------------------------------------------------------------- settings
+@pytest.mark.parametrize("name, bad", [
+    ("covariance_prior", -1.0), ("covariance_prior", float("nan")), ("covariance_prior", float("inf")),
+    ("covariance_prior", "10"), ("covariance_prior", True), ("covariance_prior", None),
+    ("ll_min_quantile", -0.1), ("ll_min_quantile", 1.0), ("ll_min_quantile", float("nan")),
+    ("ll_min_quantile", "0.2"), ("ll_min_quantile", False),
+    ("absorb_test", "likelihood"), ("absorb_test", None),
+    ("conceptual_fit", "retrain"), ("conceptual_fit", 1),
+    ("refit_growth", 0.9), ("refit_growth", float("inf")), ("refit_growth", "1.5"), ("refit_growth", True),
+    ("reabsorb", 1), ("reabsorb", "yes"), ("reabsorb", None),
+    ("reservoir", 1), ("reservoir", 0), ("reservoir", -5), ("reservoir", 2.5), ("reservoir", True), ("reservoir", "30"),
+])
+def test_bad_option_values_are_rejected_naming_the_option(name, bad):
+    with pytest.raises(ValueError, match=name):
+        LearnerConfig(2, **{name: bad})
+    with pytest.raises(ValueError, match=name):
+        RBCIL(2, **{name: bad})
+
+
+def test_paper_reading_is_one_call_away():
+    cfg = LearnerConfig.paper(2, k_cutoff=0.9)
+    assert all(getattr(cfg, k) == v for k, v in PAPER_READING.items())
+    assert cfg.k_cutoff == 0.9
+    base = LearnerConfig(4, n_states=5)
+    assert LearnerConfig.paper(base).n_states == 5 and LearnerConfig.paper(base).absorb_test == "ll_min"
+    # the defaults differ from the literal reading on every listed point except ll_min_mode="per_frame" too
+    default = LearnerConfig(2)
+    assert [k for k, v in PAPER_READING.items() if getattr(default, k) == v] == []
+
+
+# --------------------------------------------------------------------------------------------- clustering
+def test_clustering_keeps_two_different_variants_apart_and_merges_near_duplicates():
+    # concept "B" has two clearly different variants (a circle and a straight stroke), each demonstrated as
+    # near-duplicates; concept "A" one variant
+    for seed in (3, 4):
+        stream = _stream({"arc": "A", "circle": "B", "stroke": "B"}, n=10, seed=seed, noise=0.02)
+        learner, teacher = _learn(stream, seed=0)
+        names = teacher.concept_labels
+        variant_at = [v for _, _, v in stream]
+        members: dict[str, list[list[str]]] = {"A": [], "B": []}
+        for p in learner.memory.ltm.perceptual():
+            members[names[p.concept]].append([variant_at[t] for t in p.members])
+        # apart: no perceptual prototype holds both variants, and B has a prototype of each
+        assert all(len(set(m)) == 1 for protos in members.values() for m in protos), members
+        assert {m[0] for m in members["B"]} == {"circle", "stroke"}, members
+        # merged: each variant's near-duplicates mostly sit in ONE prototype
+        for variant in ("circle", "stroke"):
+            biggest = max(len(m) for m in members["B"] if m[0] == variant)
+            assert biggest >= 0.6 * variant_at.count(variant), (variant, members)
+
+
+# --------------------------------------------------------------------------------------------- each option
+def test_competitive_absorption_needs_to_beat_the_conceptual_prototype():
+    learner = RBCIL(2, n_states=N_STATES, absorb_test="competitive", ll_min_mode="raw")
+    literal = RBCIL(2, n_states=N_STATES, absorb_test="ll_min", ll_min_mode="raw")
+    cand = Prototype(0, 0, "perceptual", None, [], ll_min=-100.0)
+    assert learner._absorbs(cand, -50.0, -60.0, 10) and literal._absorbs(cand, -50.0, -60.0, 10)
+    assert not learner._absorbs(cand, -50.0, -40.0, 10)  # the concept's general model explains x better
+    assert literal._absorbs(cand, -50.0, -40.0, 10)
+    assert not learner._absorbs(cand, -150.0, -200.0, 10)  # below ll_min either way
+    assert learner._absorbs(cand, -50.0, None, 10)  # no conceptual prototype: line 7 as written
+
+
+def test_ll_min_quantile_is_a_quantile_of_the_members():
+    stream = _stream({"arc": "A"}, n=12, seed=1)
+    for q in (0.0, 0.3):
+        learner, _ = _learn(stream, seed=0, ll_min_quantile=q, ll_min_mode="raw")
+        for p in learner.memory.ltm.perceptual():
+            with torch.no_grad():
+                ll = p.model.log_likelihood(p.sequences).to(torch.float64)
+            expected = float(ll.min()) if q == 0 else float(torch.quantile(ll, q))
+            assert p.ll_min == pytest.approx(expected, rel=1e-9, abs=1e-9)
+
+
+def test_conceptual_refit_follows_the_growth_schedule():
+    learner = RBCIL(2, n_states=N_STATES, conceptual_fit="refit", refit_growth=1.25)
+    p = Prototype(0, 0, "conceptual", None, [])
+    due = []
+    for n in range(1, 31):
+        p.n_encoded = n
+        if learner._refits(p, n - 1):
+            due.append(n)
+    assert due == [1, 2, 3, 4, 5, 7, 9, 12, 15, 19, 24, 30]
+    every = RBCIL(2, n_states=N_STATES, conceptual_fit="refit", refit_growth=1.0)
+    assert all(every._refits(Prototype(0, 0, "conceptual", None, [], n_encoded=n), n - 1) for n in range(1, 20))
+    absorb = RBCIL(2, n_states=N_STATES, conceptual_fit="absorb")
+    assert not absorb._refits(Prototype(0, 0, "conceptual", None, [], n_encoded=5), 4)
+    perceptual = Prototype(0, 0, "perceptual", None, [], n_encoded=5)
+    assert not learner._refits(perceptual, 4)
+
+
+def test_reservoir_bounds_what_a_prototype_stores_but_not_what_it_encodes():
+    stream = _stream({"arc": "A"}, n=40, seed=2)
+    learner, _ = _learn(stream, seed=0, reservoir=6)
+    protos = list(learner.memory.ltm)
+    assert all(len(p.sequences) <= 6 for p in protos)
+    encoded = sum(p.n_encoded for p in learner.memory.ltm.perceptual()) + learner.memory.wm_size
+    assert encoded == len(stream)  # every demonstration is in a perceptual prototype or bare in WM
+    assert max(p.n_encoded for p in learner.memory.ltm.perceptual()) > 6
+    for p in protos:
+        assert len(p.members) == p.n_encoded
+        assert all(any(torch.equal(s, x) for x, _, _ in stream) for s in p.sequences)
+    assert learner.memory.ltm.conceptual(0).n_encoded == sum(r.branch != "absorbed" for r in learner.history)
+
+
+def test_noise_prior_shrinks_one_demonstration_exemplars_and_is_saved(tmp_path):
+    g = torch.Generator().manual_seed(0)
+    xs = [_demo("arc", 40, g) for _ in range(3)]
+    noise = NoiseStatistics(2)
+    for x in xs:
+        noise.perceive(x)
+    d = torch.cat([x.diff(dim=0) for x in xs])
+    assert torch.allclose(noise.covariance(1e-9), d.T @ d / (2 * d.shape[0]))
+    plain = RBCIL(2, n_states=N_STATES, covariance_type="full", covariance_prior=0.0)._fit_groups([[xs[0]]])[0]
+    shrunk = plain.clone()
+    sigma0 = noise.covariance(1e-3)
+    shrink_covariances_(shrunk, 10.0, sigma0)
+    n = plain.statistics_.post.reshape(-1)
+    expected = (n[:, None, None] * plain.covariance_matrices() + 10.0 * sigma0) / (n[:, None, None] + 10.0)
+    assert torch.allclose(shrunk.covariance_matrices(), expected, atol=1e-8)
+    learner, _ = _learn(_stream({"arc": "A", "stroke": "B"}, n=5), seed=0)
+    assert learner.noise.frames > 0
+    path = tmp_path / "m.pt"
+    learner.save(path)
+    back = RBCIL.load(path)
+    assert back.noise.frames == learner.noise.frames
+    assert torch.equal(back.noise.sum_outer, learner.noise.sum_outer)
+    assert [p.members for p in back.memory.ltm] == [p.members for p in learner.memory.ltm]
+    assert [p.n_encoded for p in back.memory.ltm] == [p.n_encoded for p in learner.memory.ltm]
