@@ -112,7 +112,7 @@ class LearnerConfig:
     n_distance_samples: int = 5
     distance_length: int | None = None
     covariance_prior: float = 10.0
-    ll_min_quantile: float = 0.25
+    ll_min_quantile: float = 0.1
     absorb_test: Literal["ll_min", "competitive"] = "competitive"
     conceptual_fit: Literal["absorb", "refit"] = "refit"
     refit_growth: float = 1.25

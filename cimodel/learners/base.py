@@ -211,9 +211,12 @@ class ConceptLearner:
             due = max(due + 1, math.ceil(due * c.refit_growth))
         return due <= p.n_encoded
 
-    def _update(self, updates: Sequence[tuple[Prototype, list[torch.Tensor], list[int]]]) -> None:
-        """Update prototypes with new sequences (and their learning steps): over-weighting absorb, or batched
-        Baum-Welch refits on the stored sequences (weighted to stand for all the prototype encodes)."""
+    def _update(self, updates: Sequence[tuple[Prototype, list[torch.Tensor], list[int]]],
+                new_groups: Sequence[tuple[list[torch.Tensor], list[float] | None]] = ()) -> list[GaussianHMM]:
+        """Update prototypes with new sequences (and their learning steps): over-weighting absorb, or Baum-Welch
+        refits on the stored sequences (weighted to stand for all the prototype encodes); the refits and the
+        fresh models of ``new_groups`` (sequences, weights) are fitted in ONE batched call, whose new models
+        are returned."""
         pending = []
         for p, seqs, steps in updates:
             n_before = p.n_encoded
@@ -222,10 +225,14 @@ class ConceptLearner:
                 pending.append(p)
             else:
                 p.model = self._shrink(p.model.absorb(list(seqs)) or p.model)
-        for p, m in zip(pending, self._fit_groups([p.sequences for p in pending], [self._weights(p) for p in pending])):
+        models = self._fit_groups([p.sequences for p in pending] + [g for g, _ in new_groups],
+                                  [self._weights(p) for p in pending] + [w for _, w in new_groups])
+        for p, m in zip(pending, models):
             p.model = m
-        self._refresh_ll_min([p for p, _, _ in updates])
-        self.memory.touch()
+        if updates:
+            self._refresh_ll_min([p for p, _, _ in updates])
+            self.memory.touch()
+        return models[len(pending):]
 
     # ------------------------------------------------------------------ scoring (one bank call)
     def _scored_refs(self) -> list[tuple[ModelRef, int, Any]]:
@@ -325,11 +332,10 @@ class ConceptLearner:
                     updates.append((conceptual, [x], [step]))
                 self._update(updates)
                 return StepOutcome("absorbed")
-        # lines 10-12
-        mem.wm.add(Exemplar(mem.new_model_id(), y, self._fit_groups([[x]])[0], x, step))
+        # lines 10-12: New_W(x) and the conceptual prototype's update in one batched fit
+        exemplar = self._update([] if conceptual is None else [(conceptual, [x], [step])], [([x], None)])[0]
+        mem.wm.add(Exemplar(mem.new_model_id(), y, exemplar, x, step))
         mem.touch()
-        if conceptual is not None:
-            self._update([(conceptual, [x], [step])])
         return self._try_clustering(y, step)
 
     def _absorbs(self, cand: Prototype, ll: float, ll_conceptual: float | None, length: int) -> bool:
@@ -410,25 +416,11 @@ class ConceptLearner:
             for e in ex:
                 mem.wm.remove(e.id)
                 res.consumed += 1
-        if self.config.update_mode == "retrain":
-            # every (re)training of this clustering in one batched fit_models call
-            for p, seqs, steps in updates:
-                self._encode(p, seqs, steps)
-            olds = [p for p, _, _ in updates]
-            models = self._fit_groups([p.sequences for p in olds] + [g[0] for g in new_groups],
-                                      [self._weights(p) for p in olds] + [g[1] for g in new_groups])
-            for p, m in zip(olds, models):
-                p.model = m
-            new_models = models[len(updates):]
-            touched = olds
-        else:
-            if updates:
-                self._update(updates)
-            new_models = self._fit_groups([g[0] for g in new_groups], [g[1] for g in new_groups])
-            touched = []
+        # every refit and new prototype of this clustering in one batched fit_models call
+        new_models = self._update(updates, [(g[0], g[1]) for g in new_groups])
+        touched = []
         for (seqs, _w, n, steps), m in zip(new_groups, new_models):
-            p = Prototype(mem.new_model_id(), y, "perceptual", m, [], None, step)
-            p.n_encoded, p.members = 0, []
+            p = Prototype(mem.new_model_id(), y, "perceptual", m, step=step)
             self._encode_all(p, seqs, n, steps)
             mem.ltm.add(p)
             touched.append(p)
