@@ -1,8 +1,8 @@
 """Real-data study of the incremental learner (issue 10): RBCIL against the batch HMMs of Sec. V-A3 on real
 recordings, the same folds, features and HMM settings for both.
 
-    .venv/bin/python benchmarks/real_data.py [--quick] [--splits NAME,...] [--option KEY=VALUE ...]
-                                             [--json FILE] [--plots DIR]
+    .venv/bin/python benchmarks/real_data.py [--quick] [--paper] [--splits NAME,...] [--option KEY=VALUE ...]
+                                             [--json FILE] [--plots DIR [--distances-only]]
 
 Data (read from ``../shared/data``; nothing is copied or downloaded):
 
@@ -29,6 +29,7 @@ exemplars within a variant and between the variants of a concept, against that c
 ``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others). ``--option KEY=VALUE`` sets a
 :class:`~cimodel.config.LearnerConfig` setting over every modality's defaults (e.g. ``ll_min_mode=per_frame``); the
 batch baselines train with the same config (they use its HMM structure: states, covariances, topology, floor).
+``--paper`` runs Algorithm 1 read literally (:data:`cimodel.config.PAPER_READING`, the defaults before issue 10).
 One torch thread (``torch.set_num_threads(1)``).
 """
 from __future__ import annotations
@@ -52,7 +53,7 @@ from cimodel.experiments.data import Dataset, Fold  # noqa: E402
 from cimodel.experiments.dollar1 import default_dollar1_folder, load_dollar1  # noqa: E402
 from cimodel.experiments.fsdd import default_fsdd_folder, load_fsdd, select_paper_counts  # noqa: E402
 import modalities  # noqa: E402
-from cimodel.config import LearnerConfig  # noqa: E402
+from cimodel.config import PAPER_READING, LearnerConfig  # noqa: E402
 from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E402
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
@@ -258,6 +259,8 @@ def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_var
     learner = RBCIL(split_config(split, options).replace(seed=seed))
     rng = np.random.default_rng(seed)
     ds, fo = split.dataset, split.folds[fold]
+    for i in fo.train:  # the noise statistics of covariance_prior, as after the training stream
+        learner.noise.perceive(split.features[i])
     by_concept: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     for i in fo.train:
         by_concept[ds[i].concept][ds[i].variant].append(int(i))
@@ -288,41 +291,57 @@ def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_var
             "within_below_cutoff": below_w, "between_below_cutoff": below_b}
 
 
-def plot_distances(results: dict[str, dict[str, Any]], path: Path) -> None:
+def plot_distances(results: dict[str, dict[str, dict[str, Any]]], path: Path) -> None:
+    """One row per reading (e.g. the paper's literal reading and the defaults), one column per split."""
     import matplotlib.pyplot as plt
 
-    n = len(results)
-    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
-    for ax, (name, r) in zip(axes[0], results.items()):
-        # distances relative to each concept's D_cutoff, so that one line marks every concept's cutoff
-        w = [v - r["cutoffs"][c] for c, v in r["within"]]
-        b = [v - r["cutoffs"][c] for c, v in r["between"]]
-        lo, hi = np.percentile(w + b, [1, 99])
-        bins = np.linspace(lo, hi, 40)
-        ax.hist(w, bins=bins, alpha=0.6, density=True, label="within a variant")
-        if b:
-            ax.hist(b, bins=bins, alpha=0.6, density=True, label="between variants of a concept")
-        ax.axvline(0.0, color="k", lw=1, ls="--", label="D_cutoff (eq. 20)")
-        ax.set_title(f"{name}\nAUC {r['auc']:.2f}; below cutoff: within {r['within_below_cutoff']:.2f}, "
-                     f"between {r['between_below_cutoff']:.2f}", fontsize=8)
-        ax.set_xlabel("eq. 19 distance - the concept's D_cutoff")
-        ax.legend(fontsize=7)
+    rows = list(results)
+    cols = list(results[rows[0]])
+    fig, axes = plt.subplots(len(rows), len(cols), figsize=(4.2 * len(cols), 3.3 * len(rows)), squeeze=False)
+    for r, reading in enumerate(rows):
+        for c, name in enumerate(cols):
+            ax, res = axes[r][c], results[reading][name]
+            # distances relative to each concept's D_cutoff, so that one line marks every concept's cutoff
+            w = [v - res["cutoffs"][cn] for cn, v in res["within"]]
+            b = [v - res["cutoffs"][cn] for cn, v in res["between"]]
+            lo, hi = np.percentile(w + b, [1, 97])
+            bins = np.linspace(lo, hi, 40)
+            ax.hist(np.clip(w, lo, hi), bins=bins, alpha=0.6, density=True, label="within a variant")
+            if b:
+                ax.hist(np.clip(b, lo, hi), bins=bins, alpha=0.6, density=True, label="between variants of a concept")
+            ax.axvline(0.0, color="k", lw=1, ls="--", label="D_cutoff (eq. 20)")
+            ax.set_title(f"{name}, {reading}\nAUC {res['auc']:.2f}; below cutoff: within "
+                         f"{res['within_below_cutoff']:.2f}, between {res['between_below_cutoff']:.2f}", fontsize=8)
+            ax.set_xlabel("eq. 19 distance - the concept's D_cutoff (nats/frame)", fontsize=8)
+            ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def plot_wm(rows_by_split: dict[str, list[dict[str, Any]]], path: Path) -> None:
+def plot_wm(curves: dict[str, dict[str, list[dict[str, Any]]]], path: Path) -> None:
+    """WM size over the training stream, mean over the folds, one line per reading, one panel per split."""
     import matplotlib.pyplot as plt
 
-    n = len(rows_by_split)
-    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.0), squeeze=False)
-    for ax, (name, rows) in zip(axes[0], rows_by_split.items()):
-        for r in rows:
-            ax.plot(np.arange(1, len(r["wm_sizes"]) + 1), r["wm_sizes"], lw=1, label=f"fold {r['fold'] + 1}")
+    names = list(dict.fromkeys(n for rows in curves.values() for n in rows))
+    ncol = min(5, len(names))
+    nrow = (len(names) + ncol - 1) // ncol
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.8 * nrow), squeeze=False)
+    for ax in axes.flat[len(names):]:
+        ax.axis("off")
+    for ax, name in zip(axes.flat, names):
+        for reading, rows_by_split in curves.items():
+            rows = rows_by_split.get(name)
+            if not rows:
+                continue
+            n = min(len(r["wm_sizes"]) for r in rows)
+            mean = np.mean([r["wm_sizes"][:n] for r in rows], axis=0)
+            n_train = np.mean([r["n_train"] for r in rows])
+            ax.plot(np.arange(1, n + 1), mean, lw=1.2,
+                    label=f"{reading} (end {mean[-1] / n_train:.0%} of the stream)")
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel("training demonstration")
-        ax.set_ylabel("WM size (exemplars)")
+        ax.set_xlabel("training demonstration", fontsize=8)
+        ax.set_ylabel("WM size (mean over folds)", fontsize=8)
         ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -348,6 +367,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--folds", default=None, help="comma-separated fold numbers (1-based) to run")
     ap.add_argument("--option", action="append", default=[],
                     help="LearnerConfig setting KEY=VALUE over the modality defaults (repeatable)")
+    ap.add_argument("--paper", action="store_true",
+                    help="the paper's literal reading (LearnerConfig.paper: the defaults before issue 10)")
+    ap.add_argument("--distances-only", action="store_true", help="with --plots: only the eq. 19 distance plot")
+    ap.add_argument("--compare-json", default=None,
+                    help="with --plots: a --json file of another run (e.g. --paper) drawn beside this one's WM sizes")
     ap.add_argument("--no-baselines", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="write all per-fold results here")
@@ -358,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown splits {unknown}; known: {SPLITS}")
     folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else ([0, 1] if args.quick else None)
-    options = _parse_kv(args.option)
+    options = {**(PAPER_READING if args.paper else {}), **_parse_kv(args.option)}
     print(f"real-data study: splits {names}, folds {'all' if folds is None else [f + 1 for f in folds]}, "
           f"learner settings over the modality defaults {options}, 1 torch thread", flush=True)
     cache: dict[str, Any] = {}
@@ -368,23 +392,34 @@ def main(argv: list[str] | None = None) -> int:
         split = build_split(name, cache, args.seed)
         print(f"{name}: {len(split.dataset)} demonstrations, {len(split.dataset.concept_names)} concepts, "
               f"{len(split.dataset.variant_keys)} variants; {split.note}", flush=True)
-        rows = run_split(split, folds, options, args.seed, baselines=not args.no_baselines,
-                         log=lambda s: print(s, flush=True))
-        rows_by_split[name] = rows
-        summaries.append(summarize(name, rows))
+        if not args.distances_only:
+            rows = run_split(split, folds, options, args.seed, baselines=not args.no_baselines,
+                             log=lambda s: print(s, flush=True))
+            rows_by_split[name] = rows
+            summaries.append(summarize(name, rows))
         if args.plots and name in ("fsdd-mixed", "fsdd-2spk-A", "dollar1-mixed", "dollar1-3wr-A"):
-            dists[name] = exemplar_distances(split, 0, options, seed=args.seed)
+            for reading, opts in (("paper's reading", {**PAPER_READING, **options}), ("these settings", options)):
+                dists.setdefault(reading, {})[name] = exemplar_distances(split, 0, opts, seed=args.seed)
     print(f"\nall splits in {time.perf_counter() - t0:.0f} s\n")
     print_table(summaries)
     if args.plots:
         out = Path(args.plots)
         out.mkdir(parents=True, exist_ok=True)
-        plot_wm(rows_by_split, out / "real_data_wm.png")
+        curves: dict[str, dict[str, list[dict[str, Any]]]] = {}
+        if args.compare_json:
+            other = json.loads(Path(args.compare_json).read_text())
+            curves["paper's reading" if other.get("options") == PAPER_READING or not other.get("options")
+                   else str(other.get("options"))] = other["folds"]
+        if rows_by_split:
+            curves["these settings"] = rows_by_split
+        if curves:
+            plot_wm(curves, out / "real_data_wm.png")
         if dists:
             plot_distances(dists, out / "real_data_distances.png")
-            for k, r in dists.items():
-                print(f"distances {k}: AUC within<between {r['auc']:.3f}; share below D_cutoff: within "
-                      f"{r['within_below_cutoff']:.2f}, between {r['between_below_cutoff']:.2f}")
+            for reading, per_split in dists.items():
+                for k, r in per_split.items():
+                    print(f"distances {k}, {reading}: AUC within<between {r['auc']:.3f}; share below D_cutoff: "
+                          f"within {r['within_below_cutoff']:.2f}, between {r['between_below_cutoff']:.2f}")
         print(f"plots in {out}")
     if args.json:
         Path(args.json).write_text(json.dumps({"options": options, "summaries": summaries,

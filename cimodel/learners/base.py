@@ -1,11 +1,31 @@
 """Shared machinery of RBCIL and EBCIL (Sec. IV-B/C): New_W, New_L, New_C, the absorb-or-store step
 (Alg. 1 lines 6-17), Try_Clustering, recall, and save/load of the whole memory.
 
-All settings are one :class:`~cimodel.config.LearnerConfig`. Options for the points the paper leaves open (the
-first value is the paper's literal reading, the default):
+All settings are one :class:`~cimodel.config.LearnerConfig`. Options for the points the paper leaves open; the
+paper's literal reading of each is kept (``LearnerConfig.paper(...)`` / ``PAPER_READING`` sets them all), and the
+defaults are what measured best on real recordings (FSDD speech and $1 stylus gestures, 5 folds x 7 splits,
+``benchmarks/real_data.py``; numbers in benchmarks/README.md, "Real recordings"):
 
-* ``ll_min_mode``: ``"raw"`` log P(x|lambda) compared with the raw minimum over the prototype's sequences, or
-  ``"per_frame"`` (both divided by their length).
+* ``ll_min_mode``: ``"raw"`` (paper) log P(x|lambda) compared with the raw minimum over the prototype's
+  sequences, or ``"per_frame"`` (default: both divided by their length, so that a short demonstration of another
+  variant does not clear a long member's ll_min).
+* ``ll_min_quantile``: 0 (paper: the minimum) or, default 0.1, that quantile of the members' log-likelihoods:
+  one outlying member no longer opens the prototype to the whole concept.
+* ``absorb_test``: ``"ll_min"`` (paper: line 7 as written) or ``"competitive"`` (default): x must also be
+  explained better by the candidate perceptual prototype than by its concept's conceptual prototype, a
+  likelihood-ratio test of "this variant" against "this concept". On real data more than half of what the
+  literal test let the first prototype of a concept absorb belonged to another variant.
+* ``covariance_prior``: 0 (paper: maximum likelihood) or, default 10, pseudo-frames per state of a shrinkage
+  prior toward the stream's frame-to-frame noise (:mod:`cimodel.learners.estimation`) for every HMM fit and
+  update: a one-demonstration exemplar otherwise has near-degenerate covariances.
+* ``conceptual_fit``: ``"absorb"`` (paper: the conceptual prototype is updated by over-weighting like the others,
+  its state alignment frozen on the demonstration that founded the concept) or ``"refit"`` (default: Baum-Welch on
+  its stored sequences whenever what it encodes has grown by ``refit_growth`` = 1.25, absorbing in between).
+* ``reabsorb``: False (paper) or True (default): each time concept y stores an exemplar, its older WM exemplars
+  are tested again (line 7) against y's current perceptual prototypes and absorbed when they pass.
+* ``reservoir``: None (paper: a prototype keeps every sequence it encodes, so ll_min and the time per
+  demonstration grow with the stream) or, default 30, a uniform reservoir sample (Vitter's algorithm R) that
+  ll_min, refits and merges use; refits and merges weight the stored sequences to stand for all it encodes.
 * ``conceptual_update``: ``"new_exemplars"`` (the conceptual prototype absorbs x only on line 11, i.e. when x
   becomes an exemplar) or ``"all"`` (also when a perceptual prototype absorbed x on line 8).
 * ``distance_source``: ``"generated"`` (eq. 18's x^1 sampled from lambda_1) or ``"training"`` (lambda_1's own
@@ -17,6 +37,9 @@ first value is the paper's literal reading, the default):
   LTM ones by their best WM exemplar's likelihood.
 * ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
   re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
+
+Each prototype records how many demonstrations it encodes (``n_encoded``) and their learning steps
+(``members``, for studies such as the purity of benchmarks/real_data.py).
 
 Line 15 without any perceptual prototype of the rewarded concept (i' is Null) follows lines 10-12.
 """
