@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Callable, NoReturn
 
 import torch
 
+from cimodel.experiments.data import DataError
 from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
-from cimodel.experiments.reproduction import ReproduceConfig
+from cimodel.experiments.reproduction import ReproduceConfig, ReproduceConfigError
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
 
@@ -68,6 +70,8 @@ def _run(args: argparse.Namespace) -> int:
     """One scenario (or one modality of Scenario 1, or the $1 experiment) with its own report folder."""
     if args.what == "scenario1":
         mods = ("visual", "motor", "auditory") if args.modality == "all" else (args.modality,)
+        if args.modality == "auditory" and args.fsdd is None:
+            raise ReproduceConfigError("run scenario1 --modality auditory needs an FSDD folder (--fsdd FOLDER)")
         cfg = _config(args, scenario1=mods, scenario2=False)
         cfg.dollar1 = None
     elif args.what == "scenario2":
@@ -75,10 +79,11 @@ def _run(args: argparse.Namespace) -> int:
         cfg.dollar1 = None
     else:
         if args.dollar1 in (None, "none"):
-            raise SystemExit("cimodel run dollar1 needs --dollar1 FOLDER (or 'auto')")
+            raise ReproduceConfigError("run dollar1 needs --dollar1 FOLDER (or 'auto')")
         cfg = _config(args, scenario1=None, scenario2=False)
         if cfg.dollar1 is None:
-            raise SystemExit("cimodel: no $1 unistroke folder found; pass --dollar1 FOLDER")
+            raise ReproduceConfigError("no $1 unistroke folder found at ../shared/data/dollar1_unistroke; "
+                                       "pass --dollar1 FOLDER")
     return _run_and_report(cfg, args.quiet)
 
 
@@ -87,15 +92,74 @@ def _folder(value: str | None, what: str) -> Path | None:
         return None
     p = Path(value)
     if not p.is_dir():
-        raise SystemExit(f"cimodel: the {what} folder {value!r} does not exist")
+        raise ReproduceConfigError(f"the {what} folder {value!r} does not exist")
     return p
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with every error as ONE line ``cimodel: error: ...`` and exit status 2 (usage: ``--help``)."""
+
+    def error(self, message: str) -> NoReturn:
+        _fail(f"{message} (see cimodel --help)")
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"cimodel: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+    parse.__name__ = f"int >= {low}"
+    return parse
+
+
+def _teach(args: argparse.Namespace) -> int:
+    """``cimodel teach``: the local web app (Algorithm 1 with a person as the teacher); needs the [app] extra."""
+    import socket
+
+    try:
+        import uvicorn
+
+        from cimodel.app.server import create_app
+    except ImportError as exc:  # the [app] extra is optional
+        _fail(f"`cimodel teach` needs the app extra (pip install 'cimodel[app]'): {exc}")
+    from cimodel.app.session import SessionError, TeachingSession
+
+    if not 0 < args.port < 65536:
+        _fail(f"--port must be in 1..65535, got {args.port}")
+    try:
+        with socket.create_server((args.host, args.port)):
+            pass
+    except OSError as exc:
+        _fail(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}")
+    torch.set_num_threads(1)
+    try:
+        session = TeachingSession(args.modality, memory=args.memory)
+    except SessionError as exc:
+        _fail(str(exc))
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    steps = len(next(iter(session.learners.values())).history)
+    print(f"cimodel teach ({args.modality}): open http://{host}:{args.port}/ in a browser"
+          + (f"; memory {args.memory} ({steps} steps so far, autosaved)" if args.memory else "") + "; Ctrl-C stops")
+    uvicorn.run(create_app(session, allowed_hosts=[args.host, host]), host=args.host, port=args.port,
+                log_level="warning")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cimodel", description="Conceptual imitation learning toolkit")
+    """The ``cimodel`` argument parser (``demo``, ``reproduce``, ``run``)."""
+    p = _Parser(prog="cimodel", description="Conceptual imitation learning toolkit")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fit, score and sample small HMMs on generated data")
-    d.add_argument("--states", type=int, default=10)
+    d.add_argument("--states", type=_int_at_least(1), default=10)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios and write the report (figures, tables, metrics.json)")
@@ -110,17 +174,26 @@ def build_parser() -> argparse.ArgumentParser:
     _common(u)
     u.add_argument("--dollar1", default="auto", help="$1 unistroke logs folder for 'run dollar1' ('auto': ../shared/data)")
     u.set_defaults(func=_run)
+    t = sub.add_parser("teach", help="teach the robot yourself in a local web app (Algorithm 1 live; [app] extra)")
+    t.add_argument("--modality", default="visual", choices=["visual", "auditory", "both"],
+                   help="what a demonstration is: a drawn gesture, a spoken word, or both (fusion)")
+    t.add_argument("--memory", default=None, help="memory file: loaded when it exists, saved after every step")
+    t.add_argument("--host", default="127.0.0.1", help="address to bind (default: localhost only)")
+    t.add_argument("--port", type=int, default=8765)
+    t.set_defaults(func=_teach)
     return p
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="report folder to write")
+    p.add_argument("--out", required=True, help="report folder to write (a finished run replaces the previous "
+                   "run's report.md, metrics.json, timings.json and figures/ at once; other files stay)")
     p.add_argument("--fsdd", default=None, help="FSDD-format folder of spoken digits ({digit}_{speaker}_{index}.wav): "
                    "adds the auditory modality")
     p.add_argument("--faces", default=None, help="real face images faces/<angry|unhappy|happy|neutral>/*.png for Scenario 2")
-    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (paper: 5)")
+    p.add_argument("--folds", type=_int_at_least(2), default=5, help="cross-validation folds (paper: 5)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is steadier for these small HMMs)")
+    p.add_argument("--threads", type=_int_at_least(1), default=1,
+                   help="torch threads (1 is steadier for these small HMMs)")
     p.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
     p.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
     p.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")
@@ -128,8 +201,18 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    """Run the command; a user mistake or bad data (:class:`~cimodel.experiments.data.DataError`) ends as one line
+    ``cimodel: error: ...`` with status 2, Ctrl-C as one line with status 130."""
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except ReproduceConfigError as exc:
+        _fail(str(exc))
+    except DataError as exc:  # bad data found while running (a corrupt file, too few demonstrations...)
+        _fail(" ".join(str(exc).split()))
+    except KeyboardInterrupt:
+        print("cimodel: interrupted (nothing of this run was kept)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

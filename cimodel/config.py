@@ -21,7 +21,9 @@ from typing import Any, Literal
 
 import torch
 
-__all__ = ["LearnerConfig", "DTYPES", "PAPER_READING"]
+from cimodel.hmm.records import MAX_FEATURES, MAX_ITER, MAX_STATES
+
+__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING"]
 
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
 """The parameter dtypes a learner may use, by name."""
@@ -40,6 +42,12 @@ PAPER_READING: dict[str, Any] = {
 """The paper's literal reading of every point where the defaults are our measured choice (benchmarks/README.md,
 "Real recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
+MAX_DISTANCE_SAMPLES = 1_000
+"""Most sequences sampled per model for eq. 18 (a tampered file must not make a clustering allocate gigabytes)."""
+MAX_DISTANCE_LENGTH = 100_000
+"""Longest sampled sequence for eq. 18 (frames)."""
+_UPPER_BOUNDS = {"n_states": MAX_STATES, "n_features": MAX_FEATURES, "n_iter": MAX_ITER,
+                 "n_distance_samples": MAX_DISTANCE_SAMPLES, "distance_length": MAX_DISTANCE_LENGTH}
 
 
 def _is_int(v: Any) -> bool:
@@ -64,7 +72,10 @@ class LearnerConfig:
         topology: ``"left-right"`` (Bakis) or ``"ergodic"`` HMMs (not in the paper).
         max_jump: largest forward jump of a left-right HMM.
         min_covar: covariance floor of every HMM, in the modality's own units.
-        n_iter: Baum-Welch iterations of every fit.
+        n_iter: Baum-Welch iterations of every fit (at most).
+        tol: a fit stops early when an iteration raises the total log-likelihood by less than ``tol``
+            (hmmlearn's rule). The learners keep 1e-4, with which every result in the README was measured
+            (``GaussianHMM`` alone defaults to hmmlearn's 1e-2).
         conceptual_prototypes: keep one conceptual prototype per concept (``False``: the paper's comparison
             variant).
         update_mode: ``"overweight"`` (absorb into stored sufficient statistics) or ``"retrain"``.
@@ -103,6 +114,7 @@ class LearnerConfig:
     max_jump: int = 1
     min_covar: float = 1e-3
     n_iter: int = 20
+    tol: float = 1e-4
     conceptual_prototypes: bool = True
     update_mode: Literal["overweight", "retrain"] = "overweight"
     ll_min_mode: Literal["raw", "per_frame"] = "per_frame"
@@ -171,7 +183,11 @@ class LearnerConfig:
         return dataclasses.replace(self, **overrides)
 
     def check(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
+        """Raise ``ValueError`` naming the first setting that is out of range.
+
+        Sizes have upper bounds (``n_states``, ``n_features``, ``n_iter``: those of HMM files,
+        :mod:`cimodel.hmm.records`; :data:`MAX_DISTANCE_SAMPLES`, :data:`MAX_DISTANCE_LENGTH`), so a tampered
+        learner file is refused on load instead of allocating gigabytes at its first step."""
         for name, allowed in _CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {allowed}")
@@ -183,12 +199,18 @@ class LearnerConfig:
             raise ValueError(f"num_th must be an int >= 0, got {self.num_th!r}")
         if self.distance_length is not None and (not _is_int(self.distance_length) or self.distance_length < 2):
             raise ValueError(f"distance_length must be None or an int >= 2, got {self.distance_length!r}")
+        for name, most in _UPPER_BOUNDS.items():  # the HMM files' bounds (cimodel.hmm.records), one definition
+            if getattr(self, name) is not None and getattr(self, name) > most:
+                raise ValueError(f"{name}={getattr(self, name)!r} is above the maximum {most}")
         if isinstance(self.k_cutoff, bool) or not isinstance(self.k_cutoff, (int, float)) \
                 or not math.isfinite(self.k_cutoff):
             raise ValueError(f"k_cutoff must be a finite number, got {self.k_cutoff!r}")
         if isinstance(self.min_covar, bool) or not isinstance(self.min_covar, (int, float)) \
                 or not (math.isfinite(self.min_covar) and self.min_covar > 0):
             raise ValueError(f"min_covar must be a positive finite number, got {self.min_covar!r}")
+        if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) \
+                or not (math.isfinite(self.tol) and self.tol >= 0):
+            raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
         for name in ("conceptual_prototypes", "reabsorb"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -213,7 +235,7 @@ class LearnerConfig:
         """Keyword arguments of :class:`cimodel.hmm.GaussianHMM` for this config (all but ``seed``)."""
         return dict(n_states=self.n_states, n_features=self.n_features, covariance_type=self.covariance_type,
                     topology=self.topology, max_jump=self.max_jump, min_covar=self.min_covar, n_iter=self.n_iter,
-                    dtype=self.torch_dtype)
+                    tol=self.tol, dtype=self.torch_dtype)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values of every setting (what a learner file stores)."""

@@ -288,7 +288,7 @@ def test_known_structure_recovered(trained, stream):
 
 def test_ebcil_with_perfect_recogniser_reaches_same_concepts(trained, stream):
     rb, _ = trained
-    eb = EBCIL(2, n_states=N_STATES, seed=0, effect_recognizer=lambda e: e["face"])
+    eb = EBCIL(LearnerConfig.paper(2, n_states=N_STATES, seed=0), effect_recognizer=lambda e: e["face"])
     recs = [eb.observe(x, {"face": c}) for x, c, _ in stream]
     part = lambda hist: sorted(sorted(i for i, r in enumerate(hist) if r.concept == y) for y in {r.concept for r in hist})
     assert part(recs) == part(rb.history)

@@ -28,11 +28,11 @@ import torch
 import modalities
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
 from cimodel.config import LearnerConfig
-from cimodel.fusion import MultimodalRecognizer, recognition_confidence
+from cimodel.fusion import MissingRule, MultimodalRecognizer, recognition_confidence
 from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, StepRecord
 from cimodel.recall import RECALL_MODES, candidates
 
-from .data import Dataset, Demonstration, Fold
+from .data import DataError, Dataset, Demonstration, Fold
 
 __all__ = [
     "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "confusion_matrix",
@@ -58,7 +58,11 @@ SETTINGS_SUMMARY = ("n_states", "k_cutoff", "num_th", "covariance_type", "topolo
 
 def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs: Any) -> list[torch.Tensor]:
     """Perception sequences of ``demos`` in ``modality`` through the registry's extractors (keyword arguments
-    go to the extractor, e.g. ``smoothing=0`` for the visual one)."""
+    go to the extractor, e.g. ``smoothing=0`` for the visual one).
+
+    Raises:
+        DataError: the extractor refused a demonstration's signal (naming it).
+    """
     m = modalities.get(modality)
     out = []
     for i, d in enumerate(demos):
@@ -75,7 +79,10 @@ def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs
             raise ValueError(f"features_for: no raw signal mapping for modality {modality!r}")
         if raw is None:
             raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {modality} signal")
-        out.append(m.extract(raw, **extract_kwargs))
+        try:
+            out.append(m.extract(raw, **extract_kwargs))
+        except ValueError as exc:  # the extractor refused this recording (silent, too short, out of range...)
+            raise DataError(f"demonstration {i} ({d.audio_path or f'{d.concept}/{d.variant}'}): {exc}") from None
     return out
 
 
@@ -493,11 +500,13 @@ class FusionResult:
         return out
 
 
-def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequence[str]] | None = None) -> FusionResult:
+def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequence[str]] | None = None, *,
+               using: str = "prototypes", missing: MissingRule = "worst") -> FusionResult:
     """Recognise the test demonstrations of every fold with eqs. 24-25 over modality combinations.
 
     The experiments must come from the same dataset and folds (they do when :func:`run_experiment` ran on
     one :class:`Dataset` with one seed): the same test demonstration is then perceived in every modality.
+    ``using`` and ``missing`` are :class:`~cimodel.fusion.MultimodalRecognizer`'s.
     """
     names = list(experiments)
     if combos is None:
@@ -517,7 +526,8 @@ def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequen
         truth = folds[names[0]].test_true
         for c in combos:
             rec = MultimodalRecognizer({m: folds[m].learner for m in c},
-                                       concept_labels={m: folds[m].concept_labels for m in c})
+                                       concept_labels={m: folds[m].concept_labels for m in c}, using=using,
+                                       missing=missing)
             out = rec.recognize_batch([{m: experiments[m].features[i] for m in c} for i in test_idx])
             key = "+".join(c)
             acc[key].append(float(np.mean([o.concept == y for o, y in zip(out, truth)])))

@@ -46,7 +46,8 @@ Line 15 without any perceptual prototype of the rewarded concept (i' is Null) fo
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, ClassVar, Hashable, NamedTuple, Sequence
+from contextlib import contextmanager
+from typing import Any, Callable, ClassVar, Hashable, Iterator, NamedTuple, Sequence
 
 import torch
 
@@ -57,7 +58,8 @@ from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.records import StepOutcome, StepRecord
-from cimodel.memory import Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype
+from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
+                            element_problem)
 from cimodel.recall import RecallMode, Recognition, Regeneration, best_per_concept, recognize_batch, regenerate
 
 __all__ = ["ConceptLearner", "RankedConcept", "MemoryFileError", "LEARNER_FORMAT", "LEARNER_VERSION"]
@@ -113,6 +115,7 @@ class ConceptLearner:
         self.noise = NoiseStatistics(self.n_features)
         self._seed_counter = 0
         self._bank_cache: tuple[int, str, HMMBank] | None = None
+        self._in_step = False  # a learning step is running (steps cannot nest)
 
     # ------------------------------------------------------------------ small helpers
     @property
@@ -129,11 +132,17 @@ class ConceptLearner:
         self._seed_counter += 1
         return (self.config.seed * 1_000_003 + self._seed_counter * 7_919) % (2**31 - 1)
 
+    def max_abs_value(self, n_frames: int) -> float:
+        """The largest magnitude a demonstration of ``n_frames`` frames may hold: its squares, summed over all
+        frames and features, must stay representable in :attr:`dtype` (the Gaussian densities need them)."""
+        return math.sqrt(torch.finfo(self.dtype).max / (max(1, n_frames) * self.n_features))
+
     def validate(self, x: Any) -> torch.Tensor:
         """Check one demonstration and return it as a ``[T, n_features]`` tensor of :attr:`dtype` (a copy).
 
         Raises:
-            ValueError: not a 2-D tensor, fewer than 2 frames, another feature dimension, NaN/Inf.
+            ValueError: not a 2-D tensor, fewer than 2 frames, another feature dimension, NaN/Inf, or values too
+                large to be learnt in :attr:`dtype` (:meth:`max_abs_value`).
         """
         if not isinstance(x, torch.Tensor):
             raise ValueError(f"observation must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
@@ -142,7 +151,48 @@ class ConceptLearner:
         if x.shape[0] < 2:
             raise ValueError(f"observation has {x.shape[0]} frame(s); a demonstration needs at least 2")
         seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=2)[0]
+        largest, limit = float(seq.abs().max()), self.max_abs_value(int(seq.shape[0]))
+        if largest > limit:
+            raise ValueError(f"observation values up to {largest:.3g} are too large to be learnt in "
+                             f"{self.config.dtype} (the limit for {seq.shape[0]} frames is {limit:.3g}); rescale it")
         return seq.clone()
+
+    @contextmanager
+    def _step(self) -> Iterator[None]:
+        """One learning step as a transaction: if anything raises inside (a teacher hook, an interrupt, a
+        numerical failure) the memory, history, RNG counter and scoring cache are put back exactly as they were.
+        A step whose new or updated models are not finite is undone and raises ``ValueError``: no NaN is ever
+        kept in memory. A step started inside another (a teacher calling ``observe`` on the learner it judges)
+        raises ``RuntimeError`` before changing anything, and so undoes the outer step too."""
+        if self._in_step:
+            raise RuntimeError(f"{type(self).__name__}.observe was called again while a step of the same learner was "
+                               "running (e.g. from its teacher): steps cannot nest; that step is undone")
+        mem = self.memory
+        saved = (mem.checkpoint(), len(self.history), self._seed_counter, self._bank_cache, self.noise.state())
+        self._in_step = True
+
+        def undo() -> None:
+            mem.restore(saved[0])
+            del self.history[saved[1]:]
+            self._seed_counter, self._bank_cache = saved[2], saved[3]
+            self.noise.restore(saved[4])
+
+        try:
+            yield
+            for what, el in mem.new_since(saved[0]):
+                problem = element_problem(el, self.config)
+                if problem:
+                    raise ValueError(f"learning this demonstration made {what} invalid ({problem}); the values may "
+                                     "be too large or degenerate for the HMMs; nothing was learnt")
+        except torch.linalg.LinAlgError as exc:
+            undo()
+            raise ValueError(f"learning this demonstration failed numerically ({str(exc).splitlines()[0]}); "
+                             "nothing was learnt") from exc
+        except BaseException:
+            undo()
+            raise
+        finally:
+            self._in_step = False
 
     def _validate_action(self, a: Any, what: str) -> torch.Tensor:
         if not isinstance(a, torch.Tensor):
@@ -246,8 +296,8 @@ class ConceptLearner:
             self._encode(p, seqs, steps)
             if self._refits(p, n_before):
                 pending.append(p)
-            else:
-                p.model = self._shrink(p.model.absorb(list(seqs)) or p.model)
+            else:  # into a copy (a failed step restores the old model), then shrunk toward the noise prior
+                p.model = self._shrink(p.model.clone().absorb(list(seqs)))
         models = self._fit_groups([p.sequences for p in pending] + [g for g, _ in new_groups],
                                   [self._weights(p) for p in pending] + [w for _, w in new_groups])
         for p, m in zip(pending, models):
@@ -547,9 +597,13 @@ class ConceptLearner:
         try:
             config = LearnerConfig(**dict(payload["config"]))
             learner = klass(config, motor_inverse=motor_inverse, **kwargs)
-            learner.memory = ConceptMemory.from_dict(payload["memory"])
-            learner._seed_counter = int(payload["seed_counter"])
+            learner.memory = ConceptMemory.from_dict(payload["memory"], config)
+            learner._seed_counter = payload["seed_counter"]
+            if isinstance(learner._seed_counter, bool) or not isinstance(learner._seed_counter, int) \
+                    or learner._seed_counter < 0:
+                raise ValueError(f"seed_counter {learner._seed_counter!r} is not an int >= 0")
             learner.history = [StepRecord.from_dict(d) for d in payload["history"]]
+            _check_history(learner.history, learner.memory)
             if "noise" in payload:
                 learner.noise = NoiseStatistics.from_dict(payload["noise"], learner.n_features)
             learner._load_extra_state(payload["extra"])
@@ -558,3 +612,13 @@ class ConceptLearner:
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{path!r}: malformed learner payload: {exc}") from exc
         return learner
+
+
+def _check_history(history: list[StepRecord], memory: ConceptMemory) -> None:
+    """Raise ``ValueError`` unless the records are steps 0, 1, 2, ... naming concepts of ``memory``."""
+    for k, rec in enumerate(history):
+        if rec.step != k:
+            raise ValueError(f"history record {k} has step {rec.step}")
+        unknown = sorted({rec.concept, *rec.tried} - set(memory.concepts))
+        if unknown:
+            raise ValueError(f"history record {k} names unknown concept(s) {unknown}")

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from cimodel.hmm import GaussianHMM
-from cimodel.hmm.em import floor_covariances
+from cimodel.hmm.covariance import floor as floor_covariances
 
 __all__ = ["NoiseStatistics", "shrink_covariances_"]
 
@@ -47,6 +47,13 @@ class NoiseStatistics:
             return None
         cov = self.sum_outer / self.frames
         return floor_covariances(0.5 * (cov + cov.T), "full", min_covar)
+
+    def state(self) -> tuple[int, torch.Tensor]:
+        """What :meth:`restore` needs to undo later :meth:`perceive` calls (a learning step's transaction)."""
+        return self.frames, self.sum_outer.clone()
+
+    def restore(self, state: tuple[int, torch.Tensor]) -> None:
+        self.frames, self.sum_outer = state[0], state[1].clone()
 
     def to_dict(self) -> dict[str, Any]:
         return {"frames": self.frames, "sum_outer": self.sum_outer.clone()}
