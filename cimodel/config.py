@@ -23,7 +23,7 @@ import torch
 
 from cimodel.hmm.records import MAX_FEATURES, MAX_ITER, MAX_STATES
 
-__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH"]
+__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING"]
 
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
 """The parameter dtypes a learner may use, by name."""
@@ -33,7 +33,14 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "update_mode": ("overweight", "retrain"), "ll_min_mode": ("raw", "per_frame"),
     "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
+    "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"),
 }
+PAPER_READING: dict[str, Any] = {
+    "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
+    "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None,
+}
+"""The paper's literal reading of every point where the defaults are our measured choice (benchmarks/README.md,
+"Real recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
 MAX_DISTANCE_SAMPLES = 1_000
 """Most sequences sampled per model for eq. 18 (a tampered file must not make a clustering allocate gigabytes)."""
@@ -45,6 +52,10 @@ _UPPER_BOUNDS = {"n_states": MAX_STATES, "n_features": MAX_FEATURES, "n_iter": M
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 @dataclass(frozen=True)
@@ -74,6 +85,21 @@ class LearnerConfig:
         distance_source: ``"generated"`` (eq. 18 on sampled sequences) or ``"training"``.
         n_distance_samples: sequences sampled per model for eq. 18.
         distance_length: length of those sequences (None: the mean training length).
+        covariance_prior: pseudo-frames per state of a shrinkage prior on every HMM covariance, toward the
+            stream's frame-to-frame noise (:mod:`cimodel.learners.estimation`); 0 is plain maximum likelihood
+            (the paper).
+        ll_min_quantile: ll_min is this quantile of the log-likelihoods of the prototype's sequences; 0 is
+            their minimum (the paper).
+        absorb_test: ``"ll_min"`` (line 7 as written) or ``"competitive"`` (also: the candidate perceptual
+            prototype must explain x better than its concept's conceptual prototype).
+        conceptual_fit: ``"absorb"`` (the conceptual prototype is updated like the others, the paper) or
+            ``"refit"`` (Baum-Welch on its stored sequences whenever the number of demonstrations it encodes
+            has grown by ``refit_growth`` since the last refit; over-weighting updates in between).
+        refit_growth: the growth factor of that schedule (>= 1; 1 refits at every update).
+        reabsorb: at every Try_Clustering, test the concept's WM exemplars again against its perceptual
+            prototypes (lines 7-8 with the same test) before clustering what is left.
+        reservoir: at most this many sequences kept per prototype for ll_min, refits and merges, a uniform
+            reservoir sample of what it encodes (None: keep them all, the paper).
         seed: seeds every HMM initialisation and distance sample of the learner.
         dtype: ``"float64"`` or ``"float32"`` (a ``torch.dtype`` is accepted and stored by name).
     """
@@ -91,12 +117,19 @@ class LearnerConfig:
     tol: float = 1e-4
     conceptual_prototypes: bool = True
     update_mode: Literal["overweight", "retrain"] = "overweight"
-    ll_min_mode: Literal["raw", "per_frame"] = "raw"
+    ll_min_mode: Literal["raw", "per_frame"] = "per_frame"
     conceptual_update: Literal["new_exemplars", "all"] = "new_exemplars"
     untried_order: Literal["creation", "exemplars"] = "creation"
     distance_source: Literal["generated", "training"] = "generated"
     n_distance_samples: int = 5
     distance_length: int | None = None
+    covariance_prior: float = 10.0
+    ll_min_quantile: float = 0.1
+    absorb_test: Literal["ll_min", "competitive"] = "competitive"
+    conceptual_fit: Literal["absorb", "refit"] = "refit"
+    refit_growth: float = 1.25
+    reabsorb: bool = True
+    reservoir: int | None = 30
     seed: int = 0
     dtype: str = "float64"
 
@@ -139,6 +172,11 @@ class LearnerConfig:
         if unknown:
             raise TypeError(f"unknown learner setting(s) {unknown}; LearnerConfig has {list(cls.field_names())}")
 
+    @classmethod
+    def paper(cls, base: "LearnerConfig | int | None" = None, **overrides: Any) -> "LearnerConfig":
+        """:meth:`build` with :data:`PAPER_READING` under ``overrides``: Algorithm 1 read literally."""
+        return cls.build(base, **{**PAPER_READING, **overrides})
+
     def replace(self, **overrides: Any) -> "LearnerConfig":
         """A copy with ``overrides`` (checked like a new config)."""
         self._check_names(overrides)
@@ -173,8 +211,18 @@ class LearnerConfig:
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) \
                 or not (math.isfinite(self.tol) and self.tol >= 0):
             raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
-        if not isinstance(self.conceptual_prototypes, bool):
-            raise ValueError(f"conceptual_prototypes must be a bool, got {self.conceptual_prototypes!r}")
+        for name in ("conceptual_prototypes", "reabsorb"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if not _is_real(self.covariance_prior) or not self.covariance_prior >= 0:
+            raise ValueError(f"covariance_prior must be a finite number >= 0 (pseudo-frames), "
+                             f"got {self.covariance_prior!r}")
+        if not _is_real(self.ll_min_quantile) or not 0 <= self.ll_min_quantile < 1:
+            raise ValueError(f"ll_min_quantile must be a number in [0, 1), got {self.ll_min_quantile!r}")
+        if not _is_real(self.refit_growth) or not self.refit_growth >= 1:
+            raise ValueError(f"refit_growth must be a finite number >= 1, got {self.refit_growth!r}")
+        if self.reservoir is not None and (not _is_int(self.reservoir) or self.reservoir < 2):
+            raise ValueError(f"reservoir must be None or an int >= 2, got {self.reservoir!r}")
         if not _is_int(self.seed):
             raise ValueError(f"seed must be an int, got {self.seed!r}")
 

@@ -82,9 +82,12 @@ class Prototype:
         concept: its concept c^L (eq. 14).
         kind: ``"conceptual"`` (all the concept's variants) or ``"perceptual"`` (one variant).
         model: the HMM.
-        sequences: the demonstrations encoded in it.
+        sequences: the demonstrations encoded in it, or a uniform reservoir sample of them when the learner
+            bounds them (``LearnerConfig.reservoir``).
         ll_min: the lowest log-likelihood of those sequences (Alg. 1 line 7; perceptual prototypes only).
         step: the learning step that made it.
+        n_encoded: how many demonstrations it encodes (default: ``len(sequences)``).
+        members: the learning steps of the demonstrations it encodes (provenance for studies; an int each).
     """
 
     id: int
@@ -94,6 +97,12 @@ class Prototype:
     sequences: list[torch.Tensor] = field(default_factory=list)
     ll_min: float | None = None
     step: int = 0
+    n_encoded: int = 0
+    members: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.n_encoded == 0:
+            self.n_encoded = len(self.sequences)
 
     @property
     def ref(self) -> ModelRef:
@@ -214,7 +223,8 @@ class ConceptMemory:
         return MemoryCheckpoint(
             exemplars=dict(self.wm.exemplars), prototypes=dict(self.ltm.prototypes), concepts=dict(self.concepts),
             next_ids=(self._next_model_id, self._next_concept_id), version=self.version,
-            prototype_state={p.id: (p.model, list(p.sequences), p.ll_min) for p in self.ltm})
+            prototype_state={p.id: (p.model, list(p.sequences), p.ll_min, p.n_encoded, len(p.members))
+                             for p in self.ltm})
 
     def restore(self, cp: "MemoryCheckpoint") -> None:
         """Put the memory back to ``cp`` exactly (ids, models, sequences, ll_min, version)."""
@@ -223,13 +233,14 @@ class ConceptMemory:
         self.concepts = dict(cp.concepts)
         self._next_model_id, self._next_concept_id = cp.next_ids
         self.version = cp.version
-        for pid, (model, sequences, ll_min) in cp.prototype_state.items():
+        for pid, (model, sequences, ll_min, n_encoded, n_members) in cp.prototype_state.items():
             p = cp.prototypes[pid]
-            p.model, p.sequences, p.ll_min = model, list(sequences), ll_min
+            p.model, p.sequences, p.ll_min, p.n_encoded = model, list(sequences), ll_min, n_encoded
+            del p.members[n_members:]  # a step only appends members (a merge makes a new prototype)
 
     def new_since(self, cp: "MemoryCheckpoint") -> list[tuple[str, Exemplar | Prototype]]:
         """``(name, element)`` of the exemplars and prototypes whose model or ll_min changed since ``cp``."""
-        old = {id(m) for m, _, _ in cp.prototype_state.values()} | {id(e.model) for e in cp.exemplars.values()}
+        old = {id(st[0]) for st in cp.prototype_state.values()} | {id(e.model) for e in cp.exemplars.values()}
         out: list[tuple[str, Exemplar | Prototype]] = [(f"exemplar {e.id}", e) for e in self.wm if id(e.model) not in old]
         for p in self.ltm:
             before = cp.prototype_state.get(p.id)
@@ -309,7 +320,8 @@ class ConceptMemory:
             ],
             "prototypes": [
                 {"id": p.id, "concept": p.concept, "kind": p.kind, "model": p.model.to_dict(),
-                 "sequences": list(p.sequences), "ll_min": p.ll_min, "step": p.step}
+                 "sequences": list(p.sequences), "ll_min": p.ll_min, "step": p.step, "n_encoded": p.n_encoded,
+                 "members": torch.tensor(p.members, dtype=torch.int64)}
                 for p in self.ltm
             ],
             "concepts": [
@@ -345,9 +357,17 @@ class ConceptMemory:
                 if p["kind"] not in ("conceptual", "perceptual"):
                     raise ValueError(f"unknown prototype kind {p['kind']!r}")
                 ll_min = None if p["ll_min"] is None else float(p["ll_min"])
+                members = p.get("members", torch.zeros(0, dtype=torch.int64))
+                if not isinstance(members, torch.Tensor) or members.dim() != 1 or members.is_floating_point():
+                    raise TypeError("prototype members is not a 1-D integer tensor")
+                n_encoded = _integer(p.get("n_encoded", len(p["sequences"])), "n_encoded")
+                if n_encoded < len(p["sequences"]):
+                    raise ValueError(f"prototype {p['id']} encodes {n_encoded} demonstrations but stores "
+                                     f"{len(p['sequences'])}")
                 prototypes.append(Prototype(_integer(p["id"], "prototype id"), _integer(p["concept"], "concept"),
                                             p["kind"], GaussianHMM.from_dict(p["model"]), list(p["sequences"]),
-                                            ll_min, _integer(p["step"], "step")))
+                                            ll_min, _integer(p["step"], "step"), n_encoded,
+                                            [int(v) for v in members.tolist()]))
         except CheckpointError as exc:
             raise MemoryFileError(f"malformed memory: {exc}") from None
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
@@ -465,4 +485,4 @@ class MemoryCheckpoint:
     concepts: dict[int, Concept]
     next_ids: tuple[int, int]
     version: int
-    prototype_state: dict[int, tuple[Any, list[torch.Tensor], float | None]]
+    prototype_state: dict[int, tuple[Any, list[torch.Tensor], float | None, int, int]]  # + n_encoded, len(members)

@@ -29,7 +29,7 @@ def stream(n: int = 4, T: int = 24, seed: int = 0):
 @pytest.fixture(scope="module")
 def taught() -> RBCIL:
     learner, teacher = RBCIL(2, n_states=4, n_iter=5), SimulatedTeacher()
-    for x, c in stream():
+    for x, c in stream(n=6):  # 6 per concept: a perceptual prototype forms with the defaults (4 was luck)
         learner.observe(x, teacher.judging(c))
     assert learner.memory.n_perceptual > 0
     return learner

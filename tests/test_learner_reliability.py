@@ -187,7 +187,11 @@ def test_failure_after_an_absorb_restores_the_prototype(taught, monkeypatch):
     teacher = SimulatedTeacher(taught[1].concept_labels)
     proto = learner.memory.ltm.perceptual()[0]
     label = teacher.concept_labels[proto.concept]
-    x = proto.sequences[0].clone()  # absorbed by construction (log P >= ll_min)
+    # a member the defaults absorb (its ll_min is a quantile and absorption competitive: not every member is)
+    absorbed = [s for s in proto.sequences
+                if copy.deepcopy(learner).observe(s.clone(), teacher.judging(label)).branch == "absorbed"]
+    assert absorbed, "no stored sequence of the prototype is absorbed again"
+    x = absorbed[0].clone()
     before = _state(learner)
     real = type(learner)._record
 
