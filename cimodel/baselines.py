@@ -112,7 +112,37 @@ class BatchPerceptual(_BatchModels):
 
 
 class BatchBoth(_BatchModels):
-    """Conceptual and perceptual batch models together (the paper's non-standard third baseline)."""
+    """Conceptual and perceptual batch models together (the paper's non-standard third baseline): exactly the
+    models of :class:`BatchConceptual` and :class:`BatchPerceptual` trained with the same settings, so a run that
+    has both can :meth:`join` them instead of training them again."""
 
     uses_concepts = True
     uses_variants = True
+
+    def fit(self, sequences: Sequence[torch.Tensor], concept_labels: Sequence[Hashable],
+            variant_labels: Sequence[Hashable] | None = None) -> "BatchBoth":
+        """Train the conceptual and the perceptual models (see :meth:`join`)."""
+        if variant_labels is None or len(variant_labels) != len(concept_labels):
+            raise ValueError(f"{type(self).__name__} needs one variant label per sequence")
+        conceptual = BatchConceptual(self.config).fit(sequences, concept_labels)
+        return self._take(conceptual, BatchPerceptual(self.config).fit(sequences, concept_labels, variant_labels))
+
+    @classmethod
+    def join(cls, conceptual: BatchConceptual, perceptual: BatchPerceptual) -> "BatchBoth":
+        """The union of two fitted baselines of one setting (conceptual models first)."""
+        if not isinstance(conceptual, BatchConceptual) or not isinstance(perceptual, BatchPerceptual):
+            raise ValueError("BatchBoth.join needs a fitted BatchConceptual and a fitted BatchPerceptual")
+        if conceptual.config != perceptual.config:
+            raise ValueError("BatchBoth.join: the two baselines were trained with different settings")
+        if conceptual._bank is None or perceptual._bank is None:
+            raise ValueError("BatchBoth.join: both baselines must be fitted")
+        return cls(conceptual.config)._take(conceptual, perceptual)
+
+    def _take(self, conceptual: _BatchModels, perceptual: _BatchModels) -> "BatchBoth":
+        parts = (conceptual, perceptual)
+        self.models = [m for p in parts for m in p.models]
+        self.model_kinds = [k for p in parts for k in p.model_kinds]
+        self.model_concepts = [y for p in parts for y in p.model_concepts]
+        self.model_variants = [v for p in parts for v in p.model_variants]
+        self._bank = HMMBank(self.models)
+        return self

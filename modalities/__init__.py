@@ -46,11 +46,11 @@ _DEFAULTS = {
 def _register_defaults() -> None:
     for m in (
         Modality("visual", 2, visual.extract, _DEFAULTS["visual"],
-                 description="hand trajectory displacements {dx, dy} in image pixels (Sec. V-A)"),
+                 description="hand trajectory displacements {dx, dy} in image pixels (Sec. V-A)", signal="trajectory"),
         Modality("motor", 4, motor.extract, _DEFAULTS["motor"],
-                 description="RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll in rad (Sec. V-A2, VI)"),
+                 description="RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll in rad (Sec. V-A2, VI)", signal="motor"),
         Modality("auditory", 4, auditory.extract, _DEFAULTS["auditory"],
-                 description="MFCC c0..c3 of silence-trimmed speech (Sec. V-B)"),
+                 description="MFCC c0..c3 of silence-trimmed speech (Sec. V-B)", signal="audio"),
         Modality("emotion", 32 * 32, emotion.extract, _DEFAULTS["emotion"], kind="effect",
                  description="cropped, standardised face for the Eigenfaces effect recogniser (Sec. VI)"),
         Modality("tactile", 1, tactile.extract, _DEFAULTS["tactile"], kind="effect",

@@ -14,7 +14,11 @@ Adding a modality takes a few lines::
     modalities.register(modalities.Modality(
         name="pen_speed", n_features=1,
         extractor=lambda raw: np.linalg.norm(np.diff(raw, axis=0), axis=1, keepdims=True),
-        defaults={"n_states": 6}))
+        defaults={"n_states": 6}, signal="trajectory"))
+
+A registered modality then works wherever a built-in one does: ``features_for(demos, "pen_speed")`` reads each
+demonstration's ``signal`` (here its hand trajectory), the experiments and ``cimodel run ... --modality
+pen_speed`` (with ``--plugin FILE.py`` registering it) learn it, and fusion combines it with the others.
 """
 
 from __future__ import annotations
@@ -68,6 +72,10 @@ class Modality:
         kind: ``"perception"`` for sequences that HMMs learn (visual, motor, auditory) and ``"effect"`` for
             the EBCIL effect channels (emotion, tactile) whose output feeds an effect recogniser.
         description: one line for listings.
+        signal: which raw signal of a :class:`~cimodel.experiments.data.Demonstration` the extractor reads when
+            the demonstration has no ``signals[name]`` of its own: ``"trajectory"`` (the hand path; irregular
+            timestamps are appended as a third column), ``"motor"`` (joint angles), ``"audio"`` (the waveform,
+            else the WAV path) or another attribute name; None: only ``signals[name]``.
 
     ``extract`` checks the extractor's output (a finite, non-empty ``[T, n_features]`` array) so a wrongly
     written extractor fails loudly, and returns it as a tensor of ``dtype`` (float64 by default).
@@ -79,6 +87,7 @@ class Modality:
     defaults: Mapping[str, Any] = field(default_factory=dict)
     kind: Literal["perception", "effect"] = "perception"
     description: str = ""
+    signal: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.match(self.name):
@@ -100,6 +109,9 @@ class Modality:
             raise ModalityError(f"defaults of modality {self.name!r}: {exc}") from None
         if self.kind not in ("perception", "effect"):
             raise ModalityError(f"kind must be 'perception' or 'effect', got {self.kind!r}")
+        if self.signal is not None and (not isinstance(self.signal, str) or not self.signal.isidentifier()):
+            raise ModalityError(f"signal of modality {self.name!r} must be a Demonstration attribute name such as "
+                                f"'trajectory', 'motor' or 'audio' (or None), got {self.signal!r}")
 
     def config(self, **overrides: Any) -> LearnerConfig:
         """The modality's learner settings: :class:`LearnerConfig` defaults, the modality's, then ``overrides``."""

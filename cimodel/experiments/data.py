@@ -43,6 +43,8 @@ class Demonstration:
         audio_path: path of the WAV file the audio came from.
         frames: rendered video frames for the visual tracker (only when asked for; large).
         effect: the effect perceived after the action (Scenario 2): ``{"face": image}`` or ``{"touch": signal}``.
+        signals: raw signals by modality name, for any registered modality (a folder of one's own recordings,
+            :mod:`.folder`); they take precedence over the attribute a modality reads (``Modality.signal``).
         meta: anything else (rep index, speed, digit, effect_label, ...).
     """
 
@@ -56,6 +58,7 @@ class Demonstration:
     audio_path: str | None = None
     frames: Any = None
     effect: dict[str, Any] | None = None
+    signals: dict[str, Any] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property

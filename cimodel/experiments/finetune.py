@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
+from cimodel.experiments.lightning import quiet_lightning
 from cimodel.experiments.protocol import concept_labels as protocol_concept_labels
 from cimodel.experiments.protocol import predict_labels
 from cimodel.hmm import HMMBank
@@ -179,6 +180,7 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
                                 enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                                 num_sanity_val_steps=0, limit_val_batches=0, log_every_n_steps=1)
     opts.update(trainer_kwargs)
+    quiet_lightning()
     L.Trainer(**opts).fit(tuner)
     tuned = [keys[c] for c in tuner.predict_concepts(test_x)]
     acc = lambda pred: float(np.mean([p == t for p, t in zip(pred, test_y)]))  # noqa: E731

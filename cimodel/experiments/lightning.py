@@ -24,7 +24,9 @@ Gradient fine-tuning of the prototypes is in :mod:`.finetune`; (fold, setting) s
 from __future__ import annotations
 
 import io
+import logging
 import os
+import warnings
 from typing import Any, Callable, Hashable, Mapping, Sequence
 
 import lightning as L
@@ -34,16 +36,34 @@ from torch.utils.data import DataLoader, Dataset as TorchDataset
 
 import modalities
 from cimodel.experiments.data import Dataset, Demonstration
-from cimodel.experiments.protocol import concept_labels, confusion_matrix, predict_labels, teach
+from cimodel.experiments.protocol import concept_labels, confusion_matrix, features_for, predict_labels, teach
 from cimodel.hmm import validate_sequences
 from cimodel.learners import ConceptLearner, RBCIL, SimulatedTeacher
 
 __all__ = [
     "DemonstrationStream", "collate_demonstrations", "ConceptStreamDataModule", "ConceptLearningModule",
-    "fold_trainer", "run_trainer_fold", "check_label",
+    "fold_trainer", "run_trainer_fold", "check_label", "quiet_lightning",
 ]
 
 Label = Hashable
+
+
+class _DropAdvert(logging.Filter):
+    """Drops Lightning's "try installing litlogger" tip, printed by every Trainer without a LitLogger."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "litlogger" not in record.getMessage().lower()
+
+
+def quiet_lightning() -> None:
+    """Silence the noise of our Trainers that no Trainer option avoids (idempotent): Lightning's litlogger
+    advert and its own ``LeafSpec`` deprecation warning under torch >= 2.10 (raised inside Lightning's
+    ``CombinedLoader``, not by our code). Other Lightning messages stay."""
+    log = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    if not any(isinstance(f, _DropAdvert) for f in log.filters):
+        log.addFilter(_DropAdvert())
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\).*is deprecated",
+                            category=Warning)
 
 
 # ====================================================================== data
@@ -136,23 +156,21 @@ class ConceptStreamDataModule(L.LightningDataModule):
     @classmethod
     def from_demonstrations(cls, demos: Sequence[Demonstration], modality: str = "visual",
                             raw: Callable[[Demonstration], Any] | None = None, **kwargs: Any) -> "ConceptStreamDataModule":
-        """Features from :class:`Demonstration` objects through ``modalities.get(modality).extract``.
+        """Features from :class:`Demonstration` objects in any registered modality.
 
-        ``raw`` picks the raw signal (default: ``trajectory`` for visual, ``motor`` for motor, ``audio`` for
-        auditory); labels are ``demo.concept``, variants ``demo.variant``.
+        ``raw`` picks the raw signal (default: :func:`.protocol.features_for`, the signal the modality reads);
+        labels are ``demo.concept``, variants ``demo.variant``.
         """
-        extractor = modalities.get(modality).extract
         if raw is None:
-            attr = {"visual": "trajectory", "motor": "motor", "auditory": "audio"}.get(modality)
-            if attr is None:
-                raise ValueError(f"no default raw signal for modality {modality!r}; pass raw=")
-            raw = lambda d: getattr(d, attr)  # noqa: E731
-        feats = []
-        for i, d in enumerate(demos):
-            r = raw(d)
-            if r is None:
-                raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no raw {modality} signal")
-            feats.append(extractor(r))
+            feats = features_for(demos, modality)
+        else:
+            extractor = modalities.get(modality).extract
+            feats = []
+            for i, d in enumerate(demos):
+                r = raw(d)
+                if r is None:
+                    raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no raw {modality} signal")
+                feats.append(extractor(r))
         return cls(feats, [d.concept for d in demos], [d.variant for d in demos], **kwargs)
 
     @property
@@ -217,9 +235,10 @@ class ConceptLearningModule(L.LightningModule):
         self.test_index: list[int] = []
         self.save_hyperparameters({"learner": type(learner).__name__, "using": using, **learner.config.to_dict()})
 
-    def configure_optimizers(self) -> None:
-        """No optimizer: the learner updates its memory itself (Alg. 1)."""
-        return None
+    def configure_optimizers(self) -> list:
+        """No optimizer: the learner updates its memory itself (Alg. 1). An empty list (not None, which
+        Lightning warns about) says so."""
+        return []
 
     def setup(self, stage: str) -> None:
         if self.trainer is not None and self.trainer.world_size > 1:
@@ -319,6 +338,7 @@ def fold_trainer(save_dir: str | os.PathLike | None = None, *, name: str = "cimo
                                 log_every_n_steps=1, enable_checkpointing=False, enable_model_summary=False,
                                 num_sanity_val_steps=0, limit_val_batches=0)
     opts.update(kwargs)
+    quiet_lightning()
     return L.Trainer(**opts)
 
 

@@ -33,11 +33,13 @@ from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, Ste
 from cimodel.recall import RECALL_MODES, candidates
 
 from .data import Dataset, Demonstration, Fold
+from .runner import TaskDone, run_tasks
 
 __all__ = [
-    "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "confusion_matrix",
+    "raw_signal", "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "confusion_matrix",
     "Evaluation", "evaluate", "baseline_accuracies", "FoldResult", "ExperimentResult", "run_fold",
-    "run_experiment", "run_fusion", "FusionResult", "PAPER_RESULTS", "SETTINGS_SUMMARY",
+    "run_experiment", "plan_experiment", "ExperimentPlan", "FoldInputs", "FoldTask", "FOLD_PARTS", "run_fusion",
+    "FusionResult", "PAPER_RESULTS", "SETTINGS_SUMMARY",
 ]
 
 Label = Hashable
@@ -56,25 +58,41 @@ SETTINGS_SUMMARY = ("n_states", "k_cutoff", "num_th", "covariance_type", "topolo
 """The settings an experiment summary reports: the paper's knobs (Sec. V) and our HMM structure choices."""
 
 
+def raw_signal(demo: Demonstration, modality: str) -> Any:
+    """The raw signal ``demo`` carries for ``modality``: ``demo.signals[modality]`` if present, else the attribute
+    the modality reads (``Modality.signal``: a trajectory with irregular timestamps gets them as a third column,
+    ``"audio"`` falls back to the WAV path); None when it has none."""
+    if modality in demo.signals:
+        return demo.signals[modality]
+    attr = modalities.get(modality).signal
+    if attr == "trajectory":
+        raw, ts = demo.trajectory, demo.timestamps_ms
+        if raw is not None and ts is not None and len(ts) > 2 \
+                and np.std(np.diff(ts)) > 1e-6 * max(1.0, float(np.mean(np.diff(ts)))):
+            raw = np.column_stack([raw, ts])  # irregular sampling ($1 logs): resampled by the modality
+        return raw
+    if attr == "audio":
+        return demo.audio if demo.audio is not None else demo.audio_path
+    return None if attr is None else getattr(demo, attr, None)
+
+
 def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs: Any) -> list[torch.Tensor]:
-    """Perception sequences of ``demos`` in ``modality`` through the registry's extractors (keyword arguments
-    go to the extractor, e.g. ``smoothing=0`` for the visual one)."""
+    """Perception sequences of ``demos`` in any registered ``modality`` (:func:`raw_signal` through the registry's
+    extractor; keyword arguments go to the extractor, e.g. ``smoothing=0`` for the visual one).
+
+    Raises:
+        ValueError: a demonstration without a signal for the modality (the message says where it is looked for).
+    """
     m = modalities.get(modality)
     out = []
     for i, d in enumerate(demos):
-        if modality == "visual":
-            raw = d.trajectory
-            ts = d.timestamps_ms
-            if ts is not None and len(ts) > 2 and np.std(np.diff(ts)) > 1e-6 * max(1.0, float(np.mean(np.diff(ts)))):
-                raw = np.column_stack([d.trajectory, ts])  # irregular sampling ($1 logs): resampled by the modality
-        elif modality == "motor":
-            raw = d.motor
-        elif modality == "auditory":
-            raw = d.audio if d.audio is not None else d.audio_path
-        else:
-            raise ValueError(f"features_for: no raw signal mapping for modality {modality!r}")
+        raw = raw_signal(d, modality)
         if raw is None:
-            raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {modality} signal")
+            where = f"Demonstration.signals[{modality!r}]" + (f" or .{m.signal}" if m.signal else
+                                                               f"; register the modality with signal='trajectory' "
+                                                               f"(or another Demonstration attribute) to read that")
+            raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {modality} signal (looked in "
+                             f"{where})")
         out.append(m.extract(raw, **extract_kwargs))
     return out
 
@@ -223,13 +241,13 @@ def evaluate(learner: ConceptLearner, labels_of: Mapping[int, Label], test_x: Se
 def baseline_accuracies(config: LearnerConfig, train_x: Sequence[torch.Tensor], train_y: Sequence[Label],
                         train_variants: Sequence[Hashable], test_x: Sequence[torch.Tensor],
                         test_y: Sequence[Label]) -> dict[str, float]:
-    """Test accuracy of the three batch baselines of Sec. V-A3 trained with ``config`` on the training fold."""
-    out = {}
-    for name, cls in (("batch_conceptual", BatchConceptual), ("batch_perceptual", BatchPerceptual),
-                      ("batch_both", BatchBoth)):
-        pred = cls(config).fit(train_x, train_y, train_variants).predict(test_x)
-        out[name] = float(np.mean([p == y for p, y in zip(pred, test_y)]))
-    return out
+    """Test accuracy of the three batch baselines of Sec. V-A3 trained with ``config`` on the training fold
+    (``batch_both`` joins the other two's models: :meth:`~cimodel.baselines.BatchBoth.join`)."""
+    conceptual = BatchConceptual(config).fit(train_x, train_y)
+    perceptual = BatchPerceptual(config).fit(train_x, train_y, train_variants)
+    models = {"batch_conceptual": conceptual, "batch_perceptual": perceptual,
+              "batch_both": BatchBoth.join(conceptual, perceptual)}
+    return {name: float(np.mean([p == y for p, y in zip(m.predict(test_x), test_y)])) for name, m in models.items()}
 
 
 # ====================================================================== the fold runner
@@ -257,6 +275,8 @@ class FoldResult:
     train_index: np.ndarray | None = field(default=None, repr=False)
     test_index: np.ndarray | None = field(default=None, repr=False)
     records: list[StepRecord] = field(default_factory=list, repr=False)
+    no_cp_seconds: float | None = None
+    baseline_seconds: float | None = None
 
     def summary(self) -> dict[str, Any]:
         """The fold's numbers as plain values (``metrics.json``)."""
@@ -272,6 +292,8 @@ class FoldResult:
             "final_wm": self.wm_sizes[-1] if self.wm_sizes else 0,
             "final_ltm": self.ltm_sizes[-1] if self.ltm_sizes else 0,
             "learn_seconds": round(self.learn_seconds, 2),
+            "no_cp_seconds": None if self.no_cp_seconds is None else round(self.no_cp_seconds, 2),
+            "baseline_seconds": None if self.baseline_seconds is None else round(self.baseline_seconds, 2),
         }
 
 
@@ -384,40 +406,141 @@ def _stream_order(n: int, seed: int, fold: int) -> np.ndarray:
     return np.random.default_rng(np.random.SeedSequence([seed, fold, 0x5EED])).permutation(n)
 
 
-def _dataset_fold(features: Sequence[torch.Tensor], dataset: Dataset, fold: Fold, config: LearnerConfig, *,
-                  seed: int, effect_recognizer: Callable[[Any], Hashable | None] | None,
-                  motor_programs: Sequence[torch.Tensor] | None, compare_without_cp: bool, baselines: bool,
-                  on_step: StepCallback | None) -> FoldResult:
-    """One fold of a :class:`Dataset`: seeded stream order, learners seeded ``seed + fold``, baselines."""
-    order = fold.train[_stream_order(len(fold.train), seed, fold.index)]
-    cfg = config.replace(seed=seed + fold.index)
-    train_x = [features[i] for i in order]
-    train_y = [dataset[i].concept for i in order]
-    kw: dict[str, Any] = {}
-    if effect_recognizer is None:  # Scenario 1: RBCIL, a simulated teacher (Sec. V-A)
-        learner = RBCIL(cfg)
-        if compare_without_cp:
-            kw["learner_no_cp"] = RBCIL(cfg.replace(conceptual_prototypes=False))
-        if motor_programs is not None:
-            kw["train_actions"] = [motor_programs[i] for i in order]
-    else:  # Scenario 2: EBCIL, the concept given by the recognised effect (Sec. VI)
-        learner = EBCIL(cfg, effect_recognizer=effect_recognizer)
-        kw["train_effects"] = [d.effect if d.effect is not None else d.meta["effect_label"]
-                               for d in (dataset[i] for i in order)]
-        kw["train_actions"] = train_x  # kinesthetic teaching: the demonstration is the motor program
-        name_of_effect = {d.meta["effect_label"]: d.concept for d in dataset}
-        kw["relabel"] = lambda label: name_of_effect.get(label, str(label))
-    result = run_fold(learner, train_x, train_y, [features[i] for i in fold.test],
-                      [dataset[i].concept for i in fold.test], labels=dataset.concept_names, fold=fold.index,
-                      on_step=on_step, train_index=order, test_index=fold.test, **kw)
-    if baselines:
-        result.baselines = baseline_accuracies(config.replace(seed=seed), train_x, train_y,
-                                               [dataset[i].key for i in order], [features[i] for i in fold.test],
-                                               result.test_true)
-    return result
+FOLD_PARTS: dict[str, str] = {"learn": "RBCIL", "no_cp": "without conceptual prototypes", "baselines": "batch baselines"}
+"""The independent parts of a fold (:class:`FoldTask`) and how progress lines name them."""
 
 
-def run_experiment(
+@dataclass(frozen=True)
+class FoldInputs:
+    """What one fold of a :class:`Dataset` needs, in stream order; picklable, so tasks carry it to workers.
+
+    ``config`` seeds the fold's learners (``seed + fold``), ``baseline_config`` the batch baselines (``seed``).
+    EBCIL folds have an ``effect_recognizer``, the effects of the stream and ``name_of_effect`` (effect label ->
+    concept name); RBCIL folds may have ``train_actions`` (m*, Alg. 1 line 22).
+    """
+
+    fold: int
+    train_index: np.ndarray
+    test_index: np.ndarray
+    train_x: list[torch.Tensor]
+    train_y: list[Label]
+    train_keys: list[Hashable]
+    test_x: list[torch.Tensor]
+    test_y: list[Label]
+    labels: list[Label]
+    config: LearnerConfig
+    baseline_config: LearnerConfig
+    train_actions: list[torch.Tensor] | None = None
+    train_effects: list[Any] | None = None
+    effect_recognizer: Callable[[Any], Hashable | None] | None = None
+    name_of_effect: dict[Hashable, Label] | None = None
+
+    @classmethod
+    def of(cls, features: Sequence[torch.Tensor], dataset: Dataset, fold: Fold, config: LearnerConfig, *, seed: int,
+           effect_recognizer: Callable[[Any], Hashable | None] | None = None,
+           motor_programs: Sequence[torch.Tensor] | None = None) -> "FoldInputs":
+        """A fold of ``dataset``: seeded stream order, learners seeded ``seed + fold``, baselines ``seed``."""
+        order = fold.train[_stream_order(len(fold.train), seed, fold.index)]
+        train_x = [features[i] for i in order]
+        kw: dict[str, Any] = {}
+        if effect_recognizer is None:  # Scenario 1: RBCIL, a simulated teacher (Sec. V-A)
+            if motor_programs is not None:
+                kw["train_actions"] = [motor_programs[i] for i in order]
+        else:  # Scenario 2: EBCIL, the concept given by the recognised effect (Sec. VI)
+            kw["effect_recognizer"] = effect_recognizer
+            kw["train_effects"] = [d.effect if d.effect is not None else d.meta["effect_label"]
+                                   for d in (dataset[i] for i in order)]
+            kw["name_of_effect"] = {d.meta["effect_label"]: d.concept for d in dataset}
+        return cls(fold=fold.index, train_index=order, test_index=fold.test, train_x=train_x,
+                   train_y=[dataset[i].concept for i in order], train_keys=[dataset[i].key for i in order],
+                   test_x=[features[i] for i in fold.test], test_y=[dataset[i].concept for i in fold.test],
+                   labels=dataset.concept_names, config=config.replace(seed=seed + fold.index),
+                   baseline_config=config.replace(seed=seed), **kw)
+
+
+@dataclass(frozen=True)
+class FoldTask:
+    """One independent part of a fold (:data:`FOLD_PARTS`), run here or in a worker (:mod:`.runner`).
+
+    ``"learn"``: the learner (RBCIL, or EBCIL with an effect recogniser) learns the stream, then recognises the
+    test fold (:func:`run_fold`) -> :class:`FoldResult`. ``"no_cp"``: RBCIL without conceptual prototypes on the
+    same stream, its own simulated teacher -> ``(first rewards, seconds)``. ``"baselines"``: the batch
+    baselines -> ``(accuracies, seconds)``.
+    """
+
+    experiment: str
+    n_folds: int
+    part: str
+    inputs: FoldInputs
+
+    def __post_init__(self) -> None:
+        if self.part not in FOLD_PARTS:
+            raise ValueError(f"unknown fold part {self.part!r}; expected one of {list(FOLD_PARTS)}")
+
+    @property
+    def key(self) -> tuple[str, int, str]:
+        return (self.experiment, self.inputs.fold, self.part)
+
+    @property
+    def label(self) -> str:
+        what = "EBCIL" if self.part == "learn" and self.inputs.effect_recognizer is not None else FOLD_PARTS[self.part]
+        return f"{self.experiment} fold {self.inputs.fold + 1}/{self.n_folds}, {what}"
+
+    @property
+    def weight(self) -> float:
+        """Expected cost: demonstrations streamed (the baselines' batch fits cost about half a stream)."""
+        return len(self.inputs.train_x) * (0.5 if self.part == "baselines" else 1.0)
+
+    def run(self) -> Any:
+        inp = self.inputs
+        t0 = time.perf_counter()
+        if self.part == "baselines":
+            return baseline_accuracies(inp.baseline_config, inp.train_x, inp.train_y, inp.train_keys, inp.test_x,
+                                       inp.test_y), time.perf_counter() - t0
+        if self.part == "no_cp":
+            records = learn_stream(RBCIL(inp.config.replace(conceptual_prototypes=False)), inp.train_x, inp.train_y,
+                                   teacher=SimulatedTeacher(), actions=inp.train_actions)
+            return [r.first_reward for r in records], time.perf_counter() - t0
+        kw: dict[str, Any] = {}
+        if inp.effect_recognizer is None:
+            learner: ConceptLearner = RBCIL(inp.config)
+            kw["train_actions"] = inp.train_actions
+        else:
+            learner = EBCIL(inp.config, effect_recognizer=inp.effect_recognizer)
+            names = inp.name_of_effect or {}
+            kw.update(train_effects=inp.train_effects, relabel=lambda label: names.get(label, str(label)),
+                      train_actions=inp.train_x)  # kinesthetic teaching: the demonstration is the motor program
+        return run_fold(learner, inp.train_x, inp.train_y, inp.test_x, inp.test_y, labels=inp.labels,
+                        fold=inp.fold, train_index=inp.train_index, test_index=inp.test_index, **kw)
+
+
+@dataclass
+class ExperimentPlan:
+    """The tasks of one k-fold experiment and how their results make an :class:`ExperimentResult`."""
+
+    name: str
+    modality: str
+    settings: LearnerConfig
+    dataset: Dataset
+    features: list[torch.Tensor]
+    folds: list[int]
+    tasks: list[FoldTask]
+
+    def assemble(self, results: Mapping[Hashable, Any]) -> ExperimentResult:
+        """The experiment from ``{task.key: result}`` (the plan's tasks must all be there)."""
+        out = []
+        for f in self.folds:
+            fr: FoldResult = results[(self.name, f, "learn")]
+            if (self.name, f, "no_cp") in results:
+                fr.first_rewards_no_cp, fr.no_cp_seconds = results[(self.name, f, "no_cp")]
+            if (self.name, f, "baselines") in results:
+                fr.baselines, fr.baseline_seconds = results[(self.name, f, "baselines")]
+            out.append(fr)
+        return ExperimentResult(self.name, self.modality, self.settings, out, dataset=self.dataset,
+                                features=self.features)
+
+
+def plan_experiment(
     name: str,
     dataset: Dataset,
     modality: str,
@@ -431,10 +554,11 @@ def run_experiment(
     effect_recognizer: Callable[[Any], Hashable | None] | None = None,
     compare_without_cp: bool = True,
     baselines: bool = True,
-    progress: Callable[[str, int, int], None] | None = None,
     splits: Sequence[Fold] | None = None,
-) -> ExperimentResult:
-    """k-fold cross-validation (Sec. V-A: k = 5) of RBCIL, or of EBCIL when ``effect_recognizer`` is given.
+) -> ExperimentPlan:
+    """The tasks of a k-fold experiment (Sec. V-A: k = 5) of RBCIL, or of EBCIL when ``effect_recognizer`` is
+    given: per fold the learner, its comparison run and the baselines (:class:`FoldTask`), to run alone
+    (:func:`run_experiment`) or with other experiments' (:func:`.runner.run_tasks`, :meth:`ExperimentPlan.assemble`).
 
     Args:
         name, dataset, modality: the experiment, its demonstrations and the modality they are perceived in.
@@ -446,7 +570,6 @@ def run_experiment(
         effect_recognizer: raw effect -> effect label (EBCIL, Scenario 2).
         compare_without_cp: also run RBCIL without conceptual prototypes on the same stream.
         baselines: train the batch baselines of Sec. V-A3 on every fold.
-        progress: ``progress(description, done, total)``.
         splits: replaces the stratified k-fold split (e.g. leave-writers-out folds).
 
     Raises:
@@ -458,16 +581,31 @@ def run_experiment(
         raise ValueError(f"{name}: the features have dimension {int(feats[0].shape[1])} but the settings say "
                          f"n_features={settings.n_features}")
     splits = list(splits) if splits is not None else dataset.split_kfold(k, seed)
-    k = len(splits)
-    results = []
-    for f in (range(k) if folds is None else folds):
-        step_cb = None if progress is None else (
-            lambda s, n, extra="", f=f: progress(f"{name} fold {f + 1}/{k}{extra}", s + 1, n))
-        results.append(_dataset_fold(feats, dataset, splits[f], settings, seed=seed,
-                                     effect_recognizer=effect_recognizer, motor_programs=motor_programs,
-                                     compare_without_cp=compare_without_cp and effect_recognizer is None,
-                                     baselines=baselines, on_step=step_cb))
-    return ExperimentResult(name, modality, settings, results, dataset=dataset, features=feats)
+    chosen = list(range(len(splits)) if folds is None else folds)
+    parts = ["learn"] + (["no_cp"] if compare_without_cp and effect_recognizer is None else []) \
+        + (["baselines"] if baselines else [])
+    tasks = []
+    for f in chosen:
+        inputs = FoldInputs.of(feats, dataset, splits[f], settings, seed=seed, effect_recognizer=effect_recognizer,
+                               motor_programs=motor_programs)
+        tasks += [FoldTask(name, len(splits), part, inputs) for part in parts]
+    return ExperimentPlan(name, modality, settings, dataset, feats, chosen, tasks)
+
+
+def run_experiment(name: str, dataset: Dataset, modality: str, *, jobs: int = 1,
+                   on_done: Callable[[TaskDone], None] | None = None, **options: Any) -> ExperimentResult:
+    """k-fold cross-validation of RBCIL (or EBCIL) with the batch baselines: :func:`plan_experiment`'s tasks,
+    run and assembled.
+
+    Args:
+        name, dataset, modality, **options: as :func:`plan_experiment` (``settings``, ``k``, ``seed``, ``folds``,
+            ``features``, ``motor_programs``, ``effect_recognizer``, ``compare_without_cp``, ``baselines``,
+            ``splits``).
+        jobs: worker processes for the folds' independent parts (:mod:`.runner`; the results do not depend on it).
+        on_done: called after each part (:class:`~.runner.TaskDone`), e.g. for progress lines.
+    """
+    plan = plan_experiment(name, dataset, modality, **options)
+    return plan.assemble(run_tasks(plan.tasks, jobs=jobs, on_done=on_done))
 
 
 # ====================================================================== fusion over modalities (Sec. V-C)

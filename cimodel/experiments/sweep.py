@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset
 
-from cimodel.experiments.lightning import ConceptStreamDataModule
+from cimodel.experiments.lightning import ConceptStreamDataModule, quiet_lightning
 from cimodel.experiments.protocol import run_fold
 from cimodel.learners import EBCIL, RBCIL
 
@@ -122,8 +122,8 @@ class FoldSweepModule(L.LightningModule):
         self.records: list[dict[str, Any]] = []
         self.results: list[dict[str, Any]] = []
 
-    def configure_optimizers(self) -> None:
-        return None
+    def configure_optimizers(self) -> list:
+        return []  # no optimizer: each job's learner updates its own memory (an empty list, not None: no warning)
 
     def run_job(self, item: Mapping[str, Any]) -> dict[str, Any]:
         """Run the protocol's fold for one job: a fresh learner on the job's training stream, then its test fold."""
@@ -227,6 +227,7 @@ def run_fold_sweep(datamodule: FoldSweepDataModule, *, algorithm: str = "rbcil",
         opts: dict[str, Any] = dict(accelerator="cpu", devices=devices, num_nodes=num_nodes, strategy=strategy,
                                     logger=False, enable_checkpointing=False, enable_model_summary=False)
         opts.update(trainer_kwargs)
+        quiet_lightning()
         L.Trainer(**opts).test(module, datamodule=datamodule, verbose=False)
         return collect_sweep_results(out_dir)
     finally:
