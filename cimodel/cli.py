@@ -7,12 +7,14 @@ import importlib
 import importlib.util
 import sys
 from pathlib import Path
+from typing import Callable, NoReturn
 
 import torch
 
 import modalities
+from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
-from cimodel.experiments.reproduction import AUTO, ReproduceConfig
+from cimodel.experiments.reproduction import AUTO, ReproduceConfig, ReproduceConfigError
 from cimodel.experiments.runner import default_jobs
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
@@ -83,10 +85,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.what == "scenario1":
         signs = [m for m in perception if modalities.get(m).signal]  # those the generated signs carry a signal for
         mods = tuple(signs) if args.modality in (None, "all") else tuple(args.modality.split(","))
-        unknown = [m for m in mods if m not in perception]
-        if unknown:
-            _usage_error(f"unknown modality {unknown[0]!r}; registered perception modalities: "
-                         f"{', '.join(perception)} (--plugin FILE.py registers your own)")
         cfg = _config(args, scenario1=mods, scenario2=False)
         cfg.dollar1 = None
     elif args.what == "scenario2":
@@ -94,17 +92,17 @@ def _run(args: argparse.Namespace) -> int:
         cfg.dollar1, cfg.fsdd = None, None
     elif args.what == "folder":
         if args.data is None or args.modality in (None, "all"):
-            _usage_error("run folder needs --data DIR and --modality NAME "
-                         f"(registered perception modalities: {', '.join(perception)})")
-        if args.modality not in perception:
-            _usage_error(f"unknown modality {args.modality!r}; registered perception modalities: "
-                         f"{', '.join(perception)} (--plugin FILE.py registers your own)")
+            raise ReproduceConfigError("run folder needs --data DIR and --modality NAME "
+                                       f"(registered perception modalities: {', '.join(perception)})")
         cfg = _config(args, scenario1=None, scenario2=False, folder=_folder(args.data, "recordings"),
                       folder_modality=args.modality)
         cfg.dollar1, cfg.fsdd = None, None
     else:
         if args.dollar1 in (None, "none"):
-            _usage_error("cimodel run dollar1 needs --dollar1 FOLDER (or 'auto')")
+            raise ReproduceConfigError("run dollar1 needs --dollar1 FOLDER (or 'auto')")
+        if args.dollar1 == AUTO and default_dollar1_folder() is None:
+            raise ReproduceConfigError("no $1 unistroke folder found at ../shared/data/dollar1_unistroke; "
+                                       "pass --dollar1 FOLDER")
         cfg = _config(args, scenario1=None, scenario2=False)
         cfg.fsdd = None
     return _run_and_report(cfg, args.quiet)
@@ -115,14 +113,8 @@ def _folder(value: str | None, what: str) -> Path | None:
         return None
     p = Path(value)
     if not p.is_dir():
-        raise SystemExit(f"cimodel: the {what} folder {value!r} does not exist")
+        raise ReproduceConfigError(f"the {what} folder {value!r} does not exist")
     return p
-
-
-def _usage_error(message: str) -> None:
-    """One line ``cimodel: error: ...`` on stderr, exit status 2 (argparse's convention for usage errors)."""
-    print(f"cimodel: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
 
 
 def load_plugins(specs: list[str] | None) -> None:
@@ -131,20 +123,82 @@ def load_plugins(specs: list[str] | None) -> None:
         path = Path(spec)
         if spec.endswith(".py") or path.is_file():
             if not path.is_file():
-                _usage_error(f"plugin file {spec!r} does not exist")
+                raise ReproduceConfigError(f"plugin file {spec!r} does not exist")
             module_spec = importlib.util.spec_from_file_location(f"cimodel_plugin_{path.stem}", path)
             module = importlib.util.module_from_spec(module_spec)
             sys.modules[module_spec.name] = module
             module_spec.loader.exec_module(module)
         else:
-            importlib.import_module(spec)
+            try:
+                importlib.import_module(spec)
+            except ImportError as exc:
+                raise ReproduceConfigError(f"cannot import plugin {spec!r}: {exc}") from None
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with every error as ONE line ``cimodel: error: ...`` and exit status 2 (usage: ``--help``)."""
+
+    def error(self, message: str) -> NoReturn:
+        _fail(f"{message} (see cimodel --help)")
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"cimodel: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+    parse.__name__ = f"int >= {low}"
+    return parse
+
+
+def _teach(args: argparse.Namespace) -> int:
+    """``cimodel teach``: the local web app (Algorithm 1 with a person as the teacher); needs the [app] extra."""
+    import socket
+
+    try:
+        import uvicorn
+
+        from cimodel.app.server import create_app
+    except ImportError as exc:  # the [app] extra is optional
+        _fail(f"`cimodel teach` needs the app extra (pip install 'cimodel[app]'): {exc}")
+    from cimodel.app.session import SessionError, TeachingSession
+
+    if not 0 < args.port < 65536:
+        _fail(f"--port must be in 1..65535, got {args.port}")
+    try:
+        with socket.create_server((args.host, args.port)):
+            pass
+    except OSError as exc:
+        _fail(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}")
+    torch.set_num_threads(1)
+    try:
+        session = TeachingSession(args.modality, memory=args.memory)
+    except SessionError as exc:
+        _fail(str(exc))
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    steps = len(next(iter(session.learners.values())).history)
+    print(f"cimodel teach ({args.modality}): open http://{host}:{args.port}/ in a browser"
+          + (f"; memory {args.memory} ({steps} steps so far, autosaved)" if args.memory else "") + "; Ctrl-C stops")
+    uvicorn.run(create_app(session, allowed_hosts=[args.host, host]), host=args.host, port=args.port,
+                log_level="warning")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cimodel", description="Conceptual imitation learning toolkit")
+    """The ``cimodel`` argument parser (``demo``, ``reproduce``, ``run``, ``teach``)."""
+    p = _Parser(prog="cimodel", description="Conceptual imitation learning toolkit")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fit, score and sample small HMMs on generated data (a smoke test of the engine)")
-    d.add_argument("--states", type=int, default=10)
+    d.add_argument("--states", type=_int_at_least(1), default=10)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios on generated data and on the real data found "
@@ -165,6 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(u)
     _dollar1_option(u)
     u.set_defaults(func=_run)
+    t = sub.add_parser("teach", help="teach the robot yourself in a local web app (Algorithm 1 live; [app] extra)")
+    t.add_argument("--modality", default="visual", choices=["visual", "auditory", "both"],
+                   help="what a demonstration is: a drawn gesture, a spoken word, or both (fusion)")
+    t.add_argument("--memory", default=None, help="memory file: loaded when it exists, saved after every step")
+    t.add_argument("--host", default="127.0.0.1", help="address to bind (default: localhost only)")
+    t.add_argument("--port", type=int, default=8765)
+    t.set_defaults(func=_teach)
     return p
 
 
@@ -174,17 +235,19 @@ def _dollar1_option(p: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="report folder to write")
+    p.add_argument("--out", required=True, help="report folder to write (a finished run replaces the previous "
+                   "run's report.md, metrics.json, timings.json and figures/ at once; other files stay)")
     p.add_argument("--fsdd", default=AUTO, help="FSDD-format spoken digits ({digit}_{speaker}_{index}.wav) for the "
                    "auditory modality: 'auto' (default) uses ../shared/data/fsdd when it is there; 'none' skips it")
     p.add_argument("--faces", default=None, help="real face images for Scenario 2's effects: "
                    "FACES/<angry|unhappy|happy>/*.png (the reactions to Anger, Unhappiness and Happiness; Love's "
                    "is a caress on the touch sensor); any other sub-folder, e.g. neutral/, trains the recogniser only")
-    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (paper: 5)")
+    p.add_argument("--folds", type=_int_at_least(2), default=5, help="cross-validation folds (paper: 5)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads per process (1 is steadier for these small HMMs)")
-    p.add_argument("--jobs", type=int, default=None, help="worker processes for the folds (default: one per CPU "
-                   "available; the results do not depend on it)")
+    p.add_argument("--threads", type=_int_at_least(1), default=1,
+                   help="torch threads per process (1 is steadier for these small HMMs)")
+    p.add_argument("--jobs", type=_int_at_least(1), default=None, help="worker processes for the folds (default: "
+                   "one per CPU available; the results do not depend on it)")
     p.add_argument("--plugin", action="append", default=[], metavar="FILE.py|MODULE",
                    help="import this first (e.g. a file that calls modalities.register); repeatable")
     p.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
@@ -194,9 +257,17 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    load_plugins(getattr(args, "plugin", None))
-    return int(args.func(args) or 0)
+    """Run the command; a user mistake ends as one line ``cimodel: error: ...`` with status 2, Ctrl-C as one
+    line with status 130."""
+    try:
+        args = build_parser().parse_args(argv)
+        load_plugins(getattr(args, "plugin", None))
+        return int(args.func(args) or 0)
+    except ReproduceConfigError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        print("cimodel: interrupted (nothing of this run was kept)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

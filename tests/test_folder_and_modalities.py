@@ -105,9 +105,10 @@ def test_cli_runs_a_plugin_modality(pen_turn, tmp_path):
 
 def test_cli_rejects_an_unknown_modality(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
-        main(["run", "scenario1", "--modality", "sonar", "--out", str(tmp_path / "x")])
+        main(["run", "folder", "--data", str(tmp_path), "--modality", "sonar", "--out", str(tmp_path / "x")])
     assert exc.value.code == 2
-    assert "unknown modality 'sonar'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "unknown modality 'sonar'" in err and "--plugin" in err
 
 
 # ---------------------------------------------------------------------------------------------- folder runs

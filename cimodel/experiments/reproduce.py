@@ -16,6 +16,9 @@ spread over ``cfg.jobs`` worker processes (:mod:`.runner`), with one progress li
 from __future__ import annotations
 
 import logging
+import os
+import shutil
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,13 +40,13 @@ from .fsdd import default_fsdd_folder, load_fsdd, pair_with_gestures, select_pap
 from .progress import ProgressReporter
 from .protocol import ExperimentPlan, FoldResult, features_for, plan_experiment, run_fusion
 from .report import write_metrics, write_report
-from .reproduction import AUTO, ReproduceConfig, Reproduction
+from .reproduction import AUTO, ReproduceConfig, ReproduceConfigError, Reproduction
 from .runner import TaskDone, run_tasks
 from .scenario2 import generate_scenario2
 from .signs import generate_signs
 
-__all__ = ["ReproduceConfig", "Reproduction", "reproduce", "build_effect_recognizer", "dollar1_dataset",
-           "FinetuneTask", "resolve_real_data"]
+__all__ = ["ReproduceConfig", "ReproduceConfigError", "Reproduction", "reproduce", "build_effect_recognizer",
+           "dollar1_dataset", "scenario1_dataset", "FinetuneTask", "resolve_real_data"]
 
 
 def _settings(cfg: ReproduceConfig, modality: str) -> LearnerConfig:
@@ -157,25 +160,34 @@ class _Planned:
     stage: str  # timings key
 
 
+def scenario1_dataset(seed: int = 0, fsdd: Path | None = None,
+                      sign_counts: dict[tuple[str, str], int] | None = None) -> Dataset:
+    """Scenario 1's demonstrations (Sec. V): generated signs with their motor signals (robot IK), and with an
+    FSDD folder each spoken digit paired with a gesture of its concept's variant (Sec. V-B; as many recordings
+    of each digit as ``sign_counts`` has gestures of its variant)."""
+    signs = generate_signs(counts=sign_counts, seed=seed, with_motor=True)
+    if fsdd is None:
+        return Dataset(signs, "scenario1")
+    audio = select_paper_counts(load_fsdd(fsdd), counts=sign_counts, seed=seed)
+    return Dataset(pair_with_gestures(audio, signs, seed=seed), "scenario1+fsdd")
+
+
 def _plan_scenario1(cfg: ReproduceConfig, rep: Reproduction, fsdd: Path | None, log) -> tuple[list[_Planned], list[str]]:
     """Scenario 1 (Sec. V): the sign concepts from visual, motor, (with FSDD) auditory and registered modalities."""
     t = time.perf_counter()
     wanted = list(cfg.scenario1)
     if wanted == ["auditory"] and fsdd is None:
-        raise ValueError("the auditory modality needs an FSDD folder (--fsdd FOLDER)")
-    signs = generate_signs(counts=cfg.sign_counts, seed=cfg.seed, with_motor=True)
+        raise ReproduceConfigError("the auditory modality needs an FSDD folder (--fsdd FOLDER)")
     used = [m for m in wanted if m != "auditory"]
-    if fsdd is not None and "auditory" in wanted:
-        audio = select_paper_counts(load_fsdd(fsdd), counts=cfg.sign_counts, seed=cfg.seed)
-        ds1 = Dataset(pair_with_gestures(audio, signs, seed=cfg.seed), "scenario1+fsdd")
+    with_audio = fsdd is not None and "auditory" in wanted
+    ds1 = scenario1_dataset(cfg.seed, fsdd if with_audio else None, cfg.sign_counts)
+    if with_audio:
         used.append("auditory")
-        rep.real["fsdd"] = {"folder": str(fsdd), "recordings": len(audio), "speakers": len(ds1.subjects)}
-        log(f"auditory modality: {len(audio)} FSDD recordings of {len(ds1.subjects)} speakers from {fsdd}, "
+        rep.real["fsdd"] = {"folder": str(fsdd), "recordings": len(ds1), "speakers": len(ds1.subjects)}
+        log(f"auditory modality: {len(ds1)} FSDD recordings of {len(ds1.subjects)} speakers from {fsdd}, "
             "paired with the generated gestures")
-    else:
-        ds1 = Dataset(signs, "scenario1")
-        if "auditory" in rep.skipped:
-            log(rep.skipped["auditory"])
+    elif "auditory" in rep.skipped:
+        log(rep.skipped["auditory"])
     feats = {m: features_for(ds1, m) for m in used}
     motor_programs = [torch.as_tensor(d.motor) for d in ds1]  # Alg. 1 line 22: m* with Perform(m*) = x (robot IK)
     rep.timings["scenario1_data"] = time.perf_counter() - t
@@ -252,7 +264,7 @@ def _summary_line(name: str, exp) -> str:
     return line + f"; perceptual prototypes per fold {s['perceptual_prototypes_total_per_fold']}"
 
 
-def _run(planned: list[_Planned], cfg: ReproduceConfig, rep: Reproduction, progress: bool, log) -> None:
+def _run_planned(planned: list[_Planned], cfg: ReproduceConfig, rep: Reproduction, progress: bool, log) -> None:
     """All tasks of all experiments (and the fine-tuning follow-ups) together; results into ``rep``."""
     tasks = [t for p in planned for t in p.plan.tasks]
     reporter = ProgressReporter(sum(t.weight for t in tasks), enabled=progress, log=log, workers=cfg.jobs)
@@ -303,16 +315,74 @@ def _run(planned: list[_Planned], cfg: ReproduceConfig, rep: Reproduction, progr
         setattr(rep, section, {k: d[k] for k in order})
 
 
+_OUTPUTS = ("report.md", "metrics.json", "timings.json", "figures")
+"""What a run writes into its report folder; ``report.md`` and ``metrics.json`` make it look finished."""
+
+
+def _open_work_folder(out: Path) -> Path:
+    """Make ``out`` and a hidden work folder ``out/.partial-*`` in it: the run writes there, then publishes.
+
+    Raises:
+        ReproduceConfigError: ``out`` cannot be made or written (checked before anything is computed).
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=".partial-", dir=out))
+        (work / ".writable").write_bytes(b"")
+        (work / ".writable").unlink()
+    except OSError as exc:
+        raise ReproduceConfigError(f"the report folder {str(out)!r} is not writable: {exc.strerror or exc}") from None
+    return work
+
+
+def _publish(work: Path, out: Path, rep: Reproduction) -> None:
+    """Replace the previous run's outputs in ``out`` with the finished ones in ``work``.
+
+    The old ``report.md`` and ``metrics.json`` go first and the new ones come last, so at no moment does ``out``
+    look finished while holding a mix of two runs; files that are not a run's output are left alone.
+    """
+    for name in _OUTPUTS:
+        old = out / name
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old)
+        elif old.exists() or old.is_symlink():
+            old.unlink()
+    for name in reversed(_OUTPUTS):  # figures, timings, then metrics.json, report.md last
+        if (work / name).exists():
+            os.replace(work / name, out / name)
+    rep.figures = [str(out / Path(f).relative_to(work)) for f in rep.figures]
+    shutil.rmtree(work)
+
+
 def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str], None] = print) -> Reproduction:
-    """Run everything, write figures, ``report.md`` and ``metrics.json`` into ``cfg.out``.
+    """Run everything and write figures, ``report.md``, ``metrics.json`` and ``timings.json`` into ``cfg.out``.
+
+    The run checks ``cfg`` (:meth:`ReproduceConfig.check`) and that ``cfg.out`` is writable before computing,
+    works in a hidden ``cfg.out/.partial-*`` folder and publishes its outputs only when everything is written: a
+    run that fails or is interrupted leaves the previous run's outputs as they were and no trace of its own.
 
     Args:
         cfg: what to run.
         progress: one line (or a bar on a terminal) per finished task on stderr.
         log: where stage headers and results go.
+
+    Raises:
+        ReproduceConfigError: a mistake in ``cfg`` or an unwritable report folder (nothing was computed).
     """
+    cfg.check()
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    work = _open_work_folder(out)
+    try:
+        rep = _run(cfg, work, progress, log)
+        _publish(work, out, rep)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return rep
+
+
+def _run(cfg: ReproduceConfig, out: Path, progress: bool, log: Callable[[str], None]) -> Reproduction:
+    """All of the run, written into ``out`` (the work folder)."""
     rep = Reproduction()
     t_all = time.perf_counter()
     fsdd, dollar1 = resolve_real_data(cfg, rep)
@@ -340,7 +410,7 @@ def reproduce(cfg: ReproduceConfig, *, progress: bool = True, log: Callable[[str
     elif "visual" not in s1_modalities:
         rep.skipped["visual_finetune"] = "the visual modality did not run"
     if planned:
-        _run(planned, cfg, rep, progress, log)
+        _run_planned(planned, cfg, rep, progress, log)
 
     if len(s1_modalities) > 1:
         t = time.perf_counter()

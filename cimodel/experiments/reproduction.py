@@ -1,7 +1,8 @@
 """What a reproduction run is asked to do (:class:`ReproduceConfig`) and what it produced (:class:`Reproduction`).
 
 Its own small module so that :mod:`.reproduce` (which runs) and :mod:`.report` (which writes) both use these
-types without importing each other.
+types without importing each other. :meth:`ReproduceConfig.check` finds the user's mistakes (a report folder
+that is a file, too few folds, a data folder that is missing or holds no data) before anything is computed.
 """
 
 from __future__ import annotations
@@ -10,12 +11,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import modalities
+
+from .dollar1 import dollar1_subject_folders
+from .fsdd import default_fsdd_folder, scan_fsdd
 from .protocol import ExperimentResult, FusionResult
 
-__all__ = ["AUTO", "ReproduceConfig", "Reproduction"]
+__all__ = ["AUTO", "ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
+
+SCENARIO1_MODALITIES = ("visual", "motor", "auditory")
+"""The built-in modalities of Scenario 1; any registered perception modality that reads a signal the generated
+signs carry may join them."""
 
 AUTO: Literal["auto"] = "auto"
 """A data folder given as ``"auto"``: the shared copy beside the checkout (``../shared/data/...``) if present."""
+
+
+class ReproduceConfigError(ValueError):
+    """A reproduction cannot run as asked (a user mistake): the message says what to change."""
 
 
 @dataclass
@@ -51,11 +64,42 @@ class ReproduceConfig:
     overrides: dict[str, Any] = field(default_factory=dict)  # LearnerConfig settings over the paper's values
     skipped: dict[str, str] = field(default_factory=dict)
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
+        """Raise :class:`ReproduceConfigError` naming the first mistake; reads folder listings only."""
+        if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 2:
+            raise ReproduceConfigError(f"the number of folds must be an int >= 2, got {self.k!r}")
+        out = Path(self.out)
+        for p in (out, *out.parents):
+            if p.exists() and not p.is_dir():
+                raise ReproduceConfigError(f"the report folder {str(out)!r} cannot be made: {str(p)!r} is a file")
         if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
-            raise ValueError(f"jobs must be a positive int, got {self.jobs!r}")
+            raise ReproduceConfigError(f"the number of worker processes must be an int >= 1, got {self.jobs!r}")
+        wanted = tuple(self.scenario1 or ())
+        perception = modalities.names("perception")
+        unknown = [m for m in wanted if m not in perception]
+        if unknown:
+            raise ReproduceConfigError(f"unknown Scenario 1 modalities {unknown}; registered perception modalities: "
+                                       f"{perception} (--plugin FILE.py registers your own)")
+        fsdd = default_fsdd_folder() if self.fsdd == AUTO else self.fsdd
+        if wanted == ("auditory",) and fsdd is None:
+            raise ReproduceConfigError("the auditory modality needs an FSDD folder (--fsdd FOLDER)"
+                                       + ("; none at ../shared/data/fsdd" if self.fsdd == AUTO else ""))
         if (self.folder is None) != (self.folder_modality is None):
-            raise ValueError("a folder run needs both folder and folder_modality")
+            raise ReproduceConfigError("a folder run needs both the folder (--data DIR) and its modality (--modality)")
+        if self.folder_modality is not None and self.folder_modality not in perception:
+            raise ReproduceConfigError(f"unknown modality {self.folder_modality!r}; registered perception "
+                                       f"modalities: {perception} (--plugin FILE.py registers your own)")
+        try:
+            if self.fsdd not in (None, AUTO):
+                scan_fsdd(self.fsdd)
+            if self.dollar1 not in (None, AUTO):
+                dollar1_subject_folders(self.dollar1)
+        except ValueError as exc:
+            raise ReproduceConfigError(str(exc)) from None
+        if self.folder is not None and not Path(self.folder).is_dir():
+            raise ReproduceConfigError(f"the recordings folder {str(self.folder)!r} does not exist")
+        if self.faces_dir is not None and not Path(self.faces_dir).is_dir():
+            raise ReproduceConfigError(f"the faces folder {str(self.faces_dir)!r} does not exist")
 
 
 @dataclass

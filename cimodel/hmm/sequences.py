@@ -7,11 +7,15 @@ A batch of ``N`` sequences of different lengths ``T_i`` travels as one padded te
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
 
 import torch
 from torch import Tensor
 
-__all__ = ["validate_sequences", "pad_sequences", "check_lengths", "sequence_weights"]
+__all__ = ["validate_sequences", "pad_sequences", "check_lengths", "sequence_weights", "split_lengths",
+           "as_sequence_list"]
 
 
 def validate_sequences(
@@ -77,7 +81,7 @@ def validate_sequences(
             raise ValueError(f"{name.format(i=i)} has {t.shape[1]} features, {name.format(i=0)} has {d0}")
     # one finiteness check for the whole batch (same dtype/device), then locate the culprit
     same = all(t.dtype == out[0].dtype and t.device == out[0].device for t in out)
-    if not same or not bool(torch.isfinite(torch.cat(out)).all()):
+    if not same or not bool(torch.isfinite(out[0] if len(out) == 1 else torch.cat(out)).all()):
         for i, t in enumerate(out):
             if not torch.isfinite(t).all():
                 bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
@@ -91,6 +95,8 @@ def pad_sequences(sequences: Sequence[Tensor], *, pad_value: float = 0.0) -> tup
     Padding frames repeat ``pad_value``; inference masks them out through ``lengths``.
     """
     lengths = torch.tensor([s.shape[0] for s in sequences], dtype=torch.long, device=sequences[0].device)
+    if len(sequences) == 1:
+        return sequences[0].unsqueeze(0), lengths
     X = torch.nn.utils.rnn.pad_sequence(list(sequences), batch_first=True, padding_value=pad_value)
     return X, lengths
 
@@ -130,3 +136,26 @@ def sequence_weights(weights: Sequence[float] | Tensor | None, n: int, dtype: to
     if not torch.isfinite(w).all() or bool((w < 0).any()) or float(w.sum()) <= 0:
         raise ValueError("weights must be finite, non-negative and not all zero")
     return w
+
+
+def split_lengths(x: Any, lengths: Sequence[int] | None) -> Any:
+    """hmmlearn's ``(X, lengths)`` (concatenated sequences) as a list of sequences; ``x`` itself without lengths.
+
+    Raises:
+        ValueError: lengths that do not add up to the frames of ``x``.
+    """
+    if lengths is None:
+        return x
+    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    lengths = [int(v) for v in lengths]
+    if sum(lengths) != t.shape[0] or min(lengths, default=1) < 1:
+        raise ValueError(f"lengths {lengths} do not split {t.shape[0]} frames into non-empty sequences")
+    return list(torch.split(t, lengths))
+
+
+def as_sequence_list(x: Any) -> Any:
+    """One ``[T, D]`` sequence as a list of one; lists and ``[N, T, D]`` tensors unchanged."""
+    if isinstance(x, (list, tuple)):
+        return x
+    t = torch.as_tensor(np.asarray(x)) if not isinstance(x, Tensor) else x
+    return [t] if t.dim() == 2 else t
