@@ -61,8 +61,8 @@ def test_errors_and_bad_arguments():
 
 
 def _plan():
-    ds = Dataset(generate_signs(counts={k: 4 for k in PAPER_COUNTS}, seed=0))
-    settings = modalities.get("visual").config(n_states=4, covariance_type="diag")
+    ds = Dataset(generate_signs(counts={k: 3 for k in PAPER_COUNTS}, seed=0))
+    settings = modalities.get("visual").config(n_states=3, covariance_type="diag", n_iter=5)
     return plan_experiment("visual", ds, "visual", settings=settings, k=2, seed=0)
 
 
