@@ -26,7 +26,7 @@ def no_compute(monkeypatch):
     """Fail loudly if a run gets as far as computing anything."""
     def boom(*a, **k):
         raise AssertionError("the run started computing")
-    monkeypatch.setattr(reproduce_module, "_scenario1", boom)
+    monkeypatch.setattr(reproduce_module, "_plan_scenario1", boom)
     monkeypatch.setattr(reproduce_module, "generate_scenario2", boom)
     monkeypatch.setattr(reproduce_module, "dollar1_dataset", boom)
 
@@ -44,7 +44,12 @@ MISTAKES = {
     "folds 0": lambda f, o: ["reproduce", "--out", str(o), "--folds", "0"],
     "folds 1": lambda f, o: ["reproduce", "--out", str(o), "--folds", "1"],
     "threads 0": lambda f, o: ["reproduce", "--out", str(o), "--threads", "0"],
-    "auditory without fsdd": lambda f, o: ["run", "scenario1", "--modality", "auditory", "--out", str(o)],
+    "auditory without fsdd": lambda f, o: ["run", "scenario1", "--modality", "auditory", "--fsdd", "none", "--out",
+                                           str(o)],
+    "unknown modality": lambda f, o: ["run", "scenario1", "--modality", "sonar", "--out", str(o)],
+    "folder run without --data": lambda f, o: ["run", "folder", "--modality", "visual", "--out", str(o)],
+    "missing plugin file": lambda f, o: ["run", "scenario2", "--out", str(o), "--plugin", str(o.parent / "no.py")],
+    "jobs 0": lambda f, o: ["reproduce", "--out", str(o), "--jobs", "0"],
     "missing fsdd folder": lambda f, o: ["reproduce", "--out", str(o), "--fsdd", str(o.parent / "nope")],
     "missing faces folder": lambda f, o: ["run", "scenario2", "--out", str(o), "--faces", str(o.parent / "nope")],
     "missing dollar1 folder": lambda f, o: ["run", "dollar1", "--out", str(o), "--dollar1", str(o.parent / "no")],
@@ -119,7 +124,8 @@ def test_new_run_replaces_the_old_one_entirely(tmp_path):
     rep = reproduce(_tiny(out), progress=False, log=lambda s: None)
     files = _folder(out)
     assert not any("motor" in f for f in files)  # no figure of the old run survives
-    assert list(json.loads(files["metrics.json"])["scenario1"]) == ["visual"]
+    ran = json.loads(files["metrics.json"])["scenario1"]
+    assert [k for k, v in ran.items() if "skipped" not in v] == ["visual"]
     assert files["notes.txt"] == b"the user's own file"  # files that are not the run's are left alone
     assert all(Path(f).exists() and Path(f).parent.parent == out for f in rep.figures)
     assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []

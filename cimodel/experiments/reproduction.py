@@ -9,17 +9,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
+
+import modalities
 
 from .dollar1 import dollar1_subject_folders
-from .fsdd import scan_fsdd
+from .fsdd import default_fsdd_folder, scan_fsdd
 from .protocol import ExperimentResult, FusionResult
 from .scenario2 import ACTIONS, _face_files
 from .signs import PAPER_COUNTS
 
-__all__ = ["ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
+__all__ = ["AUTO", "ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
 
 SCENARIO1_MODALITIES = ("visual", "motor", "auditory")
+"""The built-in modalities of Scenario 1; any registered perception modality that reads a signal the generated
+signs carry may join them."""
+
+AUTO: Literal["auto"] = "auto"
+"""A data folder given as ``"auto"``: the shared copy beside the checkout (``../shared/data/...``) if present."""
 
 
 class ReproduceConfigError(ValueError):
@@ -30,12 +37,19 @@ class ReproduceConfigError(ValueError):
 class ReproduceConfig:
     """One reproduction run: output folder, data folders, protocol and which scenarios run.
 
+    ``fsdd`` / ``dollar1``: a folder, :data:`AUTO` (the shared copy if present; the run says so when it is not)
+    or None. ``folder`` + ``folder_modality``: one's own recordings (:func:`.folder.load_folder`).
     ``overrides`` are :class:`~cimodel.config.LearnerConfig` settings applied over every modality's defaults.
+    ``jobs``: worker processes (1: everything in this process; the results do not depend on it).
+    ``skipped``: experiments the caller left out, with the reason (reported as ``{"skipped": reason}``).
     """
 
     out: Path
-    fsdd: Path | None = None
-    dollar1: Path | None = None
+    fsdd: Path | Literal["auto"] | None = None
+    dollar1: Path | Literal["auto"] | None = None
+    folder: Path | None = None
+    folder_modality: str | None = None
+    jobs: int = 1
     k: int = 5
     seed: int = 0
     dollar1_reps: int = 2
@@ -50,6 +64,7 @@ class ReproduceConfig:
     sign_counts: dict[tuple[str, str], int] | None = None  # None: the paper's 210 (Sec. V-A)
     scenario2_per_action: int = 15  # Sec. VI: 15 demonstrations per action
     overrides: dict[str, Any] = field(default_factory=dict)  # LearnerConfig settings over the paper's values
+    skipped: dict[str, str] = field(default_factory=dict)
 
     def check(self) -> None:
         """Raise :class:`ReproduceConfigError` naming the first mistake; reads folder listings only."""
@@ -59,19 +74,32 @@ class ReproduceConfig:
         for p in (out, *out.parents):
             if p.exists() and not p.is_dir():
                 raise ReproduceConfigError(f"the report folder {str(out)!r} cannot be made: {str(p)!r} is a file")
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+            raise ReproduceConfigError(f"the number of worker processes must be an int >= 1, got {self.jobs!r}")
         wanted = tuple(self.scenario1 or ())
-        unknown = [m for m in wanted if m not in SCENARIO1_MODALITIES]
+        perception = modalities.names("perception")
+        unknown = [m for m in wanted if m not in perception]
         if unknown:
-            raise ReproduceConfigError(f"unknown Scenario 1 modalities {unknown}; choose from {SCENARIO1_MODALITIES}")
-        if wanted == ("auditory",) and self.fsdd is None:
-            raise ReproduceConfigError("the auditory modality needs an FSDD folder (--fsdd FOLDER)")
+            raise ReproduceConfigError(f"unknown Scenario 1 modalities {unknown}; registered perception modalities: "
+                                       f"{perception} (--plugin FILE.py registers your own)")
+        fsdd = default_fsdd_folder() if self.fsdd == AUTO else self.fsdd
+        if wanted == ("auditory",) and fsdd is None:
+            raise ReproduceConfigError("the auditory modality needs an FSDD folder (--fsdd FOLDER)"
+                                       + ("; none at ../shared/data/fsdd" if self.fsdd == AUTO else ""))
+        if (self.folder is None) != (self.folder_modality is None):
+            raise ReproduceConfigError("a folder run needs both the folder (--data DIR) and its modality (--modality)")
+        if self.folder_modality is not None and self.folder_modality not in perception:
+            raise ReproduceConfigError(f"unknown modality {self.folder_modality!r}; registered perception "
+                                       f"modalities: {perception} (--plugin FILE.py registers your own)")
         try:
-            if self.fsdd is not None:
+            if self.fsdd not in (None, AUTO):
                 scan_fsdd(self.fsdd)
-            if self.dollar1 is not None:
+            if self.dollar1 not in (None, AUTO):
                 dollar1_subject_folders(self.dollar1)
         except ValueError as exc:
             raise ReproduceConfigError(str(exc)) from None
+        if self.folder is not None and not Path(self.folder).is_dir():
+            raise ReproduceConfigError(f"the recordings folder {str(self.folder)!r} does not exist")
         if self.faces_dir is not None and not Path(self.faces_dir).is_dir():
             raise ReproduceConfigError(f"the faces folder {str(self.faces_dir)!r} does not exist")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -90,11 +118,15 @@ class ReproduceConfig:
 
 @dataclass
 class Reproduction:
-    """Results of a run: experiments by name, fusion, the $1 experiments, fine-tuning rows, timings, notes."""
+    """Results of a run: experiments by name, fusion, the $1 experiments, one's own folder, fine-tuning rows,
+    timings, notes; ``skipped`` experiment -> why it did not run; ``real`` the real data sets used (folder, size)."""
 
     experiments: dict[str, ExperimentResult] = field(default_factory=dict)
     fusion: FusionResult | None = None
     dollar1: dict[str, ExperimentResult] = field(default_factory=dict)
+    folder: dict[str, ExperimentResult] = field(default_factory=dict)
+    skipped: dict[str, str] = field(default_factory=dict)
+    real: dict[str, dict[str, Any]] = field(default_factory=dict)
     finetune: list[dict[str, Any]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
