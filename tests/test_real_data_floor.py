@@ -16,8 +16,7 @@ from cimodel.experiments.protocol import features_for, run_experiment
 FLOOR = 0.85
 
 
-@pytest.mark.slow
-def test_rbcil_on_real_speech_beats_the_floor():
+def test_rbcil_on_real_speech_beats_the_floor():  # ~4 s
     folder = default_fsdd_folder()
     if folder is None:
         pytest.skip("../shared/data/fsdd is absent: the real-data floor needs the FSDD recordings")
