@@ -496,9 +496,12 @@ class BaseHMM(nn.Module):
 
     # ------------------------------------------------------------------ copies and files
     def clone(self) -> "BaseHMM":
-        out = copy.deepcopy(self)
-        out._stacked_cache = None
-        return out
+        """An independent deep copy (the stacked-parameter cache is not copied: the copy rebuilds it)."""
+        cache, self._stacked_cache = getattr(self, "_stacked_cache", None), None
+        try:
+            return copy.deepcopy(self)
+        finally:
+            self._stacked_cache = cache
 
     def config(self) -> dict[str, Any]:
         """Constructor arguments (primitives and lists) that rebuild this model's structure."""

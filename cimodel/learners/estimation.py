@@ -34,19 +34,24 @@ class NoiseStatistics:
         self.n_features = int(n_features)
         self.frames = 0
         self.sum_outer = torch.zeros(self.n_features, self.n_features, dtype=torch.float64)
+        self._covariance: tuple[float, torch.Tensor] | None = None  # (min_covar, covariance) until the next change
 
     def perceive(self, x: torch.Tensor) -> None:
         """Add the differences of one validated ``[T, D]`` demonstration."""
         d = x.detach().to(torch.float64).diff(dim=0)
         self.frames += int(d.shape[0])
         self.sum_outer += d.T @ d / 2.0
+        self._covariance = None
 
     def covariance(self, min_covar: float) -> torch.Tensor | None:
-        """``[D, D]`` noise covariance (eigenvalues floored at ``min_covar``), None before any difference."""
+        """``[D, D]`` noise covariance (eigenvalues floored at ``min_covar``), None before any difference.
+        Computed once per change of the statistics (do not modify the returned tensor)."""
         if self.frames == 0:
             return None
-        cov = self.sum_outer / self.frames
-        return floor_covariances(0.5 * (cov + cov.T), "full", min_covar)
+        if self._covariance is None or self._covariance[0] != min_covar:
+            cov = self.sum_outer / self.frames
+            self._covariance = (min_covar, floor_covariances(0.5 * (cov + cov.T), "full", min_covar))
+        return self._covariance[1]
 
     def state(self) -> tuple[int, torch.Tensor]:
         """What :meth:`restore` needs to undo later :meth:`perceive` calls (a learning step's transaction)."""
@@ -54,6 +59,7 @@ class NoiseStatistics:
 
     def restore(self, state: tuple[int, torch.Tensor]) -> None:
         self.frames, self.sum_outer = state[0], state[1].clone()
+        self._covariance = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"frames": self.frames, "sum_outer": self.sum_outer.clone()}
