@@ -408,7 +408,8 @@ def _run(cfg: ReproduceConfig, out: Path, progress: bool, log: Callable[[str], N
     if not cfg.finetune:
         rep.skipped["visual_finetune"] = "not asked for (--no-finetune)"
     elif "visual" not in s1_modalities:
-        rep.skipped["visual_finetune"] = "the visual modality did not run"
+        rep.skipped["visual_finetune"] = ("the visual modality did not run" if s1_modalities
+                                          else "not part of this run")  # e.g. `run dollar1`
     if planned:
         _run_planned(planned, cfg, rep, progress, log)
 
