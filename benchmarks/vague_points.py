@@ -28,7 +28,8 @@ torch.set_num_threads(1)
 
 from cimodel.experiments import Dataset, generate_signs  # noqa: E402
 import modalities  # noqa: E402
-from cimodel.experiments.protocol import features_for, run_experiment, run_fusion  # noqa: E402
+from cimodel.experiments.fusion_runs import run_fusion  # noqa: E402
+from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E402
 from cimodel.experiments.reproduce import scenario1_dataset  # noqa: E402
 from cimodel.fusion import MISSING_RULES  # noqa: E402
 

@@ -15,7 +15,8 @@ from cimodel.cli import main
 from cimodel.experiments import generate_signs
 from cimodel.experiments.data import Dataset, Demonstration
 from cimodel.experiments.folder import load_folder, read_recording
-from cimodel.experiments.protocol import features_for, run_experiment, run_fusion
+from cimodel.experiments.fusion_runs import run_fusion
+from cimodel.experiments.protocol import features_for, run_experiment
 from cimodel.experiments.signs import PAPER_COUNTS
 from modalities import Modality, ModalityError
 

@@ -20,7 +20,8 @@ from matplotlib.lines import Line2D  # noqa: E402
 
 from cimodel.distance import symmetric_distance_matrix  # noqa: E402
 
-from .protocol import ExperimentResult, FusionResult  # noqa: E402
+from .fusion_runs import FusionResult  # noqa: E402
+from .protocol import ExperimentResult  # noqa: E402
 
 __all__ = [
     "smooth", "fold_std", "plot_reward", "plot_memory_load", "plot_regenerated_visual", "plot_regenerated_motor",

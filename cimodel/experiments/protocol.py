@@ -5,8 +5,8 @@ simulated teacher, or EBCIL with effect labels / an effect recogniser; :func:`te
 also to the variant without conceptual prototypes on the same stream (Figs. 6a/7a/9a); the learned memory then
 recognises the test demonstrations with each set of HMMs of Fig. 8 (:func:`evaluate`: accuracy, number of
 models, confusion matrix, perceptual prototypes per concept). :func:`run_experiment` runs the k folds of a
-:class:`Dataset` (Sec. V-A: k = 5), with the batch baselines of Sec. V-A3 on every fold; :func:`run_fusion` the
-modality combinations of Sec. V-C. The Lightning modules (:mod:`.lightning`, :mod:`.sweep`) are thin faces over
+:class:`Dataset` (Sec. V-A: k = 5), with the batch baselines of Sec. V-A3 on every fold; :func:`~.fusion_runs.run_fusion`
+the modality combinations of Sec. V-C. The Lightning modules (:mod:`.lightning`, :mod:`.sweep`) are thin faces over
 these functions. Nothing here prints or plots; the CLI and :mod:`.report` do.
 
 A learner's concepts are named by one map, ``concept_labels`` (concept id -> label): the label a simulated
@@ -19,7 +19,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
-from itertools import combinations
 from typing import Any
 
 import numpy as np
@@ -28,7 +27,6 @@ import torch
 import modalities
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
 from cimodel.config import LearnerConfig
-from cimodel.fusion import MissingRule, MultimodalRecognizer, recognition_confidence
 from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, StepRecord
 from cimodel.recall import RECALL_MODES, candidates
 
@@ -38,8 +36,8 @@ from .runner import TaskDone, run_tasks
 __all__ = [
     "raw_signal", "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "confusion_matrix",
     "Evaluation", "evaluate", "baseline_accuracies", "FoldResult", "ExperimentResult", "run_fold",
-    "run_experiment", "plan_experiment", "ExperimentPlan", "FoldInputs", "FoldTask", "FOLD_PARTS", "run_fusion",
-    "FusionResult", "PAPER_RESULTS", "SETTINGS_SUMMARY",
+    "run_experiment", "plan_experiment", "ExperimentPlan", "FoldInputs", "FoldTask", "FOLD_PARTS", "PAPER_RESULTS",
+    "SETTINGS_SUMMARY",
 ]
 
 Label = Hashable
@@ -610,61 +608,3 @@ def run_experiment(name: str, dataset: Dataset, modality: str, *, jobs: int = 1,
     """
     plan = plan_experiment(name, dataset, modality, **options)
     return plan.assemble(run_tasks(plan.tasks, jobs=jobs, on_done=on_done))
-
-
-# ====================================================================== fusion over modalities (Sec. V-C)
-@dataclass
-class FusionResult:
-    """Sec. V-C: per modality combination, test accuracy and eq. 26 confidence of every fold."""
-
-    combos: list[tuple[str, ...]]
-    accuracy: dict[str, list[float]]
-    confidence: dict[str, list[float]]
-
-    def summary(self) -> dict[str, Any]:
-        """Mean / std accuracy and mean confidence per combination."""
-        out = {}
-        for c in self.combos:
-            acc = self.accuracy["+".join(c)]
-            out["+".join(c)] = {
-                "accuracy_mean": float(np.mean(acc)),
-                "accuracy_std": float(np.std(acc, ddof=1)) if len(acc) > 1 else 0.0,
-                "confidence_mean": float(np.mean(self.confidence["+".join(c)])),
-                "accuracy_per_fold": acc,
-            }
-        return out
-
-
-def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequence[str]] | None = None, *,
-               using: str = "prototypes", missing: MissingRule = "worst") -> FusionResult:
-    """Recognise the test demonstrations of every fold with eqs. 24-25 over modality combinations.
-
-    The experiments must come from the same dataset and folds (they do when :func:`run_experiment` ran on
-    one :class:`Dataset` with one seed): the same test demonstration is then perceived in every modality.
-    ``using`` and ``missing`` are :class:`~cimodel.fusion.MultimodalRecognizer`'s.
-    """
-    names = list(experiments)
-    if combos is None:
-        combos = [c for r in range(1, len(names) + 1) for c in combinations(names, r)]
-    combos = [tuple(c) for c in combos]
-    n_folds = {len(e.folds) for e in experiments.values()}
-    if len(n_folds) != 1:
-        raise ValueError(f"experiments have different numbers of folds: {n_folds}")
-    acc: dict[str, list[float]] = {"+".join(c): [] for c in combos}
-    conf: dict[str, list[float]] = {"+".join(c): [] for c in combos}
-    for f in range(n_folds.pop()):
-        folds = {m: experiments[m].folds[f] for m in names}
-        tests = {tuple(fr.test_index.tolist()) for fr in folds.values()}
-        if len(tests) != 1:
-            raise ValueError(f"fold {f}: the experiments do not share their test demonstrations")
-        test_idx = folds[names[0]].test_index
-        truth = folds[names[0]].test_true
-        for c in combos:
-            rec = MultimodalRecognizer({m: folds[m].learner for m in c},
-                                       concept_labels={m: folds[m].concept_labels for m in c}, using=using,
-                                       missing=missing)
-            out = rec.recognize_batch([{m: experiments[m].features[i] for m in c} for i in test_idx])
-            key = "+".join(c)
-            acc[key].append(float(np.mean([o.concept == y for o, y in zip(out, truth)])))
-            conf[key].append(recognition_confidence(out, truth))
-    return FusionResult(combos, acc, conf)

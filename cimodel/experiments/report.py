@@ -12,7 +12,8 @@ import numpy as np
 import torch
 
 from . import figures as F
-from .protocol import PAPER_RESULTS, ExperimentResult, FusionResult
+from .fusion_runs import FusionResult
+from .protocol import PAPER_RESULTS, ExperimentResult
 from .reproduction import ReproduceConfig, Reproduction
 from .runner import available_cpus
 

@@ -38,7 +38,8 @@ from .dollar1 import default_dollar1_folder, load_dollar1
 from .folder import load_folder
 from .fsdd import default_fsdd_folder, load_fsdd, pair_with_gestures, select_paper_counts
 from .progress import ProgressReporter
-from .protocol import ExperimentPlan, FoldResult, features_for, plan_experiment, run_fusion
+from .fusion_runs import run_fusion
+from .protocol import ExperimentPlan, FoldResult, features_for, plan_experiment
 from .report import write_metrics, write_report
 from .reproduction import AUTO, ReproduceConfig, ReproduceConfigError, Reproduction
 from .runner import TaskDone, run_tasks

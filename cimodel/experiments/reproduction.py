@@ -15,7 +15,8 @@ import modalities
 
 from .dollar1 import dollar1_subject_folders
 from .fsdd import default_fsdd_folder, scan_fsdd
-from .protocol import ExperimentResult, FusionResult
+from .fusion_runs import FusionResult
+from .protocol import ExperimentResult
 from .scenario2 import ACTIONS, _face_files
 from .signs import PAPER_COUNTS
 
