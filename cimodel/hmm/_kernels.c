@@ -84,6 +84,20 @@ static inline double exp_nonpos(double x) {
     return small ? 0.0 : p * sc;
 }
 
+/* Whether every one of the n values is finite: an integer test of the exponent bits (all ones: NaN or Inf), which
+ * vectorises (a floating-point sum of x - x, the same test, is one serial chain of additions). */
+MULTIVERSION
+static int all_finite(const double *x, int64_t n) {
+    const uint64_t exponent = 0x7ff0000000000000ULL;
+    uint64_t bad = 0;
+    for (int64_t i = 0; i < n; i++) {
+        uint64_t u;
+        memcpy(&u, x + i, sizeof u);
+        bad |= (u & exponent) == exponent;
+    }
+    return !bad;
+}
+
 /* The largest absolute error underflow adds to the scaled forward variables of one frame (their mass <= 1): K + 1
  * roundings in the subnormal range per state, and K densities flushed to zero (exp_nonpos). */
 static inline double underflow_unit(int64_t K) { return (double)((K + 1) * K) * U_MIN + 2.0 * (double)K * DBL_MIN; }
@@ -844,12 +858,12 @@ static double score_pair(int64_t L, const double *x, int64_t m, const chains_t *
     return forward_log_one(L, cs->K, s->logb, ch->lstart, ch->lA, ch->lend, s->la);
 }
 
-/* gauss_score(P, T, D, K, M, X [N, T, D], seq [P], len [N], model [P], log_start [M, K], log_trans [M, K, K],
- *             log_end [M, K] or 0, means [M, K, D], cov (variances [M, K, D] or Cholesky [M, K, D, D]), full,
- *             out ll [P], tol) -> True, or False when a frame is not finite
- * Exact log P(x_seq[p] | model[p]) of P pairs: emissions, the scaled forward pass with its two underflow bounds,
- * the exact log-space recursion for the pairs they do not vouch for (nothing is computed past a non-finite
- * frame). */
+/* gauss_score(P, T, D, K, M, X [N, T, D], seq [P] or 0, len [N], model [P] or 0, log_start [M, K],
+ *             log_trans [M, K, K], log_end [M, K] or 0, means [M, K, D], cov (variances [M, K, D] or Cholesky
+ *             [M, K, D, D]), full, out ll [P], tol) -> True, or False when a frame is not finite
+ * Exact log P(x_seq[p] | model[p]) of P pairs (seq = model = 0: the P = N sequences under model 0): emissions,
+ * the scaled forward pass with its two underflow bounds, the exact log-space recursion for the pairs they do not
+ * vouch for (nothing is computed past a non-finite frame). */
 static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
     long long P, T, D, K, M;
     unsigned long long px, pseq, plen, pmodel, pls, plt, ple, pmean, pcov, pll;
@@ -870,12 +884,10 @@ static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
     Py_BEGIN_ALLOW_THREADS
     int64_t checked = -1;
     for (int64_t p = 0; p < P && !bad; p++) {
-        const int64_t n = seq[p], m = model[p], L = len[n];
+        const int64_t n = seq ? seq[p] : p, m = model ? model[p] : 0, L = len[n];
         const double *x = X + n * T * D;
         if (n != checked) {
-            double z = 0.0;
-            for (int64_t i = 0; i < L * D; i++) z += x[i] - x[i]; /* NaN unless every frame is finite */
-            if (z != 0.0) { bad = 1; break; }
+            if (!all_finite(x, L * D)) { bad = 1; break; }
             checked = n;
         }
         ll[p] = score_pair(L, x, m, &cs, &gs, &s, tol);
@@ -1117,10 +1129,7 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
     }
     int bad = 0;
     Py_BEGIN_ALLOW_THREADS
-    double z = 0.0;
-    for (int64_t n = 0; n < N; n++)
-        for (int64_t i = 0; i < len[n] * D; i++) z += X[n * T * D + i] - X[n * T * D + i];
-    bad = z != 0.0; /* NaN unless every frame is finite */
+    for (int64_t n = 0; n < N && !bad; n++) bad = !all_finite(X + n * T * D, len[n] * D);
     if (!bad) {
         memcpy(order, (const int64_t *)porder, sizeof(int64_t) * (size_t)N);
         for (int64_t i = N; i < NB * LANES; i++) order[i] = order[N - 1]; /* idle lanes repeat the last sequence */

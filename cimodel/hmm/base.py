@@ -279,9 +279,7 @@ class BaseHMM(nn.Module):
         if not (torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())):
             # the kernel checks the frames: a NaN/Inf sends the call to the path below, whose validation names it
             X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in self.validate(sequences, check_finite=False)])
-            N = X.shape[0]
-            ll = self.stacked_work().score_fused(X, lengths, torch.arange(N, device=X.device),
-                                                 torch.zeros(N, dtype=torch.long, device=X.device))
+            ll = self.stacked_work().score_fused(X, lengths)
             if ll is not None:
                 return ll.to(self.dtype)
         ls, lt, lb, lengths, le, owner = self._terms(sequences)
@@ -294,7 +292,7 @@ class BaseHMM(nn.Module):
     def score(self, x: Any, lengths: Sequence[int] | None = None) -> float:
         """Total log-likelihood of one ``[T, D]`` sequence, a list of them, or hmmlearn's ``(X, lengths)``."""
         with torch.no_grad():
-            return float(self.log_likelihood(as_sequence_list(split_lengths(x, lengths))).double().sum())
+            return float(self.log_likelihood(as_sequence_list(split_lengths(x, lengths))).sum(dtype=torch.float64))
 
     @torch.no_grad()
     def score_samples(self, x: Any, lengths: Sequence[int] | None = None) -> tuple[float, Tensor]:

@@ -160,13 +160,14 @@ def _gauss(means: Tensor, covars: Tensor) -> tuple[Tensor, Tensor, int]:
     return _c(means), _c(covars), full
 
 
-def gauss_score(X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor, log_start: Tensor, log_trans: Tensor,
-                log_end: Tensor | None, means: Tensor, covars: Tensor, tol: float = EPS) -> Tensor | None:
+def gauss_score(X: Tensor, lengths: Tensor, seq: Tensor | None, model: Tensor | None, log_start: Tensor,
+                log_trans: Tensor, log_end: Tensor | None, means: Tensor, covars: Tensor, tol: float = EPS
+                ) -> Tensor | None:
     """Exact ``log P(x_seq[p] | model[p])`` of ``P`` pairs of Gaussian HMMs, emissions computed in the kernel.
 
     Args:
         X: ``[N, T, D]`` frames (padding ignored), ``lengths [N]``.
-        seq, model: ``[P]`` each pair's sequence and model.
+        seq, model: ``[P]`` each pair's sequence and model (``None``, both: the ``N`` sequences under model 0).
         log_start ``[M, K]``, log_trans ``[M, K, K]``, log_end ``[M, K]`` or ``None``; means ``[M, K, D]``;
         covars: variances ``[M, K, D]`` (spherical, diag) or Cholesky factors ``[M, K, D, D]`` (full, tied).
 
@@ -175,13 +176,14 @@ def gauss_score(X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor, log_star
     """
     N, T, D = X.shape
     M, K = log_start.shape
-    P = seq.shape[0]
-    X, lengths, seq, model = _c(X), _c(lengths, torch.int64), _c(seq, torch.int64), _c(model, torch.int64)
+    P = N if seq is None else seq.shape[0]
+    X, lengths = _c(X), _c(lengths, torch.int64)
+    seq, model = (None, None) if seq is None else (_c(seq, torch.int64), _c(model, torch.int64))
     log_start, log_trans = _c(log_start), _c(log_trans)
     log_end = None if log_end is None else _c(log_end)
     means, covars, full = _gauss(means, covars)
     ll = torch.empty(P, dtype=_F64)
-    finite = _kernels.gauss_score(P, T, D, K, M, X.data_ptr(), seq.data_ptr(), lengths.data_ptr(), model.data_ptr(),
+    finite = _kernels.gauss_score(P, T, D, K, M, X.data_ptr(), _ptr(seq), lengths.data_ptr(), _ptr(model),
                                   log_start.data_ptr(), log_trans.data_ptr(), _ptr(log_end), means.data_ptr(),
                                   covars.data_ptr(), full, ll.data_ptr(), float(tol))
     return ll if finite else None

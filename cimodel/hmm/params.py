@@ -103,9 +103,10 @@ class StackedChain:
     def n_states(self) -> int:
         return self.log_startprob.shape[-1]
 
-    def score_fused(self, X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor) -> Tensor | None:
-        """Log-likelihoods ``[P]`` of the pairs (``X[seq[p]]``, model ``model[p]``) in one compiled call, or
-        ``None`` where there is no such call (this emission model, the kernels off, autograd, a non-CPU or
+    def score_fused(self, X: Tensor, lengths: Tensor, seq: Tensor | None = None, model: Tensor | None = None
+                    ) -> Tensor | None:
+        """Log-likelihoods ``[P]`` of the pairs (``X[seq[p]]``, model ``model[p]``; ``None``: every sequence under
+        model 0) in one compiled call, or ``None`` where there is no such call (this emission model, the kernels off, autograd, a non-CPU or
         non-float64 input, a non-finite frame): the caller then runs its PyTorch path."""
         return None
 
@@ -186,7 +187,8 @@ class StackedParams(StackedChain):
         return (not grad and X.dtype == torch.float64 and self.means.dtype == torch.float64
                 and kernels.usable(X, self.means))
 
-    def score_fused(self, X: Tensor, lengths: Tensor, seq: Tensor, model: Tensor) -> Tensor | None:
+    def score_fused(self, X: Tensor, lengths: Tensor, seq: Tensor | None = None, model: Tensor | None = None
+                    ) -> Tensor | None:
         """Emissions (difference form) and the exact scaled forward pass in one compiled call
         (:func:`cimodel.hmm.kernels.gauss_score`)."""
         if not self._fusable(X):
