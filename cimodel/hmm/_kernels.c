@@ -1169,6 +1169,83 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
     return PyBool_FromLong(!bad);
 }
 
+/* ------------------------------------------------------------------------- moments of the E-step */
+/* The frame features of one sequence x [L, D] about c [D] (or the origin): x_t - c, then (x_t - c)_d^2 (full = 0) or
+ * the products (x_t - c)_i (x_t - c)_j, i <= j (full = 1) -> feat [L, F]. */
+static void frame_features(int64_t L, int64_t D, int64_t F, int full, const double *x, const double *c, double *feat) {
+    for (int64_t t = 0; t < L; t++) {
+        const double *xt = x + t * D;
+        double *ft = feat + t * F;
+        for (int64_t d = 0; d < D; d++) ft[d] = xt[d] - (c ? c[d] : 0.0);
+        if (full) {
+            int64_t f = D;
+            for (int64_t i = 0; i < D; i++)
+                for (int64_t j = i; j < D; j++) ft[f++] = ft[i] * ft[j];
+        } else {
+            for (int64_t d = 0; d < D; d++) ft[D + d] = ft[d] * ft[d];
+        }
+    }
+}
+
+/* Adds one weighted sequence's moments to its model's sums: post[k] += w gamma_t(k), mom[k, f] += w gamma_t(k)
+ * feat_t(f) (gamma [L, KP], feat [L, F]). State by state, each sum receives the same additions in the same (frame)
+ * order as a loop over frames would give it, and fp-contract is off so that product and sum round separately in
+ * every instance: the sums are the same to the bit. F is a constant in the fixed-size instances (the sums of a
+ * state stay in registers). */
+#define MOMENTS_MAX_F 16
+static inline __attribute__((always_inline)) void moments_impl(int64_t L, int64_t K, int64_t KP, const int64_t F,
+                                                               const double *feat, const double *gamma, double w,
+                                                               double *post, double *mom) {
+    for (int64_t k = 0; k < K; k++) {
+        double acc[MOMENTS_MAX_F];
+        double *row = mom + k * F;
+        for (int64_t f = 0; f < F; f++) acc[f] = row[f];
+        double pk = post[k];
+        for (int64_t t = 0; t < L; t++) {
+            const double gk = w * gamma[t * KP + k];
+            const double *ft = feat + t * F;
+            pk += gk;
+            for (int64_t f = 0; f < F; f++) acc[f] += gk * ft[f];
+        }
+        post[k] = pk;
+        for (int64_t f = 0; f < F; f++) row[f] = acc[f];
+    }
+}
+
+#define DEFINE_MOMENTS(F_)                                                                                        \
+    MULTIVERSION __attribute__((optimize("fp-contract=off", "no-tree-loop-vectorize"))) static void moments_f##F_(                          \
+        int64_t L, int64_t K, int64_t KP, const double *feat, const double *gamma, double w, double *post,         \
+        double *mom) {                                                                                            \
+        moments_impl(L, K, KP, F_, feat, gamma, w, post, mom);                                                    \
+    }
+DEFINE_MOMENTS(2) DEFINE_MOMENTS(4) DEFINE_MOMENTS(5) DEFINE_MOMENTS(6) DEFINE_MOMENTS(8) DEFINE_MOMENTS(9)
+DEFINE_MOMENTS(10) DEFINE_MOMENTS(12) DEFINE_MOMENTS(14) DEFINE_MOMENTS(16)
+
+/* The same sums for any F (the sums of a state in memory). */
+MULTIVERSION __attribute__((optimize("fp-contract=off", "no-tree-loop-vectorize")))
+static void moments_fn(int64_t L, int64_t K, int64_t KP, int64_t F, const double *feat, const double *gamma, double w,
+                       double *post, double *mom) {
+    for (int64_t k = 0; k < K; k++) {
+        double *row = mom + k * F;
+        for (int64_t t = 0; t < L; t++) {
+            const double gk = w * gamma[t * KP + k];
+            post[k] += gk;
+            for (int64_t f = 0; f < F; f++) row[f] += gk * feat[t * F + f];
+        }
+    }
+}
+
+static void add_moments(int64_t L, int64_t K, int64_t KP, int64_t F, const double *feat, const double *gamma, double w,
+                        double *post, double *mom) {
+    switch (F) {
+#define MOMENTS_CASE(F_) case F_: moments_f##F_(L, K, KP, feat, gamma, w, post, mom); break;
+    MOMENTS_CASE(2) MOMENTS_CASE(4) MOMENTS_CASE(5) MOMENTS_CASE(6) MOMENTS_CASE(8) MOMENTS_CASE(9)
+    MOMENTS_CASE(10) MOMENTS_CASE(12) MOMENTS_CASE(14) MOMENTS_CASE(16)
+#undef MOMENTS_CASE
+    default: moments_fn(L, K, KP, F, feat, gamma, w, post, mom);
+    }
+}
+
 /* ------------------------------------------------------------------------- fused Gaussian E-step */
 /* gauss_estep(B, T, D, K, M, X [B, T, D], len [B], owner [B], weight [B], log_start, log_trans, log_end or 0,
  *             means, cov, full, center [M, D] or 0, tol,
@@ -1194,7 +1271,7 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
     const int64_t F = full ? D + D * (D + 1) / 2 : 2 * D; /* moments: x_d, then x_d^2 or x_i x_j (i <= j) */
     fused_t f;
     if (!fused_setup(&f, M, T, D, K, pls, plt, ple, pmean, pcov, full)) return PyErr_NoMemory();
-    double *mom = (double *)calloc((size_t)(M * K * F + F), sizeof(double));
+    double *mom = (double *)calloc((size_t)(M * K * F + T * F), sizeof(double)); /* sums, then features */
     if (!mom) { fused_free(&f); return PyErr_NoMemory(); }
     chains_t cs = f.cs;
     gauss_t gs = f.gs;
@@ -1226,25 +1303,8 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
         for (int64_t k = 0; k < K; k++) s_start[m * K + k] += wq * s.gamma[k];
         for (int64_t i = 0; i < K; i++)
             for (int64_t j = 0; j < K; j++) s_trans[(m * K + i) * K + j] += wq * s.xi[i * KP + j];
-        double *post = s_post + m * K, *mm = mom + m * K * F;
-        for (int64_t t = 0; t < L; t++) {
-            const double *xt = x + t * D;
-            for (int64_t d = 0; d < D; d++) feat[d] = xt[d] - (c ? c[d] : 0.0);
-            if (full) {
-                int64_t f = D;
-                for (int64_t i = 0; i < D; i++)
-                    for (int64_t j = i; j < D; j++) feat[f++] = feat[i] * feat[j];
-            } else {
-                for (int64_t d = 0; d < D; d++) feat[D + d] = feat[d] * feat[d];
-            }
-            const double *gt = s.gamma + t * KP;
-            for (int64_t k = 0; k < K; k++) {
-                const double gk = wq * gt[k];
-                post[k] += gk;
-                double *row = mm + k * F;
-                for (int64_t f = 0; f < F; f++) row[f] += gk * feat[f];
-            }
-        }
+        frame_features(L, D, F, full, x, c, feat);
+        add_moments(L, K, KP, F, feat, s.gamma, wq, s_post + m * K, mom + m * K * F);
     }
     for (int64_t mk = 0; mk < M * K; mk++) {
         const double *row = mom + mk * F;
