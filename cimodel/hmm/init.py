@@ -39,12 +39,12 @@ def hard_assignments(models: Sequence[Any], X: Tensor, lengths: Tensor, owner: T
     t = torch.arange(T, device=dev)
     seg = torch.minimum((t[None, :] * Ks[:, None]) // lengths[:, None], Ks[:, None] - 1)  # [B, T]
     valid = t[None, :] < lengths[:, None]
-    gamma = torch.nn.functional.one_hot(seg, K).to(dt) * valid[..., None]
-    moved = valid[:, 1:]
-    frm, to = seg[:, :-1], seg[:, 1:]
+    gamma = torch.zeros(B, T, K, dtype=dt, device=dev).scatter_(2, seg[..., None], valid[..., None].to(dt))
+    # every step of every sequence, those past its end with weight 0 (no boolean selection: the same sums)
+    moves = w[:, None] * valid[:, 1:].to(dt)
     trans = torch.zeros(B, K, K, dtype=dt, device=dev)
-    idx_b = torch.arange(B, device=dev)[:, None].expand_as(frm)
-    trans.index_put_((idx_b[moved], frm[moved], to[moved]), w[idx_b[moved]], accumulate=True)
+    idx_b = torch.arange(B, device=dev)[:, None].expand(B, T - 1)
+    trans.index_put_((idx_b, seg[:, :-1], seg[:, 1:]), moves, accumulate=True)
     trans = scatter(trans, owner, M)
     # k-means for ergodic models (init only: a per-model loop over scipy is acceptable here)
     for i, m in enumerate(models):
