@@ -257,6 +257,7 @@ def fit_models(
             zero = torch.tensor([n == 0 for n in iters], dtype=torch.bool, device=dev)
             final_stats = stats0 if final_stats is None else stats0.where(zero, final_stats)
         check_finite(params, final_stats)
+        per_model, n_sequences = final_stats.split(), final_stats.weight.tolist()
         for i, m in enumerate(models):
             h = monitors[i].history
             if warn and len(h) >= 2 and tols[i] > float("-inf") and not monitors[i].reached_tol:
@@ -264,8 +265,8 @@ def fit_models(
                             iters[i], h[-1] - h[-2], tols[i])
             letters = "".join(sorted(set(initialised[i]) | (set(m.params) if iters[i] > 0 else set())))
             m.load_stacked_(params, i, letters=letters)
-            m.statistics_ = final_stats.select(i).states(m.n_states).to(dt)
-            m.n_sequences_ = float(final_stats.weight[i])
+            m.statistics_ = per_model[i].states(m.n_states).to(dt)
+            m.n_sequences_ = float(n_sequences[i])
             m.monitor_ = monitors[i]
             m.converged_ = monitors[i].reached_tol
             m.mark_fitted_(letters)

@@ -76,11 +76,12 @@ class SufficientStatistics:
 
     __rmul__ = __mul__
 
-    def select(self, index: int | slice | Tensor) -> "SufficientStatistics":
-        """Statistics of a subset of the stacked models (an int keeps a leading dim of 1)."""
-        if isinstance(index, int):
-            index = slice(index, index + 1)
-        return self._rebuild([v[index] for v in self._counts()], None if self.center is None else self.center[index])
+    def split(self) -> list["SufficientStatistics"]:
+        """The statistics of each stacked model, as ``M`` stacks of one (views, one split per field)."""
+        parts = [v.split(1) for v in self._counts()]
+        M = len(parts[0])
+        centers = [None] * M if self.center is None else self.center.split(1)
+        return [self._rebuild([p[i] for p in parts], centers[i]) for i in range(M)]
 
     def states(self, K: int) -> "SufficientStatistics":
         """The statistics of the first ``K`` states (drops the padding of a batch of models of several sizes)."""
@@ -102,6 +103,9 @@ class SufficientStatistics:
                               for a, b in zip(self._counts(), other._counts())], self.center)
 
     def to(self, dtype: torch.dtype) -> "SufficientStatistics":
+        """The statistics in ``dtype`` (``self`` when they already are)."""
+        if all(v.dtype == dtype for v in self._counts()) and (self.center is None or self.center.dtype == dtype):
+            return self
         return self._rebuild([v.to(dtype) for v in self._counts()], None if self.center is None else self.center.to(dtype))
 
     def is_finite(self) -> bool:
