@@ -168,3 +168,16 @@ def test_float32_score_of_a_long_sequence_does_not_drift(cov):
     assert m32.log_likelihood([x.float()]).dtype == torch.float32
     path32, _ = m32.decode(x.float())
     assert torch.equal(path32, wide.decode(x)[0])
+
+
+def test_a_model_fitted_in_a_batch_keeps_and_saves_only_its_own_statistics(tmp_path):
+    # fit_models used to hand each model views into the batch's statistics: every model kept (and saved) all of them
+    xs = [torch.randn(40, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(i)) for i in range(3)]
+    batch = [GaussianHMM(6, 3, n_iter=2, seed=i) for i in range(20)]
+    fit_models(batch, [xs] * 20)
+    alone = GaussianHMM(6, 3, n_iter=2, seed=0).fit(xs)
+    batch[0].save(tmp_path / "batch.pt")
+    alone.save(tmp_path / "alone.pt")
+    assert (tmp_path / "batch.pt").stat().st_size < 1.2 * (tmp_path / "alone.pt").stat().st_size
+    a, b = batch[0].statistics_.to_dict(), batch[1].statistics_.to_dict()
+    assert all(a[k].untyped_storage().data_ptr() != b[k].untyped_storage().data_ptr() for k in a)

@@ -521,7 +521,7 @@ class BaseHMM(nn.Module):
                 "set": "".join(sorted(self._set)),
             }
             if self._stats is not None:
-                d["stats"] = {k: v.detach().cpu() for k, v in self._stats.to_dict().items()}
+                d["stats"] = {k: v.detach().cpu().clone() for k, v in self._stats.to_dict().items()}  # no views
         return d
 
     @classmethod

@@ -77,10 +77,11 @@ class SufficientStatistics:
     __rmul__ = __mul__
 
     def split(self) -> list["SufficientStatistics"]:
-        """The statistics of each stacked model, as ``M`` stacks of one (views, one split per field)."""
-        parts = [v.split(1) for v in self._counts()]
+        """The statistics of each stacked model, as ``M`` stacks of one (copies: a model fitted in a batch must
+        not keep, and save, the whole batch's tensors)."""
+        parts = [[t.clone() for t in v.split(1)] for v in self._counts()]
         M = len(parts[0])
-        centers = [None] * M if self.center is None else self.center.split(1)
+        centers = [None] * M if self.center is None else [t.clone() for t in self.center.split(1)]
         return [self._rebuild([p[i] for p in parts], centers[i]) for i in range(M)]
 
     def states(self, K: int) -> "SufficientStatistics":
