@@ -24,7 +24,7 @@ from .base import BaseHMM, _plain
 from .emissions import log_emission_cross, log_emission_diag, log_emission_full
 from .init import hard_assignments, initial_transitions, pooled_moments
 from .mstep import Priors, Update, keep
-from .params import StackedChain, check_compatible, common_band, masked_log_softmax, pad_states, scatter
+from .params import CachedCholesky, StackedChain, check_compatible, common_band, masked_log_softmax, pad_states, scatter
 from .records import check_chain, check_common, check_config, check_floor, check_tensor
 from .serialization import CheckpointError
 from .statistics import SufficientStatistics
@@ -36,7 +36,7 @@ FORMAT = "cimodel.GMMHMM"
 
 
 @dataclass
-class StackedGMM(StackedChain):
+class StackedGMM(CachedCholesky, StackedChain):
     """Parameters of ``M`` Gaussian-mixture HMMs (``K`` states, ``C`` components, ``D`` features).
 
     Attributes:
@@ -57,13 +57,6 @@ class StackedGMM(StackedChain):
     log_endprob: Tensor | None = None
     band: int | None = None
     scale_tril: Tensor | None = None
-
-    def cholesky(self) -> Tensor:
-        if self.covariance_type != "full":
-            raise ValueError("cholesky() is for full covariances")
-        if self.scale_tril is None:
-            self.scale_tril = torch.linalg.cholesky(self.covars)
-        return self.scale_tril
 
     def _flat(self) -> tuple[Tensor, Tensor]:
         """Components as states: means ``[M, K C, D]`` and variances / Cholesky factors."""

@@ -122,8 +122,25 @@ class StackedChain:
         return None
 
 
+class CachedCholesky:
+    """The Cholesky factors of a stacked form's matrix covariances (``covars``, ``covariance_type``), computed once
+    into ``scale_tril``: shared by :class:`StackedParams` and :class:`~cimodel.hmm.gmm.StackedGMM`."""
+
+    covars: Tensor
+    covariance_type: str
+    scale_tril: Tensor | None
+
+    def cholesky(self) -> Tensor:
+        """Cholesky factors of ``covars`` (full and tied only), cached."""
+        if not cov.is_full(self.covariance_type):
+            raise ValueError(f"cholesky() is for matrix covariances, these are {self.covariance_type!r}")
+        if self.scale_tril is None:
+            self.scale_tril = torch.linalg.cholesky(self.covars)
+        return self.scale_tril
+
+
 @dataclass
-class StackedParams(StackedChain):
+class StackedParams(CachedCholesky, StackedChain):
     """Parameters of ``M`` Gaussian HMMs with ``K`` states over ``D`` features, stacked along dim 0.
 
     Attributes:
@@ -147,14 +164,6 @@ class StackedParams(StackedChain):
     log_endprob: Tensor | None = None
     band: int | None = None
     scale_tril: Tensor | None = None
-
-    def cholesky(self) -> Tensor:
-        """Cholesky factors ``[M, K, D, D]`` (full and tied only), cached."""
-        if not cov.is_full(self.covariance_type):
-            raise ValueError(f"cholesky() is for matrix covariances, these are {self.covariance_type!r}")
-        if self.scale_tril is None:
-            self.scale_tril = torch.linalg.cholesky(self.covars)
-        return self.scale_tril
 
     def emission_covars(self) -> Tensor:
         """What the emission densities take: variances (spherical, diag) or Cholesky factors (full, tied)."""
