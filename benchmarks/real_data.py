@@ -18,7 +18,9 @@ Data (read from ``../shared/data``; nothing is copied or downloaded):
   ``dollar1-3wr-A`` / ``dollar1-3wr-B`` (three writers x 16 gestures x 4 medium repetitions, 5-fold: the size
   of issue 10's held-out writers; A = s02 s03 s05, B = s06 s08 s09).
 
-Per fold it reports test accuracy of RBCIL (all prototypes, the paper's recall; perceptual prototypes only;
+Per fold it reports test accuracy of RBCIL (``rbcil``: the headline, recognising with the learner's ``recall``
+setting, by default prototypes + WM exemplars; and each mode under its name: ``rbcil_prototypes`` all LTM
+prototypes, the paper's recall; ``rbcil_perceptual`` perceptual prototypes only; ``rbcil_with_exemplars``
 prototypes + exemplars) and of BatchConceptual / BatchPerceptual / BatchBoth; the memory over the stream
 (WM size; exemplars never abstracted = bare WM exemplars at the end, as a share of the training
 demonstrations); perceptual prototypes per concept against its number of variants, and each prototype's purity
@@ -172,7 +174,9 @@ def fold_metrics(split: Split, fr) -> dict[str, Any]:
         "fold": fr.fold,
         "n_train": n_train,
         "n_test": len(fr.test_index),
-        "accuracy": {"rbcil": fr.accuracy["prototypes"], "rbcil_perceptual": fr.accuracy["perceptual"],
+        "recall": fr.recall,
+        "accuracy": {"rbcil": fr.accuracy[fr.recall], "rbcil_prototypes": fr.accuracy["prototypes"],
+                     "rbcil_perceptual": fr.accuracy["perceptual"],
                      "rbcil_with_exemplars": fr.accuracy["prototypes+exemplars"], **fr.baselines},
         "final_wm": fr.wm_sizes[-1],
         "bare_fraction": fr.wm_sizes[-1] / n_train,
@@ -205,8 +209,8 @@ def run_split(split: Split, folds: list[int] | None, options: dict[str, Any], se
         m = fold_metrics(split, exp.folds[0])
         out.append(m)
         a = m["accuracy"]
-        log(f"  {split.name} fold {f + 1}: rbcil {a['rbcil']:.3f} (perc {a['rbcil_perceptual']:.3f}, +ex "
-            f"{a['rbcil_with_exemplars']:.3f}) | batch c {a.get('batch_conceptual', float('nan')):.3f} "
+        log(f"  {split.name} fold {f + 1}: rbcil ({m['recall']}) {a['rbcil']:.3f} (protos {a['rbcil_prototypes']:.3f}, "
+            f"perc {a['rbcil_perceptual']:.3f}, +ex {a['rbcil_with_exemplars']:.3f}) | batch c {a.get('batch_conceptual', float('nan')):.3f} "
             f"p {a.get('batch_perceptual', float('nan')):.3f} b {a.get('batch_both', float('nan')):.3f} | "
             f"bare {m['bare_fraction']:.2f} protos {sum(m['perceptual_per_concept'].values())}"
             f"/{sum(m['variants_per_concept'].values())} +-1 {m['count_within_1']} purity>=0.9 "
@@ -220,7 +224,7 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         for k, v in r["accuracy"].items():
             acc[k].append(v)
     return {
-        "split": name, "folds": [r["fold"] + 1 for r in rows],
+        "split": name, "folds": [r["fold"] + 1 for r in rows], "recall": sorted({r["recall"] for r in rows}),
         "accuracy": {k: (float(np.mean(v)), float(np.std(v))) for k, v in acc.items()},
         "bare_fraction": float(np.mean([r["bare_fraction"] for r in rows])),
         "perceptual_total": [sum(r["perceptual_per_concept"].values()) for r in rows],
@@ -233,15 +237,16 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def print_table(summaries: list[dict[str, Any]], log: Callable[[str], None] = print) -> None:
-    log("| split | folds | RBCIL | perceptual only | +exemplars | batch conceptual | batch perceptual | batch both "
-        "| RBCIL - batch perc. | bare WM | protos / variants | concepts with variants +-1 | protos purity>=0.9 "
-        "| ms/demo |")
-    log("|" + "---|" * 14)
+    log("| split | folds | RBCIL (recall) | all prototypes | perceptual only | +exemplars | batch conceptual "
+        "| batch perceptual | batch both | RBCIL - batch perc. | bare WM | protos / variants "
+        "| concepts with variants +-1 | protos purity>=0.9 | ms/demo |")
+    log("|" + "---|" * 15)
     for s in summaries:
         a = s["accuracy"]
         f = lambda k: f"{a[k][0]:.3f} +- {a[k][1]:.3f}" if k in a else "-"
         gap = a["rbcil"][0] - a["batch_perceptual"][0] if "batch_perceptual" in a else float("nan")
-        log(f"| {s['split']} | {','.join(map(str, s['folds']))} | {f('rbcil')} | {f('rbcil_perceptual')} | "
+        log(f"| {s['split']} | {','.join(map(str, s['folds']))} | {f('rbcil')} ({', '.join(s['recall'])}) | "
+            f"{f('rbcil_prototypes')} | {f('rbcil_perceptual')} | "
             f"{f('rbcil_with_exemplars')} | {f('batch_conceptual')} | {f('batch_perceptual')} | {f('batch_both')} | "
             f"{gap:+.3f} | {s['bare_fraction']:.2f} | {sum(s['perceptual_total'])}/{sum(s['variants_total'])} | "
             f"{s['count_within_1']:.2f} | {s['share_pure']:.2f} (min {s['min_purity']:.2f}) | {s['ms_per_demo']:.0f} |")

@@ -23,21 +23,40 @@ import torch
 
 from cimodel.hmm.records import MAX_FEATURES, MAX_ITER, MAX_STATES
 
-__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING"]
+__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING", "RecallMode",
+           "RECALL_MODES", "check_recall_mode"]
 
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
 """The parameter dtypes a learner may use, by name."""
+
+RecallMode = Literal["prototypes", "perceptual", "prototypes+exemplars"]
+RECALL_MODES: tuple[str, ...] = ("prototypes", "perceptual", "prototypes+exemplars")
+"""The model sets recognition (Sec. IV-D, eqs. 2-3) can score, :attr:`LearnerConfig.recall`: all LTM prototypes
+(the paper), the perceptual prototypes only, or the LTM prototypes and the WM exemplars (Sec. V-A3, Fig. 8a).
+Defined here, not in :mod:`cimodel.recall`, because that module imports :mod:`cimodel.memory`, which imports this
+one; :mod:`cimodel.recall` re-exports both names."""
+
+
+def check_recall_mode(mode: Any) -> RecallMode:
+    """``mode`` if it is one of :data:`RECALL_MODES`.
+
+    Raises:
+        ValueError: naming the unknown mode and the known ones.
+    """
+    if not isinstance(mode, str) or mode not in RECALL_MODES:
+        raise ValueError(f"unknown recognition mode {mode!r}; expected one of {RECALL_MODES}")
+    return mode  # type: ignore[return-value]
 
 _CHOICES: dict[str, tuple[Any, ...]] = {
     "covariance_type": ("diag", "full"), "topology": ("left-right", "ergodic"),
     "update_mode": ("overweight", "retrain"), "ll_min_mode": ("raw", "per_frame"),
     "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
-    "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"),
+    "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"), "recall": RECALL_MODES,
 }
 PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
-    "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None,
+    "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None, "recall": "prototypes",
 }
 """The paper's literal reading of every point where the defaults are our measured choice (benchmarks/README.md,
 "Real recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``."""
@@ -100,6 +119,11 @@ class LearnerConfig:
             prototypes (lines 7-8 with the same test) before clustering what is left.
         reservoir: at most this many sequences kept per prototype for ll_min, refits and merges, a uniform
             reservoir sample of what it encodes (None: keep them all, the paper).
+        recall: the models recognition scores (Sec. IV-D, eqs. 2-3; :data:`RECALL_MODES`) when ``recognize`` /
+            ``recognize_batch`` and the experiments get no explicit ``using``: ``"prototypes"`` (all LTM
+            prototypes, the paper), ``"perceptual"`` (perceptual prototypes only) or ``"prototypes+exemplars"``
+            (LTM prototypes and WM exemplars, the default: closer to batch HMMs on real speech, at twice the HMMs
+            scored per test sequence; README "Choices").
         seed: seeds every HMM initialisation and distance sample of the learner.
         dtype: ``"float64"`` or ``"float32"`` (a ``torch.dtype`` is accepted and stored by name).
     """
@@ -130,6 +154,7 @@ class LearnerConfig:
     refit_growth: float = 1.25
     reabsorb: bool = True
     reservoir: int | None = 30
+    recall: RecallMode = "prototypes+exemplars"
     seed: int = 0
     dtype: str = "float64"
 

@@ -33,6 +33,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from cimodel.config import check_recall_mode
 from cimodel.recall import RecallMode, recognize_batch
 
 __all__ = ["FusedRecognition", "MultimodalRecognizer", "fuse_scores", "recognition_confidence", "MISSING_RULES",
@@ -92,7 +93,11 @@ class MultimodalRecognizer:
         learners: modality name -> a trained learner (``RBCIL``/``EBCIL``) of that modality.
         concept_labels: modality name -> {learner concept id -> shared concept label}. Missing modalities
             use each concept's ``label`` (an error if a concept has none).
-        using: which of each memory's HMMs recognise (``"prototypes"``, the paper's default).
+        using: which of each memory's HMMs recognise (:data:`~cimodel.config.RECALL_MODES`); None (default): each
+            modality's learner its own setting ``config.recall``. Eq. 24 sums one term per modality, each the
+            best of that modality's models, so modalities whose learners recall differently fuse without
+            conflict (e.g. a paper-reading learner, ``"prototypes"``, beside a default one,
+            ``"prototypes+exemplars"``).
         missing: the eq. 24 term of a concept a modality has no prototype of (:func:`fuse_scores`).
     """
 
@@ -100,11 +105,13 @@ class MultimodalRecognizer:
         self,
         learners: Mapping[str, object],
         concept_labels: Mapping[str, Mapping[int, Hashable]] | None = None,
-        using: RecallMode = "prototypes",
+        using: RecallMode | None = None,
         missing: MissingRule = "worst",
     ) -> None:
         if not learners:
             raise ValueError("MultimodalRecognizer needs at least one modality's learner")
+        if using is not None:
+            check_recall_mode(using)
         if missing not in MISSING_RULES:
             raise ValueError(f"unknown missing-term rule {missing!r}; expected one of {MISSING_RULES}")
         self.learners = dict(learners)
@@ -127,6 +134,10 @@ class MultimodalRecognizer:
     def modalities(self) -> list[str]:
         return list(self.learners)
 
+    def mode_of(self, name: str) -> RecallMode:
+        """The recall mode modality ``name`` recognises with: ``using``, else its learner's ``config.recall``."""
+        return self.using if self.using is not None else self.learners[name].config.recall
+
     def modality_terms(self, name: str, sequences: Sequence[torch.Tensor]) -> list[dict[Hashable, float]]:
         """Per-item ``{key: max_lambda log P(x|lambda) / T}`` for one modality (one batched bank call)."""
         if name not in self.learners:
@@ -136,7 +147,7 @@ class MultimodalRecognizer:
             seqs = [learner.validate(s) for s in sequences]
         except ValueError as exc:
             raise ValueError(f"modality {name!r}: {exc}") from None
-        recs = recognize_batch(learner.memory, seqs, using=self.using)
+        recs = recognize_batch(learner.memory, seqs, using=self.mode_of(name))
         keys = self.concept_labels[name]
         out = []
         for seq, rec in zip(seqs, recs):

@@ -6,7 +6,9 @@ batch baselines (:mod:`cimodel.baselines`) and Algorithm 1's line-1 ranking all 
 
 Recognition scores sequences against a set of the memory's HMMs in ONE batched :class:`HMMBank` call:
 ``using="prototypes"`` (all LTM prototypes, the paper's choice), ``"perceptual"`` (perceptual prototypes
-only) or ``"prototypes+exemplars"`` (LTM and WM, Sec. V-A3). Eq. 2 takes, per concept, the best of its models;
+only) or ``"prototypes+exemplars"`` (LTM and WM, Sec. V-A3). A memory has no setting of its own, so the functions
+here take ``using`` explicitly; the learners default it to their :attr:`LearnerConfig.recall
+<cimodel.config.LearnerConfig>`. Eq. 2 takes, per concept, the best of its models;
 eq. 3 the best concept. Regeneration uses the winning perceptual prototype's generalised trajectory, else the
 concept's stored motor program a_y.
 """
@@ -18,11 +20,9 @@ from typing import Hashable, Literal, Sequence
 
 import torch
 
+from cimodel.config import RECALL_MODES, RecallMode, check_recall_mode
 from cimodel.hmm import HMMBank
 from cimodel.memory import ConceptMemory, ModelRef
-
-RecallMode = Literal["prototypes", "perceptual", "prototypes+exemplars"]
-RECALL_MODES = ("prototypes", "perceptual", "prototypes+exemplars")
 
 __all__ = ["RecallMode", "RECALL_MODES", "Recognition", "Regeneration", "candidates", "score_matrix",
            "best_per_concept", "recognize_scores", "recognize_batch", "regenerate"]
@@ -58,14 +58,13 @@ class Regeneration:
     model: ModelRef | None
 
 
-def candidates(memory: ConceptMemory, using: RecallMode = "prototypes") -> list[tuple[ModelRef, int, object]]:
-    """(ref, concept, model) of the HMMs used for recognition, in a fixed order (LTM then WM, by id).
+def candidates(memory: ConceptMemory, using: RecallMode) -> list[tuple[ModelRef, int, object]]:
+    """(ref, concept, model) of the HMMs mode ``using`` recognises with, in a fixed order (LTM then WM, by id).
 
     Raises:
         ValueError: an unknown ``using``.
     """
-    if using not in RECALL_MODES:
-        raise ValueError(f"unknown recognition mode {using!r}; expected one of {RECALL_MODES}")
+    check_recall_mode(using)
     out = []
     for p in sorted(memory.ltm, key=lambda p: p.id):
         if using != "perceptual" or p.kind == "perceptual":
@@ -138,15 +137,18 @@ def recognize_scores(ll: torch.Tensor, refs: Sequence[ModelRef], concepts: Seque
 def recognize_batch(
     memory: ConceptMemory,
     sequences: Sequence[torch.Tensor],
-    using: RecallMode = "prototypes",
+    using: RecallMode,
     bank: HMMBank | None = None,
 ) -> list[Recognition]:
-    """Recognise every sequence (already validated) with eqs. 2-3 over ONE [N, M] bank call."""
+    """Recognise every sequence (already validated) with eqs. 2-3 over ONE [N, M] bank call of the models of
+    mode ``using`` (:func:`candidates`)."""
     cands = candidates(memory, using)
     if not cands:
         return [Recognition(None, None, float("-inf"), {}, {}) for _ in sequences]
     ll = score_matrix([c[2] for c in cands], sequences, bank=bank)  # [N, M]
     return recognize_scores(ll, [c[0] for c in cands], [c[1] for c in cands], order=sorted({c[1] for c in cands}))
+
+
 def _length_of(sequences: Sequence[torch.Tensor]) -> int:
     return max(2, int(round(sum(int(s.shape[0]) for s in sequences) / len(sequences))))
 

@@ -56,6 +56,7 @@ def _learn(stream, **kw) -> tuple[RBCIL, SimulatedTeacher]:
     ("refit_growth", 0.9), ("refit_growth", float("inf")), ("refit_growth", "1.5"), ("refit_growth", True),
     ("reabsorb", 1), ("reabsorb", "yes"), ("reabsorb", None),
     ("reservoir", 1), ("reservoir", 0), ("reservoir", -5), ("reservoir", 2.5), ("reservoir", True), ("reservoir", "30"),
+    ("recall", "exemplars"), ("recall", "Prototypes"), ("recall", None), ("recall", 1), ("recall", ("prototypes",)),
 ])
 def test_bad_option_values_are_rejected_naming_the_option(name, bad):
     with pytest.raises(ValueError, match=name):
@@ -68,11 +69,73 @@ def test_paper_reading_is_one_call_away():
     cfg = LearnerConfig.paper(2, k_cutoff=0.9)
     assert all(getattr(cfg, k) == v for k, v in PAPER_READING.items())
     assert cfg.k_cutoff == 0.9
+    assert cfg.recall == "prototypes" and LearnerConfig(2).recall == "prototypes+exemplars"
     base = LearnerConfig(4, n_states=5)
     assert LearnerConfig.paper(base).n_states == 5 and LearnerConfig.paper(base).absorb_test == "ll_min"
     # the defaults differ from the literal reading on every listed point except ll_min_mode="per_frame" too
     default = LearnerConfig(2)
     assert [k for k, v in PAPER_READING.items() if getattr(default, k) == v] == []
+
+
+# --------------------------------------------------------------------------------------------- recall
+def _exemplar_only_concept():
+    """A learner whose concept A has a perceptual prototype and whose concept B only a WM exemplar (no conceptual
+    prototypes), and a new demonstration of B."""
+    strokes = _stream({"stroke": "B"}, 2, seed=2)
+    learner, teacher = _learn(_stream({"arc": "A"}, 10, seed=1) + strokes[:1], conceptual_prototypes=False)
+    b = next(c for c, label in teacher.concept_labels.items() if label == "B")
+    assert not learner.memory.ltm.of_concept(b) and learner.memory.wm.of_concept(b)
+    assert learner.memory.ltm.perceptual()
+    return learner, b, strokes[1][0]
+
+
+def test_recall_setting_is_the_default_of_recognition_and_using_overrides_it():
+    learner, b, x = _exemplar_only_concept()
+    assert learner.config.recall == "prototypes+exemplars"
+    assert learner.recognize(x).concept == b  # only its WM exemplar can recognise B
+    assert [r.concept for r in learner.recognize_batch([x, x])] == [b, b]
+    assert learner.recognize(x, using="prototypes").concept != b  # the explicit keyword wins
+    paper = RBCIL(learner.config.replace(recall="prototypes"))
+    paper.memory = learner.memory
+    assert paper.recognize(x).concept != b and paper.recognize(x, using="prototypes+exemplars").concept == b
+    with pytest.raises(ValueError, match="recognition mode"):
+        learner.recognize(x, using="exemplars")
+
+
+def test_recall_setting_reaches_the_experiments_and_fusion():
+    from cimodel.experiments.protocol import evaluate, predict_labels
+    from cimodel.fusion import MultimodalRecognizer
+
+    learner, b, x = _exemplar_only_concept()
+    labels = {c: f"c{c}" for c in learner.memory.concepts}
+    assert predict_labels(learner, labels, [x]) == [labels[b]]
+    assert predict_labels(learner, labels, [x], using="prototypes") != [labels[b]]
+    ev = evaluate(learner, labels, [x], [labels[b]])
+    assert list(ev.accuracy) == ["prototypes+exemplars", "prototypes", "perceptual"]  # the headline first
+    assert ev.accuracy == {"prototypes+exemplars": 1.0, "prototypes": 0.0, "perceptual": 0.0}
+    i = ev.labels.index(labels[b])
+    assert ev.confusion[i, i] == 1  # the confusion matrix is the headline's
+    fused = MultimodalRecognizer({"v": learner}, concept_labels={"v": labels})
+    assert fused.recognize({"v": x}).concept == labels[b]
+    assert MultimodalRecognizer({"v": learner}, concept_labels={"v": labels},
+                                using="prototypes").recognize({"v": x}).concept != labels[b]
+    with pytest.raises(ValueError, match="recognition mode"):
+        MultimodalRecognizer({"v": learner}, concept_labels={"v": labels}, using="all")
+
+
+def test_learner_file_without_recall_loads_with_the_default(tmp_path):
+    learner, b, x = _exemplar_only_concept()
+    path = tmp_path / "old.pt"
+    learner.save(str(path))
+    payload = torch.load(path, weights_only=True)
+    del payload["config"]["recall"]  # a file written before the setting existed
+    torch.save(payload, path)
+    old = RBCIL.load(str(path))
+    assert old.config.recall == "prototypes+exemplars" and old.recognize(x).concept == b
+    paper = learner.config.replace(recall="prototypes")
+    learner.config = paper
+    learner.save(str(path))
+    assert RBCIL.load(str(path)).config.recall == "prototypes"
 
 
 # --------------------------------------------------------------------------------------------- clustering

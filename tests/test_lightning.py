@@ -220,11 +220,13 @@ def test_finetuning_lowers_training_cross_entropy(fold_run):
     assert res["final_ce"] <= res["initial_ce"] - 0.05  # training clearly helps the training objective
     assert res["final_ce"] == pytest.approx(min(res["ce_history"]))
     assert res["n_prototypes"] == module.learner.memory.ltm_size and res["n_train"] == len(dm.train_indices)
+    assert res["using"] == module.learner.config.recall == "prototypes+exemplars"  # the learner's recall models
+    assert res["n_exemplars"] == module.learner.memory.wm_size
     for m in tuner.bank.models:  # structural zeros of the left-right models and the covariance floor hold
         assert np.all(m.transmat_[~m.trans_mask.numpy()] == 0) and np.all(m.startprob_[1:] == 0)
         assert float(m.variances().detach().min()) >= m.min_covar * (1 - 1e-9)
-    assert any(not torch.equal(m.means, module.learner.memory.ltm[pid].model.means)
-               for pid, m in zip(tuner.prototype_ids, tuner.bank.models))
+    assert any(not torch.equal(m.means, module.learner.memory.model(ref).model.means)
+               for ref, m in zip(tuner.model_refs, tuner.bank.models))
     for p in module.learner.memory.ltm:  # the learner itself is untouched
         assert torch.equal(p.model.means, before[p.id])
     tuned = tuner.finetuned_learner()
@@ -245,8 +247,12 @@ def test_finetuner_logsumexp_and_errors(fold_run):
         DiscriminativeFineTuner(module.learner, module.observed[:-1])
     with pytest.raises(ValueError, match="reduce"):
         DiscriminativeFineTuner(module.learner, module.observed, reduce="mean")
-    with pytest.raises(ValueError, match="no prototypes"):
+    with pytest.raises(ValueError, match="no model"):
         DiscriminativeFineTuner(learner(), [])
+    with pytest.raises(ValueError, match="recognition mode"):
+        DiscriminativeFineTuner(module.learner, module.observed, using="exemplars")
+    only_ltm = DiscriminativeFineTuner(module.learner, module.observed, using="perceptual")
+    assert {ref.kind for ref in only_ltm.model_refs} == {"perceptual"}
     with torch.no_grad():
         tuner.bank.models[0].means.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="non-finite"):

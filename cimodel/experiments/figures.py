@@ -18,6 +18,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from cimodel.config import RECALL_MODES  # noqa: E402
 from cimodel.distance import symmetric_distance_matrix  # noqa: E402
 
 from .fusion_runs import FusionResult  # noqa: E402
@@ -320,11 +321,12 @@ def _bars(ax, groups: Sequence[str], series: Sequence[tuple[str, Sequence[float]
 
 def plot_hmm_types(exps: Sequence[ExperimentResult], path: str | Path,
                    names: Sequence[str] | None = None) -> str:
-    """Fig. 8: (a) accuracy by the HMMs used for recognition, (b) their number, (c) against the batch baselines,
-    for every experiment given (Scenario 1's modalities and Scenario 2; ``names`` for the legend). Bars: mean over
+    """Fig. 8: (a) accuracy by the HMMs used for recognition, (b) their number, (c) the headline (each fold's
+    :attr:`~.protocol.FoldResult.recall`, the learners' ``config.recall``) against the batch baselines, for every
+    experiment given (Scenario 1's modalities and Scenario 2; ``names`` for the legend). Bars: mean over
     folds; error bars: std."""
     names = list(names) if names is not None else [e.name for e in exps]
-    modes = list(exps[0].folds[0].accuracy)
+    modes = [m for m in RECALL_MODES if m in exps[0].folds[0].accuracy]  # the paper's order, whatever the headline
     bases = [b for b in exps[0].folds[0].baselines if all(b in e.folds[0].baselines for e in exps)]
     fig, axes = plt.subplots(1, 3 if bases else 2, figsize=(14 if bases else 9.5, 4.1))
     mode_names = [m.replace("+", "\n+ ") for m in modes]
@@ -339,7 +341,7 @@ def plot_hmm_types(exps: Sequence[ExperimentResult], path: str | Path,
     _bars(axes[1], mode_names, nm, "number of HMMs", "(b) number of HMMs")
     if bases:
         groups = ["incremental\n(RBCIL / EBCIL)"] + [b.replace("batch_", "batch\n") for b in bases]
-        vals = [(n, *zip(*([stat(e, lambda f: f.accuracy[modes[0]])] +
+        vals = [(n, *zip(*([stat(e, lambda f: f.accuracy[f.recall])] +
                            [stat(e, lambda f, b=b: f.baselines[b]) for b in bases]))) for n, e in zip(names, exps)]
         _bars(axes[2], groups, vals, "test accuracy", "(c) against batch training (Sec. V-A3)", (0, 1.08))
     handles, labels = axes[0].get_legend_handles_labels()

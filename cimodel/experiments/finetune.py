@@ -1,6 +1,7 @@
-"""Discriminative fine-tuning of a learner's prototypes through a Lightning ``Trainer`` (a use of the
-differentiable HMMs): :class:`DiscriminativeFineTuner` and :func:`finetune_and_compare`, which reports it
-against the plain learner on the same fold (the reproduction does this for the visual folds).
+"""Discriminative fine-tuning of the models a learner recognises with (its prototypes, and its WM exemplars under
+the default ``recall`` setting) through a Lightning ``Trainer`` (a use of the differentiable HMMs):
+:class:`DiscriminativeFineTuner` and :func:`finetune_and_compare`, which reports it against the plain learner on
+the same fold (the reproduction does this for the visual folds).
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from cimodel.experiments.protocol import concept_labels as protocol_concept_labe
 from cimodel.experiments.protocol import predict_labels
 from cimodel.hmm import HMMBank
 from cimodel.learners import ConceptLearner
+from cimodel.memory import ModelRef
+from cimodel.recall import candidates
 
 __all__ = ["DiscriminativeFineTuner", "finetune_and_compare"]
 
@@ -26,52 +29,55 @@ Label = Hashable
 
 
 class DiscriminativeFineTuner(L.LightningModule):
-    """Gradient fine-tuning of a learner's LTM prototypes on concept labels (a use of the differentiable HMM).
+    """Gradient fine-tuning of the models a learner recognises with on concept labels (a use of the
+    differentiable HMM).
 
-    The prototypes' :class:`~cimodel.hmm.GaussianHMM` are *copied* into an :class:`~cimodel.hmm.HMMBank`
-    (trainable ``nn.Module``); the learner is not changed. Concept logits (eq. 2 made per frame):
+    The models are those of recall mode ``using`` (:func:`cimodel.recall.candidates`; None: the learner's
+    ``config.recall``): all LTM prototypes, the perceptual ones, or the LTM prototypes and the WM exemplars (the
+    default setting), so that the fine-tuned models are exactly the ones recognition scores. Their
+    :class:`~cimodel.hmm.GaussianHMM` are *copied* into an :class:`~cimodel.hmm.HMMBank` (trainable
+    ``nn.Module``); the learner is not changed. Concept logits (eq. 2 made per frame):
 
     ``logit_y(x) = reduce_{lambda in q_y} log P(x | lambda) / T``, ``reduce`` = ``"max"`` (eq. 2; at step 0
-    the predictions are exactly the learner's recall) or ``"logsumexp"`` (a soft max: every prototype of the
-    concept gets gradient).
+    the predictions are exactly the learner's recall in that mode) or ``"logsumexp"`` (a soft max: every model of
+    the concept gets gradient).
 
     Targets: the concept each training demonstration ended in (``learner.history[i].concept``, so
     ``train_sequences`` must be the learner's observations in order); demonstrations whose concept has no
-    prototype are left out (counted in :attr:`n_dropped`). Loss: cross-entropy; Adam. Structural zeros of
+    model are left out (counted in :attr:`n_dropped`). Loss: cross-entropy; Adam. Structural zeros of
     left-right models stay zero (masked logits); covariances are floored at each model's ``min_covar`` after
     every step. Any non-finite log-likelihood raises ``FloatingPointError``. The parameters with the lowest
     full-training-set cross-entropy seen (including the initial ones) are kept at the end of training.
     """
 
     def __init__(self, learner: ConceptLearner, train_sequences: Sequence[torch.Tensor], *, lr: float = 5e-2,
-                 reduce: str = "max", using: str = "prototypes", batch_size: int | None = None, seed: int = 0) -> None:
+                 reduce: str = "max", using: str | None = None, batch_size: int | None = None, seed: int = 0) -> None:
         super().__init__()
         if reduce not in ("max", "logsumexp"):
             raise ValueError(f"reduce must be 'max' or 'logsumexp', got {reduce!r}")
-        if using not in ("prototypes", "perceptual"):
-            raise ValueError(f"using must be 'prototypes' or 'perceptual', got {using!r}")
+        using = learner.recall_mode(using)
         if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
             raise ValueError(f"lr must be a positive number, got {lr!r}")
-        protos = [p for p in sorted(learner.memory.ltm, key=lambda p: p.id) if using == "prototypes" or p.kind == "perceptual"]
-        if not protos:
-            raise ValueError(f"the learner's LTM holds no {using} to fine-tune")
+        models = candidates(learner.memory, using)  # (ref, concept, model), LTM then WM
+        if not models:
+            raise ValueError(f"the learner's memory holds no model of recall mode {using!r} to fine-tune")
         seqs = list(train_sequences)
         if len(seqs) != len(learner.history):
             raise ValueError(f"{len(seqs)} training sequences but the learner observed {len(learner.history)}; pass "
                              "its observations in order")
         self.learner, self.lr, self.reduce, self.using, self.seed = learner, float(lr), reduce, using, int(seed)
-        self.prototype_ids = [p.id for p in protos]
-        self.bank = HMMBank([p.model.clone() for p in protos])
-        self.concepts: list[int] = sorted({p.concept for p in protos})
+        self.model_refs: list[ModelRef] = [ref for ref, _, _ in models]
+        self.bank = HMMBank([model.clone() for _, _, model in models])
+        self.concepts: list[int] = sorted({concept for _, concept, _ in models})
         col = {y: c for c, y in enumerate(self.concepts)}
-        member = torch.zeros(len(self.concepts), len(protos), dtype=torch.bool)
-        for m, p in enumerate(protos):
-            member[col[p.concept], m] = True
+        member = torch.zeros(len(self.concepts), len(models), dtype=torch.bool)
+        for m, (_, concept, _) in enumerate(models):
+            member[col[concept], m] = True
         self.register_buffer("membership", member)
         keep = [i for i, r in enumerate(learner.history) if r.concept in col]
         self.n_dropped = len(seqs) - len(keep)
         if not keep:
-            raise ValueError("no training demonstration ended in a concept with a prototype")
+            raise ValueError("no training demonstration ended in a concept with a model to fine-tune")
         self.train_x = [learner.validate(seqs[i]) for i in keep]
         self.train_y = torch.tensor([col[learner.history[i].concept] for i in keep], dtype=torch.long)
         self.batch_size = len(keep) if batch_size is None else int(batch_size)
@@ -100,11 +106,17 @@ class DiscriminativeFineTuner(L.LightningModule):
         seqs = [self.learner.validate(s) for s in sequences]
         return [self.concepts[int(c)] for c in self(seqs).argmax(-1)]
 
+    @property
+    def n_prototypes(self) -> int:
+        """LTM prototypes among the fine-tuned models (the rest are WM exemplars)."""
+        return sum(ref.kind != "exemplar" for ref in self.model_refs)
+
     def finetuned_learner(self) -> ConceptLearner:
-        """A deep copy of the learner whose prototypes are the fine-tuned models (for recall/regeneration)."""
+        """A deep copy of the learner whose prototypes (and exemplars) are the fine-tuned models (for
+        recall/regeneration)."""
         out = copy.deepcopy(self.learner)
-        for pid, m in zip(self.prototype_ids, self.bank.models):
-            out.memory.ltm[pid].model = copy.deepcopy(m)
+        for ref, m in zip(self.model_refs, self.bank.models):
+            out.memory.model(ref).model = copy.deepcopy(m)
         out.memory.touch()
         return out
 
@@ -150,9 +162,10 @@ class DiscriminativeFineTuner(L.LightningModule):
 def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
                          test: tuple[Sequence[torch.Tensor], Sequence[Label]], *,
                          concept_labels: Mapping[int, Label] | None = None, epochs: int = 20, lr: float = 5e-2,
-                         reduce: str = "max", using: str = "prototypes", batch_size: int | None = None, seed: int = 0,
+                         reduce: str = "max", using: str | None = None, batch_size: int | None = None, seed: int = 0,
                          return_tuner: bool = False, **trainer_kwargs: Any) -> dict[str, Any]:
-    """Fine-tune ``learner``'s prototypes through an ``L.Trainer`` and compare with the plain learner on ``test``.
+    """Fine-tune the models ``learner`` recognises with through an ``L.Trainer`` and compare with the plain learner
+    on ``test``, both in recall mode ``using`` (None: the learner's ``config.recall``).
 
     Args:
         learner: a trained learner (unchanged).
@@ -164,8 +177,9 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
 
     Returns ``plain_accuracy`` (eqs. 2-3 with the learner's models), ``initial_accuracy`` (the fine-tuner before
     training: equals plain with ``reduce="max"`` up to ties), ``finetuned_accuracy``, ``initial_ce``,
-    ``final_ce`` (of the kept parameters), ``ce_history`` (per epoch, first = initial), ``n_prototypes``,
-    ``n_train``, ``n_train_dropped``, and the settings; ``tuner`` with ``return_tuner=True``.
+    ``final_ce`` (of the kept parameters), ``ce_history`` (per epoch, first = initial), ``n_prototypes`` and
+    ``n_exemplars`` (the fine-tuned LTM prototypes and WM exemplars), ``n_train``, ``n_train_dropped``, and the
+    settings (``using``: the mode actually used); ``tuner`` with ``return_tuner=True``.
     """
     test_x, test_y = list(test[0]), list(test[1])
     if len(test_x) != len(test_y) or not test_x:
@@ -173,6 +187,7 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"epochs must be a positive int, got {epochs!r}")
     keys = dict(concept_labels) if concept_labels is not None else protocol_concept_labels(learner)
+    using = learner.recall_mode(using)
     plain = predict_labels(learner, keys, test_x, using=using)
     tuner = DiscriminativeFineTuner(learner, train, lr=lr, reduce=reduce, using=using, batch_size=batch_size, seed=seed)
     initial = [keys[c] for c in tuner.predict_concepts(test_x)]
@@ -187,7 +202,7 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
     out: dict[str, Any] = dict(
         plain_accuracy=acc(plain), initial_accuracy=acc(initial), finetuned_accuracy=acc(tuned),
         initial_ce=tuner.ce_history[0], final_ce=tuner.cross_entropy(), ce_history=list(tuner.ce_history),
-        n_prototypes=len(tuner.prototype_ids), n_train=len(tuner.train_x), n_train_dropped=tuner.n_dropped,
+        n_prototypes=tuner.n_prototypes, n_exemplars=len(tuner.model_refs) - tuner.n_prototypes, n_train=len(tuner.train_x), n_train_dropped=tuner.n_dropped,
         reduce=reduce, epochs=epochs, lr=lr, using=using)
     if return_tuner:
         out["tuner"] = tuner

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from cimodel.config import RecallMode
 from cimodel.fusion import MissingRule, MultimodalRecognizer, recognition_confidence
 
 from .protocol import ExperimentResult
@@ -43,12 +44,13 @@ class FusionResult:
 
 
 def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequence[str]] | None = None, *,
-               using: str = "prototypes", missing: MissingRule = "worst") -> FusionResult:
+               using: RecallMode | None = None, missing: MissingRule = "worst") -> FusionResult:
     """Recognise the test demonstrations of every fold with eqs. 24-25 over modality combinations.
 
     The experiments must come from the same dataset and folds (they do when :func:`run_experiment` ran on
     one :class:`Dataset` with one seed): the same test demonstration is then perceived in every modality.
-    ``using`` and ``missing`` are :class:`~cimodel.fusion.MultimodalRecognizer`'s.
+    ``using`` and ``missing`` are :class:`~cimodel.fusion.MultimodalRecognizer`'s (``using`` None: each modality's
+    learners recall with their own ``config.recall``).
     """
     names = list(experiments)
     if combos is None:

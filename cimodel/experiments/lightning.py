@@ -211,7 +211,8 @@ class ConceptLearningModule(L.LightningModule):
         learner: a fresh (or partly trained) :class:`RBCIL` or :class:`EBCIL`.
         teacher: RBCIL's teacher (default: a new :class:`SimulatedTeacher`); unused by EBCIL, which observes the
             batch's ``effect`` (or its ``label`` when there is none).
-        using: recognition models (``"prototypes"``: the paper's choice, ``"perceptual"``, ``"prototypes+exemplars"``).
+        using: recognition models (``"prototypes"``: the paper's choice, ``"perceptual"``, ``"prototypes+exemplars"``);
+            None (default): the learner's setting ``config.recall``.
         concept_label_of: maps a test item's label to the label its concept carries (EBCIL concepts carry the
             effect labels they were founded with: e.g. ``scenario2.effect_label``); default identity.
 
@@ -219,21 +220,21 @@ class ConceptLearningModule(L.LightningModule):
     :attr:`observed` holds the training sequences in the order the learner saw them.
     """
 
-    def __init__(self, learner: ConceptLearner, teacher: SimulatedTeacher | None = None, using: str = "prototypes",
+    def __init__(self, learner: ConceptLearner, teacher: SimulatedTeacher | None = None, using: str | None = None,
                  concept_label_of: Callable[[Label], Label] | None = None) -> None:
         super().__init__()
         if not isinstance(learner, ConceptLearner):
             raise ValueError(f"learner must be an RBCIL or EBCIL, got {type(learner).__name__}")
         if isinstance(learner, RBCIL) and teacher is None:
             teacher = SimulatedTeacher()
-        self.learner, self.teacher, self.using = learner, teacher, using
+        self.learner, self.teacher, self.using = learner, teacher, learner.recall_mode(using)
         self.concept_label_of = concept_label_of
         self.automatic_optimization = False
         self.observed: list[torch.Tensor] = []
         self.test_true: list[Label] = []
         self.test_predicted: list[Label | None] = []
         self.test_index: list[int] = []
-        self.save_hyperparameters({"learner": type(learner).__name__, "using": using, **learner.config.to_dict()})
+        self.save_hyperparameters({"learner": type(learner).__name__, "using": self.using, **learner.config.to_dict()})
 
     def configure_optimizers(self) -> list:
         """No optimizer: the learner updates its memory itself (Alg. 1). An empty list (not None, which
@@ -344,7 +345,7 @@ def fold_trainer(save_dir: str | os.PathLike | None = None, *, name: str = "cimo
 
 
 def run_trainer_fold(datamodule: ConceptStreamDataModule, learner: ConceptLearner, *,
-                     teacher: SimulatedTeacher | None = None, seed: int = 0, using: str = "prototypes",
+                     teacher: SimulatedTeacher | None = None, seed: int = 0, using: str | None = None,
                      save_dir: str | os.PathLike | None = None, **trainer_kwargs: Any) -> ConceptLearningModule:
     """``L.seed_everything(seed)``, then ``trainer.fit`` + ``trainer.test`` of one fold; returns the module
     (``module.trainer.callback_metrics["test/accuracy"]``, ``module.confusion()``)."""

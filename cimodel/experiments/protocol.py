@@ -28,13 +28,14 @@ import modalities
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
 from cimodel.config import LearnerConfig
 from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, StepRecord
-from cimodel.recall import RECALL_MODES, candidates
+from cimodel.recall import RECALL_MODES, RecallMode, candidates
 
 from .data import DataError, Dataset, Demonstration, Fold
 from .runner import TaskDone, run_tasks
 
 __all__ = [
-    "raw_signal", "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "confusion_matrix",
+    "raw_signal", "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "recall_modes",
+    "confusion_matrix",
     "Evaluation", "evaluate", "baseline_accuracies", "FoldResult", "ExperimentResult", "run_fold",
     "run_experiment", "plan_experiment", "ExperimentPlan", "FoldInputs", "FoldTask", "FOLD_PARTS", "PAPER_RESULTS",
     "SETTINGS_SUMMARY",
@@ -52,7 +53,8 @@ PAPER_RESULTS: dict[str, dict[str, Any]] = {
     "scenario2": {"accuracy": (1.0, 0.0), "table": "V", "prototypes_total": [8, 9, 8, 8, 9]},
 }
 
-SETTINGS_SUMMARY = ("n_states", "k_cutoff", "num_th", "covariance_type", "topology", "max_jump", "min_covar")
+SETTINGS_SUMMARY = ("n_states", "k_cutoff", "num_th", "covariance_type", "topology", "max_jump", "min_covar",
+                    "recall")
 """The settings an experiment summary reports: the paper's knobs (Sec. V) and our HMM structure choices."""
 
 
@@ -157,9 +159,16 @@ def learn_stream(learner: ConceptLearner, sequences: Sequence[torch.Tensor], lab
 
 
 # ====================================================================== evaluation
+def recall_modes(learner: ConceptLearner) -> tuple[str, ...]:
+    """Every recall mode of :data:`RECALL_MODES`, the learner's setting ``config.recall`` (the headline) first."""
+    first = learner.recall_mode()
+    return (first, *(m for m in RECALL_MODES if m != first))
+
+
 def predict_labels(learner: ConceptLearner, labels: Mapping[int, Label], sequences: Sequence[torch.Tensor],
-                   using: str = "prototypes") -> list[Label | None]:
-    """Eqs. 2-3 over ONE bank call; the winner's concept label (None when the memory holds no model)."""
+                   using: RecallMode | None = None) -> list[Label | None]:
+    """Eqs. 2-3 over ONE bank call; the winner's concept label (None when the memory holds no model).
+    ``using``: the recall mode (None: the learner's ``config.recall``)."""
     if not sequences:
         return []
     return [None if r.concept is None else labels[r.concept]
@@ -191,7 +200,8 @@ class Evaluation:
     """Recall of a learned memory on test demonstrations (Sec. IV-D, Fig. 8).
 
     Attributes:
-        accuracy: test accuracy per recognition mode.
+        accuracy: test accuracy per recognition mode; the first is the headline (the learner's ``config.recall``
+            unless ``modes`` said otherwise).
         n_models: HMMs each mode recognises with.
         predicted: recognised labels per mode (None: no concept).
         labels: the label order of ``confusion`` and ``prototypes_per_concept``.
@@ -209,7 +219,7 @@ class Evaluation:
 
 def evaluate(learner: ConceptLearner, labels_of: Mapping[int, Label], test_x: Sequence[torch.Tensor],
              test_y: Sequence[Label], *, labels: Sequence[Label] | None = None,
-             modes: Sequence[str] = RECALL_MODES) -> Evaluation:
+             modes: Sequence[str] | None = None) -> Evaluation:
     """Recognise ``test_x`` with every mode in ``modes`` (eqs. 2-3, one bank call each) and score it.
 
     Args:
@@ -218,8 +228,10 @@ def evaluate(learner: ConceptLearner, labels_of: Mapping[int, Label], test_x: Se
         test_x, test_y: test demonstrations and their true labels.
         labels: label order of the confusion matrix and prototype counts (default: all true, known and
             recognised labels, sorted by str); recognised labels outside it are appended.
-        modes: recognition modes, the first one for the confusion matrix.
+        modes: recognition modes, the first one for the confusion matrix (and the headline); None: every mode of
+            :data:`RECALL_MODES`, the learner's ``config.recall`` first (:func:`recall_modes`).
     """
+    modes = recall_modes(learner) if modes is None else modes
     accuracy, n_models, predicted = {}, {}, {}
     for mode in modes:
         pred = predict_labels(learner, labels_of, test_x, using=mode)
@@ -280,6 +292,12 @@ class FoldResult:
     no_cp_seconds: float | None = None
     baseline_seconds: float | None = None
 
+    @property
+    def recall(self) -> str:
+        """The headline recall mode: the first the fold was evaluated with (by default the learner's
+        ``config.recall``, :func:`recall_modes`); ``test_pred`` and ``confusion`` are its."""
+        return next(iter(self.accuracy))
+
     def summary(self) -> dict[str, Any]:
         """The fold's numbers as plain values (``metrics.json``)."""
         return {
@@ -312,7 +330,7 @@ def run_fold(
     labels: Sequence[Label] | None = None,
     relabel: Callable[[Label], Label] | None = None,
     learner_no_cp: ConceptLearner | None = None,
-    modes: Sequence[str] = RECALL_MODES,
+    modes: Sequence[str] | None = None,
     fold: int = 0,
     on_step: StepCallback | None = None,
     train_index: np.ndarray | None = None,
@@ -331,7 +349,8 @@ def run_fold(
         relabel: maps the learner's concept labels to test labels (e.g. EBCIL effect label -> concept name).
         learner_no_cp: a second learner (the variant without conceptual prototypes) taught the same stream
             by its own simulated teacher; only its first rewards are kept.
-        modes: recognition modes to evaluate (the first one gives the confusion matrix).
+        modes: recognition modes to evaluate (the first one gives the confusion matrix and ``test_pred``); None:
+            all, the learner's ``config.recall`` first (:func:`recall_modes`).
         fold, train_index, test_index: kept in the result.
         on_step: progress callback.
 
@@ -362,7 +381,7 @@ def run_fold(
         wm_sizes=[r.wm_size for r in records], ltm_sizes=[r.ltm_size for r in records],
         accuracy=ev.accuracy, n_models=ev.n_models, confusion=ev.confusion,
         prototypes_per_concept=ev.prototypes_per_concept, baselines={}, test_true=list(test_labels),
-        test_pred=ev.predicted[modes[0]], concept_labels=names, learn_seconds=learn_seconds, learner=learner,
+        test_pred=ev.predicted[next(iter(ev.accuracy))], concept_labels=names, learn_seconds=learn_seconds, learner=learner,
         learner_no_cp=learner_no_cp, train_index=train_index, test_index=test_index, records=records,
     )
 
@@ -383,7 +402,14 @@ class ExperimentResult:
     def concept_names(self) -> list[Label]:
         return self.folds[0].concept_names
 
-    def accuracies(self, mode: str = "prototypes") -> np.ndarray:
+    @property
+    def recall(self) -> str:
+        """The headline recall mode of the folds (:attr:`FoldResult.recall`)."""
+        return self.folds[0].recall
+
+    def accuracies(self, mode: str | None = None) -> np.ndarray:
+        """Test accuracy per fold with recall mode ``mode`` (None: the headline, :attr:`recall`)."""
+        mode = self.recall if mode is None else mode
         return np.array([f.accuracy[mode] for f in self.folds])
 
     def summary(self) -> dict[str, Any]:

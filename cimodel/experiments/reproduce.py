@@ -146,7 +146,7 @@ class FinetuneTask:
         t = time.perf_counter()
         res = finetune_and_compare(self.fold.learner, self.train, (self.test, self.fold.test_true),
                                    concept_labels=self.fold.concept_labels, seed=self.seed, epochs=self.epochs)
-        keep = ("plain_accuracy", "finetuned_accuracy", "initial_ce", "final_ce", "n_prototypes")
+        keep = ("using", "plain_accuracy", "finetuned_accuracy", "initial_ce", "final_ce", "n_prototypes", "n_exemplars")
         return {"fold": self.fold.fold, **{k: res[k] for k in keep}, "seconds": round(time.perf_counter() - t, 2)}
 
 

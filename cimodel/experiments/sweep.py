@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset
 
+from cimodel.config import check_recall_mode
 from cimodel.experiments.lightning import ConceptStreamDataModule, quiet_lightning
 from cimodel.experiments.protocol import run_fold
 from cimodel.learners import EBCIL, RBCIL
@@ -111,10 +112,12 @@ class FoldSweepModule(L.LightningModule):
     """
 
     def __init__(self, n_features: int, *, algorithm: str = "rbcil", learner_kwargs: Mapping[str, Any] | None = None,
-                 using: str = "prototypes", out_dir: str | os.PathLike | None = None, n_jobs: int | None = None) -> None:
+                 using: str | None = None, out_dir: str | os.PathLike | None = None, n_jobs: int | None = None) -> None:
         super().__init__()
         if algorithm not in ("rbcil", "ebcil"):
             raise ValueError(f"algorithm must be 'rbcil' or 'ebcil', got {algorithm!r}")
+        if using is not None:
+            check_recall_mode(using)
         self.n_features, self.algorithm, self.using = int(n_features), algorithm, using
         self.learner_kwargs = dict(learner_kwargs or {})
         self.out_dir = None if out_dir is None else str(out_dir)
@@ -130,11 +133,12 @@ class FoldSweepModule(L.LightningModule):
         job: SweepJob = item["job"]
         klass = RBCIL if self.algorithm == "rbcil" else EBCIL
         learner = klass(self.n_features, **{**self.learner_kwargs, **job.learner_kwargs})
+        mode = learner.recall_mode(self.using)  # None: the job's own setting (a sweep may vary ``recall``)
         res = run_fold(learner, item["train_x"], item["train_labels"], item["test_x"], item["test_labels"],
-                       train_effects=item.get("train_effects"), modes=(self.using,), fold=job.fold)
+                       train_effects=item.get("train_effects"), modes=(mode,), fold=job.fold)
         mem = learner.memory
-        return {"index": job.index, "fold": job.fold, "setting": job.setting,
-                "accuracy": res.accuracy[self.using],
+        return {"index": job.index, "fold": job.fold, "setting": job.setting, "recall": mode,
+                "accuracy": res.accuracy[mode],
                 "mean_first_reward": float(np.mean(res.first_rewards)),
                 "first_reward": res.first_rewards,
                 "n_prototypes": mem.ltm_size, "n_perceptual": mem.n_perceptual, "wm_size": mem.wm_size,
@@ -208,12 +212,13 @@ def collect_sweep_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
 
 
 def run_fold_sweep(datamodule: FoldSweepDataModule, *, algorithm: str = "rbcil",
-                   learner_kwargs: Mapping[str, Any] | None = None, using: str = "prototypes",
+                   learner_kwargs: Mapping[str, Any] | None = None, using: str | None = None,
                    devices: int = 1, num_nodes: int = 1, strategy: str = "auto", out_dir: str | os.PathLike | None = None,
                    seed: int = 0, **trainer_kwargs: Any) -> list[dict[str, Any]]:
     """Run every job of ``datamodule`` with ``L.Trainer(accelerator="cpu", devices, num_nodes, strategy)`` and
     return the full per-job records (from ``out_dir``; a temporary folder when None -- a multi-node run needs a
-    shared ``out_dir``)."""
+    shared ``out_dir``). ``using``: the recall mode of every job (None: each job's learner's ``config.recall``, so a
+    setting may vary ``recall``); each record names it (``"recall"``)."""
     L.seed_everything(seed, verbose=False)
     tmp = None
     if out_dir is None:

@@ -26,6 +26,11 @@ defaults are what measured best on real recordings (FSDD speech and $1 stylus ge
 * ``reservoir``: None (paper: a prototype keeps every sequence it encodes, so ll_min and the time per
   demonstration grow with the stream) or, default 30, a uniform reservoir sample (Vitter's algorithm R) that
   ll_min, refits and merges use; refits and merges weight the stored sequences to stand for all it encodes.
+* ``recall``: the models recognition (Sec. IV-D, eqs. 2-3) scores when :meth:`~ConceptLearner.recognize` gets no
+  ``using``: ``"prototypes"`` (paper: all LTM prototypes) or ``"prototypes+exemplars"`` (default: also the WM
+  exemplars, the paper's Fig. 8a variant). On FSDD with speakers mixed the gap to batch perceptual HMMs is -0.014
+  instead of -0.037 (seeds 0-2); it scores twice the HMMs per test sequence there (the paper: about 3x;
+  ``benchmarks/recall_cost.py``). ``"perceptual"`` (the perceptual prototypes alone) is the third mode.
 * ``conceptual_update``: ``"new_exemplars"`` (the conceptual prototype absorbs x only on line 11, i.e. when x
   becomes an exemplar) or ``"all"`` (also when a perceptual prototype absorbed x on line 8).
 * ``distance_source``: ``"generated"`` (eq. 18's x^1 sampled from lambda_1) or ``"training"`` (lambda_1's own
@@ -52,7 +57,7 @@ from typing import Any, Callable, ClassVar, Hashable, Iterator, NamedTuple, Sequ
 import torch
 
 from cimodel.clustering import plan_clusters
-from cimodel.config import LearnerConfig
+from cimodel.config import LearnerConfig, check_recall_mode
 from cimodel.distance import symmetric_distance_matrix
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
@@ -535,24 +540,36 @@ class ConceptLearner:
         return x.clone()
 
     # ------------------------------------------------------------------ recall (Sec. IV-D)
-    def recognize(self, x: torch.Tensor, using: RecallMode = "prototypes") -> Recognition:
+    def recall_mode(self, using: RecallMode | None = None) -> RecallMode:
+        """``using``, or the learner's setting :attr:`LearnerConfig.recall` when it is None.
+
+        Raises:
+            ValueError: an unknown mode.
+        """
+        return check_recall_mode(self.config.recall if using is None else using)
+
+    def recognize(self, x: torch.Tensor, using: RecallMode | None = None) -> Recognition:
         """Eqs. 2-3 for one ``[T, D]`` sequence.
 
         Args:
             x: the demonstration.
             using: the models that recognise: ``"prototypes"`` (all LTM prototypes, the paper's choice),
-                ``"perceptual"`` or ``"prototypes+exemplars"``.
+                ``"perceptual"`` or ``"prototypes+exemplars"`` (LTM prototypes and WM exemplars); None (default):
+                the learner's setting ``config.recall`` (``"prototypes+exemplars"`` unless configured otherwise,
+                ``"prototypes"`` in :meth:`LearnerConfig.paper`).
         """
         return self.recognize_batch([x], using=using)[0]
 
-    def recognize_batch(self, sequences: Sequence[torch.Tensor], using: RecallMode = "prototypes") -> list[Recognition]:
-        """Eqs. 2-3 for many sequences with ONE batched HMMBank call."""
+    def recognize_batch(self, sequences: Sequence[torch.Tensor], using: RecallMode | None = None) -> list[Recognition]:
+        """Eqs. 2-3 for many sequences with ONE batched HMMBank call; ``using`` as in :meth:`recognize` (None:
+        ``config.recall``)."""
+        mode = self.recall_mode(using)
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("recognize_batch expects a list of [T, D] sequences; use recognize() for one")
         seqs = [self.validate(s) for s in sequences]
         if not seqs:
             return []
-        return recognize_batch(self.memory, seqs, using=using)
+        return recognize_batch(self.memory, seqs, using=mode)
 
     def regenerate(self, target: int | Recognition, length: int | None = None) -> Regeneration:
         """Sec. IV-D: generalised trajectory of the winning perceptual prototype, else the motor program a_y."""
