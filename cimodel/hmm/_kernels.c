@@ -55,14 +55,19 @@ static inline double loss_limit(int64_t L, int64_t K) {
 }
 
 /* exp(x) for x <= 0 (NaN stays NaN), branch-free so loops over it vectorise: Cody-Waite reduction
- * x = n ln 2 + r, |r| <= ln 2 / 2, the degree-13 Taylor polynomial of exp(r) (truncation < 1e-17) and 2^n, within
- * 2 ulp of exp. Results below the smallest normal number DBL_MIN are flushed to zero (x < log DBL_MIN): an
- * absolute error below DBL_MIN, which the underflow bounds count (underflow_unit). */
+ * x = n ln 2 + r, |r| <= ln 2 / 2, a degree-11 polynomial of exp(r) and 2^n. The polynomial is the Chebyshev fit of
+ * exp on [-1.0001 ln 2 / 2, 1.0001 ln 2 / 2] (mpmath.chebyfit at 50 digits, coefficients rounded to double): its
+ * approximation error is 3.2e-18, below a fortieth of an ulp, and in double Horner arithmetic it stays within
+ * 1 ulp of exp(r) (two fewer steps than the degree-13 Taylor polynomial with the same accuracy). Results below
+ * the smallest normal number DBL_MIN are flushed to zero (x < log DBL_MIN): an absolute error below DBL_MIN,
+ * which the underflow bounds count (underflow_unit). */
 #define EXP_FLUSH_BELOW -708.3964185322641
-/* The Taylor coefficients 1 / k! for k = 11 down to 0 (k = 13 and 12 start the Horner scheme). */
-#define EXP_TAYLOR(STEP) STEP(2.505210838544172e-08) STEP(2.755731922398589e-07) STEP(2.7557319223985893e-06) \
-    STEP(2.48015873015873e-05) STEP(1.984126984126984e-04) STEP(1.388888888888889e-03) STEP(8.333333333333333e-03) \
-    STEP(4.1666666666666664e-02) STEP(1.6666666666666666e-01) STEP(0.5) STEP(1.0) STEP(1.0)
+/* exp(r) ~ p(r): the leading coefficients c11, c10 (they start the Horner scheme), then c9 down to c0. */
+#define EXP_C11 2.5110049204818658e-08
+#define EXP_C10 2.763265472252779e-07
+#define EXP_POLY(STEP) STEP(2.755724088722987e-06) STEP(2.4801485441561313e-05) STEP(0.00019841269890076403) \
+    STEP(0.0013888888952352863) STEP(0.008333333333319589) STEP(0.04166666666648795) STEP(0.1666666666666668) \
+    STEP(0.5000000000000019) STEP(1.0) STEP(1.0)
 static inline double exp_nonpos(double x) {
     const double shifter = 6755399441055744.0; /* 1.5 * 2^52: adding it rounds to an integer */
     const int small = x < EXP_FLUSH_BELOW;
@@ -71,9 +76,9 @@ static inline double exp_nonpos(double x) {
     double n = kd - shifter;
     double r = x - n * 6.93147180369123816490e-01; /* ln 2 high part: n * hi is exact */
     r = r - n * 1.90821492927058770002e-10;
-    double p = r * 1.6059043836821613e-10 + 2.08767569878681e-09;
+    double p = r * EXP_C11 + EXP_C10;
 #define EXP_STEP(c) p = p * r + (c);
-    EXP_TAYLOR(EXP_STEP)
+    EXP_POLY(EXP_STEP)
 #undef EXP_STEP
     int64_t kb, sb;
     memcpy(&kb, &kd, sizeof kb);
@@ -913,42 +918,43 @@ typedef long long v8i __attribute__((vector_size(64)));
 
 static inline v8 vsel(v8i mask, v8 a, v8 b) { return (v8)((mask & (v8i)a) | (~mask & (v8i)b)); }
 
-/* exp_nonpos on eight lanes at once, written with vector operations (the same steps and constants). */
+/* exp(x) for x <= 0 on eight lanes at once (NaN stays NaN, below EXP_FLUSH_BELOW flushed to zero as in exp_nonpos),
+ * by a 16-entry table: x = (16 q + j) ln 2 / 16 + r with |r| <= ln 2 / 32 (Cody-Waite, the high part of ln 2 / 16
+ * with 20 trailing zero bits, so n ln2_hi is exact), exp(x) = 2^q 2^(j/16) p(r). The table 2^(j/16) (rounded to
+ * double) is held in two vectors and read by one two-vector permutation; p is the degree-6 Chebyshev fit of exp on
+ * [-1.001 ln 2 / 32, 1.001 ln 2 / 32] (mpmath.chebyfit at 60 digits, approximation error 7e-18), and
+ * 2^(j/16) p(r) = t + t (p(r) - 1) is one fused rounding. On 3.2e7 random arguments in [-708.4, 0] it is within
+ * 1 ulp of libm's exp, like exp_nonpos, in 17 vector operations instead of 23; the two may differ in the last bit. */
+#define EXPT_INV 23.083120654223414           /* 16 / ln 2 */
+#define EXPT_HI 0.043321698780346196          /* ln 2 / 16, high part */
+#define EXPT_LO 4.650385693757748e-12         /* ln 2 / 16 - EXPT_HI */
+static const v8 EXPT_TAB_LO = {1.0, 1.0442737824274138, 1.0905077326652577, 1.1387886347566916, 1.189207115002721,
+                               1.241857812073484, 1.2968395546510096, 1.3542555469368927};
+static const v8 EXPT_TAB_HI = {1.4142135623730951, 1.4768261459394993, 1.5422108254079407, 1.6104903319492543,
+                               1.681792830507429, 1.7562521603732995, 1.8340080864093424, 1.9152065613971474};
+#define EXPT_POLY1(r) /* p(r) - 1 */ \
+    ((((((r) * 0.001388909294024313 + 0.008333496574683201) * (r) + 0.04166666666187011) * (r) + \
+       0.16666666662829413) * (r) + 0.5000000000000003) * (r) + 1.0000000000000022) * (r)
+
 static inline __attribute__((always_inline)) v8 exp_v8(v8 x) {
     const double shifter = 6755399441055744.0;
     int64_t sbits;
     memcpy(&sbits, &shifter, sizeof sbits);
     const v8i small = x < EXP_FLUSH_BELOW;
     x = vsel(small, (v8){0}, x);
-    const v8 kd = x * 1.4426950408889634 + shifter;
+    const v8 kd = x * EXPT_INV + shifter;
     const v8 n = kd - shifter;
-    v8 r = x - n * 6.93147180369123816490e-01;
-    r = r - n * 1.90821492927058770002e-10;
-    v8 p = r * 1.6059043836821613e-10 + 2.08767569878681e-09;
-#define EXP_STEP(c) p = p * r + (c);
-    EXP_TAYLOR(EXP_STEP)
-#undef EXP_STEP
-    const v8 sc = (v8)(((v8i)kd - sbits + 1023) << 52);
-    return vsel(small, (v8){0}, p * sc);
+    const v8 r = (x - n * EXPT_HI) - n * EXPT_LO;
+    const v8i ni = (v8i)kd - sbits;                 /* 16 q + j, in [-16352, 0] */
+    const v8 t = __builtin_shuffle(EXPT_TAB_LO, EXPT_TAB_HI, ni & 15);
+    const v8 sc = (v8)(((ni >> 4) + 1023) << 52);   /* 2^q, q in [-1022, 0] */
+    return vsel(small, (v8){0}, (t * EXPT_POLY1(r) + t) * sc); /* t p(r) = t + t (p(r) - 1), one rounding */
 }
 
-/* Two exp_v8 with their steps interleaved (two independent dependency chains in flight). */
+/* Two exp_v8 (the compiler interleaves their independent dependency chains). */
 static inline __attribute__((always_inline)) void exp2_v8(v8 *xa, v8 *xb) {
-    const double shifter = 6755399441055744.0;
-    int64_t sbits;
-    memcpy(&sbits, &shifter, sizeof sbits);
-    const v8i sa = *xa < EXP_FLUSH_BELOW, sb = *xb < EXP_FLUSH_BELOW;
-    const v8 a = vsel(sa, (v8){0}, *xa), b = vsel(sb, (v8){0}, *xb);
-    const v8 ka = a * 1.4426950408889634 + shifter, kb = b * 1.4426950408889634 + shifter;
-    const v8 na = ka - shifter, nb = kb - shifter;
-    const v8 ra = (a - na * 6.93147180369123816490e-01) - na * 1.90821492927058770002e-10;
-    const v8 rb = (b - nb * 6.93147180369123816490e-01) - nb * 1.90821492927058770002e-10;
-    v8 pa = ra * 1.6059043836821613e-10 + 2.08767569878681e-09, pb = rb * 1.6059043836821613e-10 + 2.08767569878681e-09;
-#define EXP_STEP(c) pa = pa * ra + (c); pb = pb * rb + (c);
-    EXP_TAYLOR(EXP_STEP)
-#undef EXP_STEP
-    *xa = vsel(sa, (v8){0}, pa * (v8)(((v8i)ka - sbits + 1023) << 52));
-    *xb = vsel(sb, (v8){0}, pb * (v8)(((v8i)kb - sbits + 1023) << 52));
+    *xa = exp_v8(*xa);
+    *xb = exp_v8(*xb);
 }
 
 typedef struct {
@@ -982,21 +988,34 @@ static inline __attribute__((always_inline)) void lanes_impl(
     v8 smin = {0}, s0 = {0}, last_scale = {0};
     v8i E = {0}, bad = {0};
     int64_t next = 0; /* the last `next` lanes have ended */
+    /* diagonal densities as g_k - sum_d (x_d sq_dk - mu_kd sq_dk)^2 with sq = sqrt(0.5 / var): a product-sum and a
+     * product-difference per dimension, dimensions outermost (the states are independent chains) */
+    double sq[LANES_MAX_K * 16], nms[LANES_MAX_K * 16];
+    if (!chol)
+        for (int64_t k = 0; k < K; k++)
+            for (int64_t d = 0; d < D; d++) {
+                sq[d * K + k] = sqrt(hp[k * D + d]);
+                nms[d * K + k] = -(mean[k * D + d] * sq[d * K + k]);
+            }
     for (int64_t t = 0; t < Tb; t++) {
         const double *xt = xb + t * D * LANES;
-        for (int64_t k = 0; k < K; k++) {
-            const double *mu = mean + k * D, *h = hp + k * D;
-            v8 acc = {0};
-            if (!chol) {
-                for (int64_t d = 0; d < D; d++) {
-                    v8 xd;
-                    memcpy(&xd, xt + d * LANES, sizeof xd);
-                    const v8 e = xd - mu[d];
-                    acc += (h[d] * e) * e;
+        if (!chol) {
+            _Pragma("GCC unroll 16")
+            for (int64_t k = 0; k < K; k++) bk[k] = (v8){0} + lm->g[k];
+            for (int64_t d = 0; d < D; d++) {
+                v8 xd;
+                memcpy(&xd, xt + d * LANES, sizeof xd);
+                const double *sqd = sq + d * K, *nmd = nms + d * K;
+                _Pragma("GCC unroll 16")
+                for (int64_t k = 0; k < K; k++) {
+                    const v8 e = xd * sqd[k] + nmd[k];
+                    bk[k] -= e * e;
                 }
-                acc = lm->g[k] - acc;
-            } else {
-                const double *Lk = chol + k * D * D;
+            }
+        } else {
+            for (int64_t k = 0; k < K; k++) {
+                const double *mu = mean + k * D, *h = hp + k * D, *Lk = chol + k * D * D;
+                v8 acc = {0};
                 for (int64_t i = 0; i < D; i++) {
                     v8 zi;
                     memcpy(&zi, xt + i * LANES, sizeof zi);
@@ -1006,10 +1025,10 @@ static inline __attribute__((always_inline)) void lanes_impl(
                     z[i] = zi;
                     acc += zi * zi;
                 }
-                acc = lm->g[k] - 0.5 * acc;
+                bk[k] = lm->g[k] - 0.5 * acc;
             }
-            bk[k] = acc;
         }
+        _Pragma("GCC unroll 16")
         for (int64_t k = 0; k + 1 < K; k += 2) exp2_v8(bk + k, bk + k + 1);
         if (K % 2) bk[K - 1] = exp_v8(bk[K - 1]);
         v8 s = {0};
@@ -1037,12 +1056,18 @@ static inline __attribute__((always_inline)) void lanes_impl(
         }
         /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */
         v8i lo = (s < RESCALE_BELOW) | (t == 0 ? (v8i){-1, -1, -1, -1, -1, -1, -1, -1} : (v8i){0});
-        bad |= ~(s >= DBL_MIN) & lo;
-        v8i ex = lo & ((((v8i)s >> 52) & 0x7ff) - 1022);
-        const v8 scale = (v8)((1023 - ex) << 52);
-        for (int64_t k = 0; k < K; k++) al[k] *= scale;
-        E += ex;
-        last_scale = scale;
+        long long any = 0;
+        for (int l = 0; l < LANES; l++) any |= lo[l];
+        if (any) {
+            bad |= ~(s >= DBL_MIN) & lo;
+            v8i ex = lo & ((((v8i)s >> 52) & 0x7ff) - 1022);
+            const v8 scale = (v8)((1023 - ex) << 52);
+            for (int64_t k = 0; k < K; k++) al[k] *= scale;
+            E += ex;
+            last_scale = scale;
+        } else {
+            last_scale = (v8){0} + 1.0;
+        }
         while (next < LANES && Lb[LANES - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */
             const int l = (int)(LANES - 1 - next);
             double c_end = 0.0;
