@@ -1056,18 +1056,12 @@ static inline __attribute__((always_inline)) void lanes_impl(
         }
         /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */
         v8i lo = (s < RESCALE_BELOW) | (t == 0 ? (v8i){-1, -1, -1, -1, -1, -1, -1, -1} : (v8i){0});
-        long long any = 0;
-        for (int l = 0; l < LANES; l++) any |= lo[l];
-        if (any) {
-            bad |= ~(s >= DBL_MIN) & lo;
-            v8i ex = lo & ((((v8i)s >> 52) & 0x7ff) - 1022);
-            const v8 scale = (v8)((1023 - ex) << 52);
-            for (int64_t k = 0; k < K; k++) al[k] *= scale;
-            E += ex;
-            last_scale = scale;
-        } else {
-            last_scale = (v8){0} + 1.0;
-        }
+        bad |= ~(s >= DBL_MIN) & lo;
+        v8i ex = lo & ((((v8i)s >> 52) & 0x7ff) - 1022);
+        const v8 scale = (v8)((1023 - ex) << 52);
+        for (int64_t k = 0; k < K; k++) al[k] *= scale;
+        E += ex;
+        last_scale = scale;
         while (next < LANES && Lb[LANES - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */
             const int l = (int)(LANES - 1 - next);
             double c_end = 0.0;
