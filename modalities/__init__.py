@@ -7,7 +7,7 @@ name       D       kind        raw input                                        
 =========  ======  ==========  ============================================================  ======================
 visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full cov, floor 1e-2
 motor      4       perception  joints [T,4] / [T,5], or a visual trajectory via robot IK      full cov, floor 1e-5
-auditory   4       perception  WAV path or (waveform, sample_rate) -> MFCC c0..c3            5 states, K 0.9, 1e-2
+auditory   4       perception  WAV path or (waveform, sample_rate) -> MFCC c0..c3            5 states, K 0.9, Num_th 2, 1e-2
 emotion    1024    effect      face image -> cropped 32x32 face (Eigenfaces input)           full cov
 tactile    1       effect      head-sensor pressure [T] -> [T, 1]                            full cov
 =========  ======  ==========  ============================================================  ======================
@@ -32,12 +32,15 @@ __all__ = [
 # 10 states, K_cutoff 0.5, Num_th 3 (Sec. V-A, VI: the LearnerConfig defaults) and 5 states, K_cutoff 0.9 for
 # speech (Sec. V-B). Our choices where it is silent: full covariances for the low-dimensional gestures and
 # diagonal ones for the MFCCs; covariance floors in each modality's own units (dx, dy pixels; joint radians;
-# MFCCs).
+# MFCCs). Speech also clusters from Num_th 2 and makes a perceptual prototype from 2 exemplars (the paper: 3 and
+# 3, `cimodel.config.PAPER_READING`): with 3 and 3 FSDD leaves 12-16 % of its demonstrations bare in WM, half of
+# them in concepts left with <= Num_th exemplars, which Try_Clustering does not revisit; with 2 and 2, 6-9 % at
+# the same accuracy (benchmarks/README.md, "Real recordings", "FSDD's bare exemplars").
 _GESTURE = {"covariance_type": "full"}
 _DEFAULTS = {
     "visual": {**_GESTURE, "min_covar": 1e-2},
     "motor": {**_GESTURE, "min_covar": 1e-5},
-    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2},
+    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, "num_th": 2, "min_cluster_exemplars": 2},
     "emotion": _GESTURE,
     "tactile": _GESTURE,
 }

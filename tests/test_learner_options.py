@@ -5,6 +5,8 @@ import math
 import pytest
 import torch
 
+import modalities
+
 from cimodel import LearnerConfig
 from cimodel.config import PAPER_READING
 from cimodel.learners import RBCIL, SimulatedTeacher
@@ -72,9 +74,14 @@ def test_paper_reading_is_one_call_away():
     assert cfg.recall == "prototypes" and LearnerConfig(2).recall == "prototypes+exemplars"
     base = LearnerConfig(4, n_states=5)
     assert LearnerConfig.paper(base).n_states == 5 and LearnerConfig.paper(base).absorb_test == "ll_min"
-    # the defaults differ from the literal reading on every listed point except ll_min_mode="per_frame" too
+    # every listed point is one where the defaults (LearnerConfig's or a built-in modality's) depart from the paper
     default = LearnerConfig(2)
-    assert [k for k, v in PAPER_READING.items() if getattr(default, k) == v] == []
+    same = [k for k, v in PAPER_READING.items() if getattr(default, k) == v]
+    assert same == ["num_th", "min_cluster_exemplars"]
+    auditory = modalities.get("auditory")
+    assert (auditory.config().num_th, auditory.config().min_cluster_exemplars) == (2, 2)
+    literal = auditory.config(**PAPER_READING)
+    assert (literal.num_th, literal.min_cluster_exemplars, literal.k_cutoff, literal.n_states) == (3, 3, 0.9, 5)
 
 
 # --------------------------------------------------------------------------------------------- recall

@@ -50,6 +50,7 @@ def test_default_modalities_and_paper_defaults():
         assert c.n_features == modalities.get(name).n_features
     c = modalities.get("auditory").config()
     assert (c.n_states, c.k_cutoff, c.covariance_type, c.min_covar) == (5, 0.9, "diag", 1e-2)
+    assert (c.num_th, c.min_cluster_exemplars) == (2, 2)  # measured choice; the paper's 3 and 3: PAPER_READING
     assert c.hmm_kwargs()["n_states"] == 5
     # a modality's defaults are overrides of the one LearnerConfig: everything else is LearnerConfig's default
     base = LearnerConfig(n_features=4)
