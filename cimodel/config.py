@@ -60,7 +60,7 @@ PAPER_READING: dict[str, Any] = {
     "num_th": 3, "min_cluster_exemplars": 3,
 }
 """The paper's literal reading of every point where the defaults (LearnerConfig's or a modality's: the auditory
-modality's ``num_th=2``, ``min_cluster_exemplars=2``) are our measured choice (benchmarks/README.md,
+and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``) are our measured choice (benchmarks/README.md,
 "Real recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
 MAX_DISTANCE_SAMPLES = 1_000
@@ -87,8 +87,8 @@ class LearnerConfig:
         n_features: frame dimension D of the perception sequences.
         n_states: HMM states (Sec. V-A: 10; auditory, Sec. V-B: 5).
         k_cutoff: K_cutoff of the clustering threshold D_cutoff (eq. 20; 0.5, auditory 0.9).
-        num_th: Num_th, Try_Clustering runs when a concept has more than this many exemplars (3; auditory 2).
-        min_cluster_exemplars: exemplars a cluster needs to become a new perceptual prototype (3; auditory 2).
+        num_th: Num_th, Try_Clustering runs when a concept has more than this many exemplars (3; auditory, visual 2).
+        min_cluster_exemplars: exemplars a cluster needs to become a new perceptual prototype (3; auditory, visual 2).
         covariance_type: ``"diag"`` or ``"full"`` HMM covariances (not in the paper).
         topology: ``"left-right"`` (Bakis) or ``"ergodic"`` HMMs (not in the paper).
         max_jump: largest forward jump of a left-right HMM.

@@ -5,7 +5,7 @@ Registered by default:
 =========  ======  ==========  ============================================================  ======================
 name       D       kind        raw input                                                     defaults (overrides)
 =========  ======  ==========  ============================================================  ======================
-visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full cov, floor 1e-2
+visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full cov, Num_th 2, 1e-2
 motor      4       perception  joints [T,4] / [T,5], or a visual trajectory via robot IK      full cov, floor 1e-5
 auditory   4       perception  WAV path or (waveform, sample_rate) -> MFCC c0..c3            5 states, K 0.9, Num_th 2, 1e-2
 emotion    1024    effect      face image -> cropped 32x32 face (Eigenfaces input)           full cov
@@ -35,12 +35,16 @@ __all__ = [
 # MFCCs). Speech also clusters from Num_th 2 and makes a perceptual prototype from 2 exemplars (the paper: 3 and
 # 3, `cimodel.config.PAPER_READING`): with 3 and 3 FSDD leaves 12-16 % of its demonstrations bare in WM, half of
 # them in concepts left with <= Num_th exemplars, which Try_Clustering does not revisit; with 2 and 2, 6-9 % at
-# the same accuracy (benchmarks/README.md, "Real recordings", "FSDD's bare exemplars").
+# the same accuracy (benchmarks/README.md, "Real recordings", "FSDD's bare exemplars"). The visual gestures too:
+# with 3 and 3 the $1 splits leave 7.6-11.2 % bare (seeds 0-4), 84-89 % of them in concepts with <= Num_th
+# exemplars; with 2 and 2, 4.7-6.1 %, mean accuracy over the 4 $1 splits 0.953 -> 0.956 (seeds 0-4; writers mixed
+# 0.958 -> 0.948), the generated signs still 1.0 ("The $1 gestures' bare exemplars"). Motor keeps 3 and 3.
 _GESTURE = {"covariance_type": "full"}
+_SMALL_CLUSTERS = {"num_th": 2, "min_cluster_exemplars": 2}
 _DEFAULTS = {
-    "visual": {**_GESTURE, "min_covar": 1e-2},
+    "visual": {**_GESTURE, "min_covar": 1e-2, **_SMALL_CLUSTERS},
     "motor": {**_GESTURE, "min_covar": 1e-5},
-    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, "num_th": 2, "min_cluster_exemplars": 2},
+    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS},
     "emotion": _GESTURE,
     "tactile": _GESTURE,
 }

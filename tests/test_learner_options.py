@@ -78,10 +78,13 @@ def test_paper_reading_is_one_call_away():
     default = LearnerConfig(2)
     same = [k for k, v in PAPER_READING.items() if getattr(default, k) == v]
     assert same == ["num_th", "min_cluster_exemplars"]
-    auditory = modalities.get("auditory")
-    assert (auditory.config().num_th, auditory.config().min_cluster_exemplars) == (2, 2)
-    literal = auditory.config(**PAPER_READING)
+    for name in ("auditory", "visual"):
+        modality = modalities.get(name)
+        assert (modality.config().num_th, modality.config().min_cluster_exemplars) == (2, 2)
+    literal = modalities.get("auditory").config(**PAPER_READING)
     assert (literal.num_th, literal.min_cluster_exemplars, literal.k_cutoff, literal.n_states) == (3, 3, 0.9, 5)
+    literal = modalities.get("visual").config(**PAPER_READING)
+    assert (literal.num_th, literal.min_cluster_exemplars, literal.covariance_type) == (3, 3, "full")
 
 
 # --------------------------------------------------------------------------------------------- recall

@@ -44,13 +44,16 @@ def test_default_modalities_and_paper_defaults():
     assert modalities.names("effect") == ["emotion", "tactile"]
     dims = {n: modalities.get(n).n_features for n in ("visual", "motor", "auditory", "tactile")}
     assert dims == {"visual": 2, "motor": 4, "auditory": 4, "tactile": 1}
-    for name, floor in (("visual", 1e-2), ("motor", 1e-5)):
+    # Num_th and the cluster size: measured choices (2 and 2) for the gestures and speech; the paper's 3 and 3
+    # (PAPER_READING) for the arm joints
+    for name, floor, small in (("visual", 1e-2, 2), ("motor", 1e-5, 3)):
         c = modalities.get(name).config()
-        assert (c.n_states, c.k_cutoff, c.num_th, c.covariance_type, c.min_covar) == (10, 0.5, 3, "full", floor)
+        assert (c.n_states, c.k_cutoff, c.covariance_type, c.min_covar) == (10, 0.5, "full", floor)
+        assert (c.num_th, c.min_cluster_exemplars) == (small, small)
         assert c.n_features == modalities.get(name).n_features
     c = modalities.get("auditory").config()
     assert (c.n_states, c.k_cutoff, c.covariance_type, c.min_covar) == (5, 0.9, "diag", 1e-2)
-    assert (c.num_th, c.min_cluster_exemplars) == (2, 2)  # measured choice; the paper's 3 and 3: PAPER_READING
+    assert (c.num_th, c.min_cluster_exemplars) == (2, 2)
     assert c.hmm_kwargs()["n_states"] == 5
     # a modality's defaults are overrides of the one LearnerConfig: everything else is LearnerConfig's default
     base = LearnerConfig(n_features=4)
