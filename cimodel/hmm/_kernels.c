@@ -951,12 +951,6 @@ static inline __attribute__((always_inline)) v8 exp_v8(v8 x) {
     return vsel(small, (v8){0}, (t * EXPT_POLY1(r) + t) * sc); /* t p(r) = t + t (p(r) - 1), one rounding */
 }
 
-/* Two exp_v8 (the compiler interleaves their independent dependency chains). */
-static inline __attribute__((always_inline)) void exp2_v8(v8 *xa, v8 *xb) {
-    *xa = exp_v8(*xa);
-    *xb = exp_v8(*xb);
-}
-
 typedef struct {
     double g[LANES_MAX_K], gmax, start[LANES_MAX_K], fin[LANES_MAX_K], rho;
 } lane_model_t;
@@ -1029,8 +1023,7 @@ static inline __attribute__((always_inline)) void lanes_impl(
             }
         }
         _Pragma("GCC unroll 16")
-        for (int64_t k = 0; k + 1 < K; k += 2) exp2_v8(bk + k, bk + k + 1);
-        if (K % 2) bk[K - 1] = exp_v8(bk[K - 1]);
+        for (int64_t k = 0; k < K; k++) bk[k] = exp_v8(bk[k]); /* unrolled: K independent chains */
         v8 s = {0};
         if (t == 0) {
             for (int64_t k = 0; k < K; k++) { al[k] = lm->start[k] * bk[k]; s += al[k]; }
