@@ -255,34 +255,40 @@ def compare(n_seeds: int) -> None:
 
 def _real_streams():
     """One training stream of each held-out-size real split (fold 1 of fsdd-2spk-A and dollar1-3wr-A of
-    benchmarks/real_data.py), when ../shared/data is present: (name, modality config, sequences, labels)."""
-    import modalities
+    benchmarks/real_data.py), when ../shared/data is present, read both ways: (name, {"paper reading": (config,
+    sequences), "defaults": (config, sequences)}, labels). The paper's reading perceives speech as MFCC c0..c3
+    (``modalities.paper_modality``), the defaults as c0..c9 with deltas."""
     from real_data import build_split
 
     out, cache = [], {}
     for name in ("fsdd-2spk-A", "dollar1-3wr-A"):
         try:
-            sp = build_split(name, cache)
+            readings = {label: build_split(name, cache, paper=paper)
+                        for label, paper in (("paper reading", True), ("defaults", False))}
         except SystemExit:
             continue
-        train = sp.folds[0].train
-        out.append((name, modalities.get(sp.modality).config(), [sp.features[i] for i in train],
-                    [sp.dataset[i].concept for i in train]))
+        train = readings["defaults"].folds[0].train
+        out.append((name, {label: (sp.config(), [sp.features[i] for i in train]) for label, sp in readings.items()},
+                    [readings["defaults"].dataset[i].concept for i in train]))
     return out
 
 
 def before_after(seed: int, repeats: int) -> None:
     """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
-    issue 10) and of today's defaults on the same streams, best of ``repeats``, one thread; ratio after/before."""
+    issue 10, and for speech its four MFCCs) and of today's defaults on the same streams, best of ``repeats``,
+    one thread; ratio after/before."""
     from cimodel.config import LearnerConfig
     from cimodel.learners import RBCIL, SimulatedTeacher
 
     syn = make_stream(seed)
-    streams = [("synthetic signs (210)", LearnerConfig(2, seed=seed), [x for x, _, _ in syn], [c for _, c, _ in syn])]
+    xs = [x for x, _, _ in syn]
+    cfg = LearnerConfig(2, seed=seed)
+    streams = [("synthetic signs (210)", {"paper reading": (LearnerConfig.paper(cfg), xs), "defaults": (cfg, xs)},
+                [c for _, c, _ in syn])]
     streams += _real_streams()
-    for name, cfg, xs, ys in streams:
+    for name, readings, ys in streams:
         best = {}
-        for label, c in (("paper reading", LearnerConfig.paper(cfg)), ("defaults", cfg)):
+        for label, (c, xs) in readings.items():
             times = []
             for _ in range(repeats):
                 learner, teacher = RBCIL(c), SimulatedTeacher()

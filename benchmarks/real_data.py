@@ -6,8 +6,8 @@ recordings, the same folds, features and HMM settings for both.
 
 Data (read from ``../shared/data``; nothing is copied or downloaded):
 
-* FSDD spoken digits (4 speakers), the auditory modality (MFCC c0..c3), the paper's digit -> sign concepts:
-  ``fsdd-mixed`` (the paper's 210 recordings, speakers round-robin, 5-fold stratified; what
+* FSDD spoken digits (4 speakers), the auditory modality (MFCC c0..c9 and deltas; ``--paper``: c0..c3), the
+  paper's digit -> sign concepts: ``fsdd-mixed`` (the paper's 210 recordings, speakers round-robin, 5-fold stratified; what
   ``cimodel run scenario1 --modality auditory --fsdd ../shared/data/fsdd`` learns), ``fsdd-speaker-out``
   (the same 210, each speaker left out in turn), ``fsdd-2spk-A`` / ``fsdd-2spk-B`` (two speakers x 10 digits
   x 10 recordings, 5-fold: the size of issue 10's held-out speakers; A = george + jackson, B = nicolas + theo).
@@ -31,7 +31,8 @@ exemplars within a variant and between the variants of a concept, against that c
 ``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others). ``--option KEY=VALUE`` sets a
 :class:`~cimodel.config.LearnerConfig` setting over every modality's defaults (e.g. ``ll_min_mode=per_frame``); the
 batch baselines train with the same config (they use its HMM structure: states, covariances, topology, floor).
-``--paper`` runs Algorithm 1 read literally (:data:`cimodel.config.PAPER_READING`, the defaults before issue 10).
+``--paper`` runs the paper's literal reading: speech perceived as MFCC c0..c3 only (:func:`modalities.paper_modality`)
+and Algorithm 1 read literally (:data:`cimodel.config.PAPER_READING`, the defaults before issue 10).
 One torch thread (``torch.set_num_threads(1)``).
 """
 from __future__ import annotations
@@ -74,6 +75,13 @@ class Split:
     features: list[torch.Tensor]
     folds: list[Fold]
     note: str = ""
+    perception: modalities.Modality | None = None
+    """The modality object whose extractor made ``features`` and whose defaults the learners start from
+    (``modalities.paper_modality`` for the paper's reading); None: the registered ``modality``."""
+
+    def config(self, **options: Any) -> LearnerConfig:
+        """The learner settings of this split: its modality's defaults with ``options`` over them."""
+        return (self.perception or modalities.get(self.modality)).config(**options)
 
 
 def _fsdd_two_speakers(folder: Path, speakers: tuple[str, str], per_digit: int = 10, seed: int = 0) -> Dataset:
@@ -103,8 +111,17 @@ SPLITS = ("fsdd-mixed", "fsdd-speaker-out", "fsdd-2spk-A", "fsdd-2spk-B",
 one set of settings per modality still holds the paper's accuracies there."""
 
 
-def build_split(name: str, cache: dict[str, Any], seed: int = 0) -> Split:
-    """Build one of :data:`SPLITS` (feature extraction shared through ``cache``)."""
+def build_split(name: str, cache: dict[str, Any], seed: int = 0, paper: bool = False) -> Split:
+    """Build one of :data:`SPLITS` (feature extraction shared through ``cache``); ``paper``: perceived and learned
+    as the paper reads it (:func:`modalities.paper_modality`: speech as MFCC c0..c3, Algorithm 1 literally)."""
+    split = _build_split(name, cache, seed, paper)
+    if paper:
+        split.perception = modalities.paper_modality(split.modality)
+    return split
+
+
+def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool) -> Split:
+    speech = modalities.paper_modality("auditory") if paper else "auditory"
     if name.startswith("signs"):
         modality = name.split("-")[1]
         ds = Dataset(generate_signs(seed=seed, with_motor=modality == "motor"), "scenario1")
@@ -115,17 +132,17 @@ def build_split(name: str, cache: dict[str, Any], seed: int = 0) -> Split:
         if folder is None:
             raise SystemExit("real_data.py: ../shared/data/fsdd not found")
         if name in ("fsdd-mixed", "fsdd-speaker-out"):
-            if "fsdd210" not in cache:
+            if ("fsdd210", paper) not in cache:
                 ds = Dataset(select_paper_counts(load_fsdd(folder), seed=seed), "fsdd 210")
-                cache["fsdd210"] = (ds, features_for(ds, "auditory"))
-            ds, feats = cache["fsdd210"]
+                cache["fsdd210", paper] = (ds, features_for(ds, speech))
+            ds, feats = cache["fsdd210", paper]
             folds = ds.split_kfold(5, seed) if name == "fsdd-mixed" else ds.split_by_subject()
             note = ("5-fold stratified, speakers mixed" if name == "fsdd-mixed"
                     else f"leave one speaker out ({', '.join(sorted(ds.by_subject()))})")
         else:
             spk = ("george", "jackson") if name.endswith("A") else ("nicolas", "theo")
             ds = _fsdd_two_speakers(folder, spk, seed=seed)
-            feats = features_for(ds, "auditory")
+            feats = features_for(ds, speech)
             folds = ds.split_kfold(5, seed)
             note = f"{' + '.join(spk)}, 10 recordings per digit and speaker, 5-fold"
         return Split(name, "auditory", ds, feats, folds, note)
@@ -192,18 +209,13 @@ def fold_metrics(split: Split, fr) -> dict[str, Any]:
     }
 
 
-def split_config(split: Split, options: dict[str, Any]) -> LearnerConfig:
-    """The modality's learner settings with ``options`` over them."""
-    return modalities.get(split.modality).config(**options)
-
-
 def run_split(split: Split, folds: list[int] | None, options: dict[str, Any], seed: int = 0,
               baselines: bool = True, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """RBCIL (and the batch baselines) on the chosen folds of ``split``; one :func:`fold_metrics` row per fold."""
     chosen = range(len(split.folds)) if folds is None else [f for f in folds if f < len(split.folds)]
     out = []
     for f in chosen:
-        exp = run_experiment(split.name, split.dataset, split.modality, settings=split_config(split, options),
+        exp = run_experiment(split.name, split.dataset, split.modality, settings=split.config(**options),
                              seed=seed, folds=[f], features=split.features, splits=split.folds,
                              compare_without_cp=False, baselines=baselines)
         m = fold_metrics(split, exp.folds[0])
@@ -261,7 +273,7 @@ def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_var
     from cimodel.distance import symmetric_distance_matrix
     from cimodel.learners.rbcil import RBCIL
 
-    learner = RBCIL(split_config(split, options).replace(seed=seed))
+    learner = RBCIL(split.config(**options).replace(seed=seed))
     rng = np.random.default_rng(seed)
     ds, fo = split.dataset, split.folds[fold]
     for i in fo.train:  # the noise statistics of covariance_prior, as after the training stream
@@ -373,7 +385,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--option", action="append", default=[],
                     help="LearnerConfig setting KEY=VALUE over the modality defaults (repeatable)")
     ap.add_argument("--paper", action="store_true",
-                    help="the paper's literal reading (LearnerConfig.paper: the defaults before issue 10)")
+                    help="the paper's literal reading (modalities.paper_modality: speech as MFCC c0..c3, "
+                         "LearnerConfig.paper: the defaults before issue 10)")
     ap.add_argument("--distances-only", action="store_true", help="with --plots: only the eq. 19 distance plot")
     ap.add_argument("--compare-json", default=None,
                     help="with --plots: a --json file of another run (e.g. --paper) drawn beside this one's WM sizes")
@@ -394,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     rows_by_split, summaries, dists = {}, [], {}
     t0 = time.perf_counter()
     for name in names:
-        split = build_split(name, cache, args.seed)
+        split = build_split(name, cache, args.seed, paper=args.paper)
         print(f"{name}: {len(split.dataset)} demonstrations, {len(split.dataset.concept_names)} concepts, "
               f"{len(split.dataset.variant_keys)} variants; {split.note}", flush=True)
         if not args.distances_only:
@@ -403,8 +416,9 @@ def main(argv: list[str] | None = None) -> int:
             rows_by_split[name] = rows
             summaries.append(summarize(name, rows))
         if args.plots and name in ("fsdd-mixed", "fsdd-2spk-A", "dollar1-mixed", "dollar1-3wr-A"):
-            for reading, opts in (("paper's reading", {**PAPER_READING, **options}), ("these settings", options)):
-                dists.setdefault(reading, {})[name] = exemplar_distances(split, 0, opts, seed=args.seed)
+            for reading, sp in (("paper's reading", build_split(name, cache, args.seed, paper=True)),
+                                ("these settings", split)):
+                dists.setdefault(reading, {})[name] = exemplar_distances(sp, 0, options, seed=args.seed)
     print(f"\nall splits in {time.perf_counter() - t0:.0f} s\n")
     print_table(summaries)
     if args.plots:

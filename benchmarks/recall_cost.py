@@ -20,7 +20,7 @@ import torch
 torch.set_num_threads(1)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # real_data.py beside this script
-from real_data import SPLITS, build_split, split_config  # noqa: E402
+from real_data import SPLITS, build_split  # noqa: E402
 
 from cimodel.config import RECALL_MODES  # noqa: E402
 from cimodel.experiments.protocol import learn_stream  # noqa: E402
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     split = build_split(args.split, {}, args.seed)
     fold = split.folds[args.fold - 1]
-    learner = RBCIL(split_config(split, {}).replace(seed=args.seed + args.fold - 1))
+    learner = RBCIL(split.config().replace(seed=args.seed + args.fold - 1))
     ds = split.dataset
     learn_stream(learner, [split.features[i] for i in fold.train], [ds[i].concept for i in fold.train],
                  teacher=SimulatedTeacher())

@@ -7,7 +7,7 @@ name       D       kind        raw input                                        
 =========  ======  ==========  ============================================================  ======================
 visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full cov, Num_th 2, 1e-2
 motor      4       perception  joints [T,4] / [T,5], or a visual trajectory via robot IK      full cov, floor 1e-5
-auditory   4       perception  WAV path or (waveform, sample_rate) -> MFCC c0..c3            5 states, K 0.9, Num_th 2, 1e-2
+auditory   20      perception  WAV path or (waveform, sample_rate) -> MFCC c0..c9 + deltas   5 states, K 0.9, Num_th 2, 1e-2
 emotion    1024    effect      face image -> cropped 32x32 face (Eigenfaces input)           full cov
 tactile    1       effect      head-sensor pressure [T] -> [T, 1]                            full cov
 =========  ======  ==========  ============================================================  ======================
@@ -15,17 +15,25 @@ tactile    1       effect      head-sensor pressure [T] -> [T, 1]               
 A modality's defaults are overrides of :class:`cimodel.config.LearnerConfig` (10 states, K_cutoff 0.5, Num_th 3,
 left-right, diagonal covariances floored at 1e-3): ``modalities.get(name).config()`` is its settings,
 ``modalities.get(name).learner()`` a learner built with them. ``modalities.register(Modality(...))`` adds a new
-modality; ``modalities.get(name).extract(raw)`` runs one.
+modality; ``modalities.get(name).extract(raw)`` runs one. ``modalities.paper_modality(name)`` is a built-in modality
+as the paper reads it: its features (speech: MFCC c0..c3 only, Sec. V-B) and its learner settings under
+:data:`cimodel.config.PAPER_READING`.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any
+
+from cimodel.config import PAPER_READING
 
 from . import auditory, effects, emotion, motor, tactile, visual
 from .registry import Modality, ModalityError, UnknownModalityError, get, names, register, unregister
 
 __all__ = [
     "Modality", "ModalityError", "UnknownModalityError", "register", "unregister", "get",
-    "names", "visual", "motor", "auditory", "emotion", "tactile", "effects",
+    "names", "paper_modality", "PAPER_FEATURES", "visual", "motor", "auditory", "emotion", "tactile", "effects",
 ]
 
 # Learner settings of the built-in modalities, as overrides of cimodel.config.LearnerConfig. The paper states
@@ -56,8 +64,9 @@ def _register_defaults() -> None:
                  description="hand trajectory displacements {dx, dy} in image pixels (Sec. V-A)", signal="trajectory"),
         Modality("motor", 4, motor.extract, _DEFAULTS["motor"],
                  description="RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll in rad (Sec. V-A2, VI)", signal="motor"),
-        Modality("auditory", 4, auditory.extract, _DEFAULTS["auditory"],
-                 description="MFCC c0..c3 of silence-trimmed speech (Sec. V-B)", signal="audio"),
+        Modality("auditory", auditory.n_features(), auditory.extract, _DEFAULTS["auditory"],
+                 description=f"MFCC c0..c{auditory.KEEP - 1} and their deltas, of silence-trimmed speech (Sec. V-B)",
+                 signal="audio"),
         Modality("emotion", 32 * 32, emotion.extract, _DEFAULTS["emotion"], kind="effect",
                  description="cropped, standardised face for the Eigenfaces effect recogniser (Sec. VI)"),
         Modality("tactile", 1, tactile.extract, _DEFAULTS["tactile"], kind="effect",
@@ -67,3 +76,23 @@ def _register_defaults() -> None:
 
 
 _register_defaults()
+
+PAPER_FEATURES: dict[str, tuple[int, dict[str, Any]]] = {
+    "auditory": (auditory.n_features(**auditory.PAPER_FEATURES), auditory.PAPER_FEATURES)}
+"""``name -> (n_features, extractor options)`` of the paper's reading, for the built-in modalities whose default
+features differ from it."""
+
+
+def paper_modality(name: str) -> Modality:
+    """The registered modality ``name`` as the paper reads it, for comparisons: the extractor with
+    :data:`PAPER_FEATURES` (speech: MFCC c0..c3, no deltas, ``n_features`` 4; other modalities keep their features)
+    and the learner defaults under :data:`cimodel.config.PAPER_READING`. It is not registered; pass it where a
+    modality is expected (``features_for``) or use its ``config()`` / ``learner()``.
+
+    Raises:
+        UnknownModalityError: ``name`` is not registered.
+    """
+    m = get(name)
+    n, options = PAPER_FEATURES.get(name, (m.n_features, {}))
+    return dataclasses.replace(m, n_features=n, extractor=functools.partial(m.extractor, **options) if options
+                               else m.extractor, defaults={**m.defaults, **PAPER_READING})

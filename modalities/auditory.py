@@ -13,7 +13,9 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
   are ``1000 / frame_ms`` Hz apart at every rate; no centring or padding, so ``T = 1 + (N - win) // hop``;
   a periodic Hann window scaled to unit sum (so a sinusoid's power, hence the coefficients, do not depend on
   the sample rate); ``n_mels`` HTK mel filters up to ``f_max`` (Nyquist by default); dB log-mel energies
-  (``top_db=80``); an orthonormal DCT-II; coefficients c0..c(keep-1) are kept.
+  (``top_db=80``); an orthonormal DCT-II; coefficients c0..c(keep-1) are kept;
+* :func:`extract`, the modality's extractor, keeps c0..c9 (:data:`KEEP`; the paper's four are
+  :data:`PAPER_FEATURES`), subtracts their mean over the utterance and appends their deltas.
 """
 
 from __future__ import annotations
@@ -31,11 +33,21 @@ from scipy.io import wavfile
 
 from ._checks import as_float_array
 
-__all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS"]
+__all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "n_features", "KEEP", "DELTA_WIDTH",
+           "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS"]
 
 MIN_SAMPLE_RATE = 4000
 """Hz. Below it the spectrum ends under 2 kHz, short of the first two formants that tell speech sounds apart, and
 the mel filters of a 25 ms frame hold (almost) no FFT bins: the MFCCs would be zeros. FSDD is recorded at 8 kHz."""
+KEEP = 10
+"""MFCCs kept per frame by default (c0..c9, with their deltas: 20 features). The paper keeps the first four and
+says nothing of deltas (Sec. V-B; :data:`PAPER_FEATURES`). Four coefficients hold too little of the spectrum to
+tell the digits of several speakers apart: on FSDD (benchmarks/README.md, "The auditory features") batch
+perceptual HMMs reach 0.79 with c0..c3 and 0.89-0.94 with c0..c9, and the incremental learner follows them."""
+DELTA_WIDTH = 3
+"""Frames over which :func:`extract` measures each coefficient's slope (``compute_deltas``' ``win_length``)."""
+PAPER_FEATURES: dict[str, Any] = {"keep": 4, "deltas": False}
+""":func:`extract`'s options as Sec. V-B reads: the first four of 13 MFCCs, nothing more."""
 MIN_SPEECH_DBFS = -80.0
 """dB full scale. A waveform whose level, once its mean (DC) is removed, is below this holds no speech energy
 (a constant or near-constant signal); its MFCCs would be numerical noise."""
@@ -139,7 +151,7 @@ def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame
     return x[loud[0] * hop: loud[-1] * hop + win]
 
 
-def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = 4, frame_ms: float = 25.0,
+def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, frame_ms: float = 25.0,
          hop_ms: float = 10.0, trim_silence: bool = True, *, n_mels: int = 26, f_min: float = 0.0,
          f_max: float | None = None, top_db: float = 35.0) -> torch.Tensor:
     """MFCC perception sequence ``[T, keep]`` (float64) of a mono waveform at any sample rate (Sec. V-B).
@@ -181,13 +193,19 @@ def _unit_sum_hann(n: int, **kwargs: Any) -> torch.Tensor:
     return w / w.sum()
 
 
-def extract(raw: Any, *, keep: int = 4, cmn: bool = True, **kwargs: Any) -> torch.Tensor:
-    """Auditory perception sequence ``[T, keep]`` from a WAV path or a ``(waveform, sample_rate)`` tuple.
+def extract(raw: Any, *, keep: int = KEEP, cmn: bool = True, deltas: bool = True, delta_width: int = DELTA_WIDTH,
+            **kwargs: Any) -> torch.Tensor:
+    """Auditory perception sequence ``[T, keep]`` (``[T, 2 keep]`` with ``deltas``) from a WAV path or a
+    ``(waveform, sample_rate)`` tuple.
 
-    ``cmn``: cepstral mean normalisation (each coefficient minus its mean over the utterance), the standard
-    removal of speaker and channel offsets; the paper does not say whether it normalised. Measured on FSDD
-    (4 speakers, paper's counts, fold 1 of 5, 5-state HMMs): RBCIL accuracy 0.45 without, 0.62 with; batch
-    perceptual HMMs 0.74 / 0.79. ``cmn=False`` gives the plain MFCCs of :func:`mfcc`.
+    ``keep``: MFCCs c0..c(keep-1) per frame; the paper keeps four (:data:`PAPER_FEATURES`), we keep ten, see
+    :data:`KEEP`. ``cmn``: cepstral mean normalisation (each coefficient minus its mean over the utterance), the
+    standard removal of speaker and channel offsets; the paper does not say whether it normalised. Measured on
+    FSDD (4 speakers, paper's counts, fold 1 of 5, 5-state HMMs, four MFCCs): RBCIL accuracy 0.45 without,
+    0.62 with; batch perceptual HMMs 0.74 / 0.79. ``cmn=False`` gives the plain MFCCs of :func:`mfcc`.
+    ``deltas``: append each coefficient's slope over ``delta_width`` frames
+    (``torchaudio.functional.compute_deltas``, edges replicated), the usual companion of MFCCs in speech HMMs;
+    see :data:`KEEP` for what they gain.
     """
     if isinstance(raw, (str, os.PathLike)):
         x, sr = read_wav(raw)
@@ -196,5 +214,20 @@ def extract(raw: Any, *, keep: int = 4, cmn: bool = True, **kwargs: Any) -> torc
     else:
         raise ValueError("auditory input: expected a WAV path or a (waveform, sample_rate) tuple, "
                          f"got {type(raw).__name__}")
+    if isinstance(delta_width, bool) or not isinstance(delta_width, numbers.Integral) or delta_width < 3 \
+            or delta_width % 2 == 0:
+        raise ValueError(f"delta_width must be an odd whole number of frames >= 3, got {delta_width!r}")
     feats = mfcc(x, sr, keep=keep, **kwargs)
-    return feats - feats.mean(0, keepdim=True) if cmn else feats
+    if cmn:
+        feats = feats - feats.mean(0, keepdim=True)
+    if not deltas:
+        return feats
+    import torchaudio.functional as taf  # lazy, as in mfcc
+
+    slopes = taf.compute_deltas(feats.T.contiguous(), win_length=int(delta_width)).T
+    return torch.cat([feats, slopes], dim=1).contiguous()
+
+
+def n_features(keep: int = KEEP, deltas: bool = True) -> int:
+    """The dimension of :func:`extract`'s sequences for these options."""
+    return keep * (2 if deltas else 1)

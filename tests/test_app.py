@@ -18,6 +18,8 @@ pytest.importorskip("httpx2", reason="the test client needs httpx2 (dev extra)")
 from fastapi.testclient import TestClient  # noqa: E402
 from scipy.io import wavfile  # noqa: E402
 
+import modalities  # noqa: E402
+
 from cimodel import cli  # noqa: E402
 from cimodel.app import perception  # noqa: E402
 from cimodel.app.server import MAX_BODY_BYTES, create_app  # noqa: E402
@@ -337,7 +339,7 @@ def test_audio_uploads_are_checked_before_the_learner_sees_them():
     assert first["created"]
     r = c.post("/api/demonstrate", json={"audio_wav_base64": b64(word(seed=1, channels=2))}).json()
     assert r["proposal"]["concept"] == 0 and r["proposal"]["performance"]["modality"] == "auditory"
-    assert np.asarray(r["proposal"]["performance"]["mfcc"]).shape[1] == 4
+    assert np.asarray(r["proposal"]["performance"]["mfcc"]).shape[1] == modalities.get("auditory").n_features
     c.post("/api/cancel", json={"demo": r["demo"]})
     before = fingerprint(session)
     silent = io.BytesIO()
@@ -427,7 +429,8 @@ def test_bad_memory_files_are_refused_at_start(tmp_path, hearts):
     audio = tmp_path / "audio.pt"
     s = TeachingSession("auditory", memory=audio)
     client(s).post("/api/demonstrate", json={"audio_wav_base64": b64(word())})
-    with pytest.raises(ValueError, match="4-D perceptions; the visual modality needs 2"):
+    with pytest.raises(ValueError, match=f"{modalities.get('auditory').n_features}-D perceptions; the visual "
+                                         "modality needs 2"):
         TeachingSession("visual", memory=audio)
     both = tmp_path / "m.pt"
     files = memory_files(both, "both")

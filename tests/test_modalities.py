@@ -43,7 +43,7 @@ def test_default_modalities_and_paper_defaults():
     assert modalities.names()[:5] == ["visual", "motor", "auditory", "emotion", "tactile"]
     assert modalities.names("effect") == ["emotion", "tactile"]
     dims = {n: modalities.get(n).n_features for n in ("visual", "motor", "auditory", "tactile")}
-    assert dims == {"visual": 2, "motor": 4, "auditory": 4, "tactile": 1}
+    assert dims == {"visual": 2, "motor": 4, "auditory": 20, "tactile": 1}
     # Num_th and the cluster size: measured choices (2 and 2) for the gestures and speech; the paper's 3 and 3
     # (PAPER_READING) for the arm joints
     for name, floor, small in (("visual", 1e-2, 2), ("motor", 1e-5, 3)):
@@ -56,8 +56,29 @@ def test_default_modalities_and_paper_defaults():
     assert (c.num_th, c.min_cluster_exemplars) == (2, 2)
     assert c.hmm_kwargs()["n_states"] == 5
     # a modality's defaults are overrides of the one LearnerConfig: everything else is LearnerConfig's default
-    base = LearnerConfig(n_features=4)
+    base = LearnerConfig(n_features=20)
     assert c.replace(**{k: getattr(base, k) for k in modalities.get("auditory").defaults}) == base
+
+
+def test_paper_modality_is_the_papers_reading():
+    """paper_modality: speech as the paper's four MFCCs (Sec. V-B), every learner setting under PAPER_READING;
+    the registry is left as it was."""
+    from cimodel.config import PAPER_READING
+
+    paper = modalities.paper_modality("auditory")
+    assert paper.n_features == 4 and modalities.get("auditory").n_features == 20
+    c = paper.config()
+    assert c.n_features == 4 and (c.n_states, c.k_cutoff) == (5, 0.9)
+    assert all(getattr(c, k) == v for k, v in PAPER_READING.items())
+    tone = np.sin(2 * np.pi * 300 * np.arange(4000) / 8000) * np.hanning(4000)
+    four = paper.extract((tone, 8000))
+    assert four.shape[1] == 4
+    np.testing.assert_array_equal(four.numpy(), modalities.get("auditory").extract((tone, 8000))[:, :4].numpy())
+    visual = modalities.paper_modality("visual")  # features already the paper's: only the settings differ
+    assert visual.n_features == 2 and visual.extractor is modalities.get("visual").extractor
+    assert visual.config().num_th == 3 and modalities.get("visual").config().num_th == 2
+    with pytest.raises(modalities.UnknownModalityError, match="sonar"):
+        modalities.paper_modality("sonar")
 
 
 def test_a_modality_learner_in_one_call():
@@ -348,14 +369,30 @@ def test_read_wav_matches_stdlib_wave(fsdd):
 def test_mfcc_matches_reference_definition(fsdd):
     x, sr = auditory.read_wav(fsdd / "4_nicolas_12.wav")
     ours = auditory.mfcc(x, sr, trim_silence=False)
-    ref = _reference_mfcc(x, sr)
-    assert ours.shape == ref.shape == (1 + (x.size - 200) // 80, 4) and ours.dtype == torch.float64
+    ref = _reference_mfcc(x, sr, keep=auditory.KEEP)
+    assert ours.shape == ref.shape == (1 + (x.size - 200) // 80, 10) and ours.dtype == torch.float64
     # torchaudio builds its mel filterbank and DCT matrix in float32: agreement to ~1e-5 of values ~1-250
     np.testing.assert_allclose(ours.numpy(), ref, rtol=1e-5, atol=1e-4)
     all13 = auditory.mfcc(x, sr, keep=13, trim_silence=False)
     np.testing.assert_allclose(all13.numpy(), _reference_mfcc(x, sr, keep=13), rtol=1e-5, atol=1e-4)
-    hop5 = auditory.mfcc(x, sr, frame_ms=20, hop_ms=5, trim_silence=False)
+    hop5 = auditory.mfcc(x, sr, keep=4, frame_ms=20, hop_ms=5, trim_silence=False)
     np.testing.assert_allclose(hop5.numpy(), _reference_mfcc(x, sr, frame_ms=20, hop_ms=5), rtol=1e-5, atol=1e-4)
+
+
+def test_extract_is_mean_normalised_mfccs_and_their_slopes(fsdd):
+    """extract = c0..c9 less their utterance mean, then each one's slope (c[t+1] - c[t-1]) / 2, edges repeated."""
+    x, sr = auditory.read_wav(fsdd / "8_theo_3.wav")
+    c = auditory.mfcc(x, sr).numpy()
+    c = c - c.mean(0)
+    padded = np.concatenate([c[:1], c, c[-1:]])
+    slopes = (padded[2:] - padded[:-2]) / 2
+    feats = auditory.extract((x, sr)).numpy()
+    assert feats.shape == (c.shape[0], 20) == (c.shape[0], auditory.n_features())
+    np.testing.assert_allclose(feats, np.concatenate([c, slopes], axis=1), rtol=1e-6, atol=1e-6)
+    wide = auditory.extract((x, sr), delta_width=5).numpy()[:, 10:]
+    p2 = np.concatenate([c[:1], c[:1], c, c[-1:], c[-1:]])
+    np.testing.assert_allclose(wide, (p2[3:-1] - p2[1:-3] + 2 * (p2[4:] - p2[:-4])) / 10, rtol=1e-6, atol=1e-6)
+    assert auditory.extract((x, sr), keep=4, deltas=False).shape[1] == 4 == auditory.n_features(4, deltas=False)
 
 
 def test_mfcc_shapes_on_fsdd_files(fsdd):
@@ -363,7 +400,7 @@ def test_mfcc_shapes_on_fsdd_files(fsdd):
         x, sr = auditory.read_wav(fsdd / name)
         trimmed = auditory.trim_silence(x, sr)
         feats = modalities.get("auditory").extract(fsdd / name)
-        assert feats.shape == (1 + (trimmed.size - 200) // 80, 4)
+        assert feats.shape == (1 + (trimmed.size - 200) // 80, 20)
         assert torch.isfinite(feats).all()
         assert modalities.get("auditory").extract((x, sr)).equal(feats)
 
@@ -394,7 +431,7 @@ def test_8k_and_resampled_16k_are_consistent(fsdd):
     assert f8.shape == f16.shape
     assert (f8 - f16).abs().mean() < 1.0  # dB-scale coefficients agree closely
     full16 = auditory.extract((x16, 16000))  # default f_max: Nyquist; trimming on
-    assert full16.shape[1] == 4 and abs(full16.shape[0] - auditory.extract((x, 8000)).shape[0]) <= 1
+    assert full16.shape[1] == 20 and abs(full16.shape[0] - auditory.extract((x, 8000)).shape[0]) <= 1
 
 
 def test_silence_trimming_shortens_padded_signal(fsdd):
@@ -432,7 +469,10 @@ def test_auditory_bad_input(tmp_path):
     for rate in ("8000", None, b"8000", [8000], 8000.5, True):
         with pytest.raises(ValueError, match="sample_rate"):
             modalities.get("auditory").extract((tone, rate))
-    assert modalities.get("auditory").extract((tone, 8000.0)).shape[1] == 4  # a whole number of Hz is fine
+    assert modalities.get("auditory").extract((tone, 8000.0)).shape[1] == 20  # a whole number of Hz is fine
+    for width in (1, 4, 2.0, True, "3"):
+        with pytest.raises(ValueError, match="delta_width must be an odd whole number"):
+            modalities.get("auditory").extract((tone, 8000), delta_width=width)
     with pytest.raises(ValueError, match=r"sample_rate 100 Hz is below"):
         auditory.mfcc(np.random.default_rng(0).standard_normal(7000), 100)
     with pytest.raises(ValueError, match="no speech energy"):

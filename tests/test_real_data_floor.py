@@ -1,9 +1,11 @@
 """The learner on a small subset of real recordings beats a fixed floor (issue 10 item 5).
 
 FSDD (``../shared/data/fsdd``): george + jackson, the first 6 recordings of every digit by each (120 in all,
-the paper's digit -> sign concepts), stratified 5-fold, folds 1 and 2, the auditory modality's default settings.
-Measured (benchmarks/README.md, "Real recordings"): the paper's literal reading (the defaults before issue 10)
-reaches 0.625 / 0.792 (mean 0.708), the defaults 0.875 / 0.917; batch perceptual HMMs 0.958 / 0.917.
+the paper's digit -> sign concepts), stratified 5-fold, folds 1 and 2, the auditory modality's default settings
+and features. Measured (benchmarks/README.md, "Real recordings"): the paper's literal reading (the defaults before
+issue 10, four MFCCs: ``modalities.paper_modality``) reaches 0.625 / 0.792 (mean 0.708); today's learner settings
+on the four MFCCs 0.875 / 0.917 (0.896); the defaults (ten MFCCs and their deltas) 0.958 / 0.958; batch perceptual
+HMMs 0.958 / 0.917 on four MFCCs, 1.0 / 0.958 on the default features.
 """
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ from cimodel.experiments.data import Dataset
 from cimodel.experiments.fsdd import default_fsdd_folder, load_fsdd
 from cimodel.experiments.protocol import features_for, run_experiment
 
-FLOOR = 0.85
+FLOOR = 0.93
 
 
 def test_rbcil_on_real_speech_beats_the_floor():  # ~4 s

@@ -94,7 +94,7 @@ def decode_wav(data: bytes) -> tuple[np.ndarray, int]:
 
 
 def speech_sequence(data: bytes) -> torch.Tensor:
-    """WAV bytes -> the auditory perception sequence ``[T, 4]`` (MFCC c0..c3, Sec. V-B).
+    """WAV bytes -> the auditory perception sequence ``[T, D]`` of the auditory modality (MFCCs, Sec. V-B).
 
     Raises:
         PerceptionError: a rejected file (see :func:`decode_wav`) or audio without speech.

@@ -95,7 +95,7 @@ def performance(regen: Regeneration, modality: str, with_arm: bool = True) -> di
 
     Returns:
         ``{"kind", "modality", "path": [T+1, 2] px}`` plus ``"arm"`` (see :func:`arm_motion`) for the visual
-        modality, or ``{"kind", "modality", "mfcc": [T, 4]}`` for the auditory one.
+        modality, or ``{"kind", "modality", "mfcc": [T, D]}`` (the auditory features) for the auditory one.
     """
     traj = regen.trajectory.detach().to(torch.float64)
     out: dict = {"kind": regen.kind, "modality": modality}

@@ -58,13 +58,19 @@ SETTINGS_SUMMARY = ("n_states", "k_cutoff", "num_th", "covariance_type", "topolo
 """The settings an experiment summary reports: the paper's knobs (Sec. V) and our HMM structure choices."""
 
 
-def raw_signal(demo: Demonstration, modality: str) -> Any:
-    """The raw signal ``demo`` carries for ``modality``: ``demo.signals[modality]`` if present, else the attribute
-    the modality reads (``Modality.signal``: a trajectory with irregular timestamps gets them as a third column,
-    ``"audio"`` falls back to the WAV path); None when it has none."""
-    if modality in demo.signals:
-        return demo.signals[modality]
-    attr = modalities.get(modality).signal
+def _modality(modality: str | modalities.Modality) -> modalities.Modality:
+    return modality if isinstance(modality, modalities.Modality) else modalities.get(modality)
+
+
+def raw_signal(demo: Demonstration, modality: str | modalities.Modality) -> Any:
+    """The raw signal ``demo`` carries for ``modality`` (a registered name or a :class:`~modalities.Modality`):
+    ``demo.signals[name]`` if present, else the attribute the modality reads (``Modality.signal``: a trajectory
+    with irregular timestamps gets them as a third column, ``"audio"`` falls back to the WAV path); None when it
+    has none."""
+    m = _modality(modality)
+    if m.name in demo.signals:
+        return demo.signals[m.name]
+    attr = m.signal
     if attr == "trajectory":
         raw, ts = demo.trajectory, demo.timestamps_ms
         if raw is not None and ts is not None and len(ts) > 2 \
@@ -76,23 +82,25 @@ def raw_signal(demo: Demonstration, modality: str) -> Any:
     return None if attr is None else getattr(demo, attr, None)
 
 
-def features_for(demos: Sequence[Demonstration], modality: str, **extract_kwargs: Any) -> list[torch.Tensor]:
-    """Perception sequences of ``demos`` in any registered ``modality`` (:func:`raw_signal` through the registry's
-    extractor; keyword arguments go to the extractor, e.g. ``smoothing=0`` for the visual one).
+def features_for(demos: Sequence[Demonstration], modality: str | modalities.Modality,
+                 **extract_kwargs: Any) -> list[torch.Tensor]:
+    """Perception sequences of ``demos`` in any registered ``modality`` or a :class:`~modalities.Modality` object
+    such as ``modalities.paper_modality("auditory")`` (:func:`raw_signal` through its extractor; keyword
+    arguments go to the extractor, e.g. ``smoothing=0`` for the visual one).
 
     Raises:
         DataError: the extractor refused a demonstration's signal (naming it).
         ValueError: a demonstration without a signal for the modality (the message says where it is looked for).
     """
-    m = modalities.get(modality)
+    m = _modality(modality)
     out = []
     for i, d in enumerate(demos):
-        raw = raw_signal(d, modality)
+        raw = raw_signal(d, m)
         if raw is None:
-            where = f"Demonstration.signals[{modality!r}]" + (f" or .{m.signal}" if m.signal else
-                                                               f"; register the modality with signal='trajectory' "
-                                                               f"(or another Demonstration attribute) to read that")
-            raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {modality} signal (looked in "
+            where = f"Demonstration.signals[{m.name!r}]" + (f" or .{m.signal}" if m.signal else
+                                                             f"; register the modality with signal='trajectory' "
+                                                             f"(or another Demonstration attribute) to read that")
+            raise ValueError(f"demonstration {i} ({d.concept}/{d.variant}) has no {m.name} signal (looked in "
                              f"{where})")
         try:
             out.append(m.extract(raw, **extract_kwargs))
