@@ -185,6 +185,17 @@ def metrics_dict(rep: Reproduction, cfg: ReproduceConfig) -> dict[str, Any]:
 
 
 # ====================================================================== report.md
+def _speech_features(rep: Reproduction) -> str:
+    """A sentence on how speech was perceived, when the report has the auditory experiment."""
+    if "auditory" not in rep.experiments:
+        return ""
+    import modalities
+
+    m = modalities.get("auditory")
+    return (f" Speech is perceived as {m.description}: {m.n_features} features per frame (the paper keeps MFCC "
+            "c0..c3, `modalities.paper_modality(\"auditory\")`).")
+
+
 def _real_rows(rep: Reproduction) -> list[str]:
     lines = ["| Experiment | data | ours: RBCIL (mean ± std over folds) | batch perceptual (same folds) | paper |",
              "|---|---|---|---|---|"]
@@ -321,7 +332,7 @@ def write_report(rep: Reproduction, out: Path, cfg: ReproduceConfig) -> None:
                  if e is not None]
     if real:
         lines += ["## Real data", "", f"{cfg.k}-fold cross-validation (the $1 writers-left-out protocol: one fold per "
-                  f"group of writers); {_recall_phrase(real_exps)}.", ""] + real + [""]
+                  f"group of writers); {_recall_phrase(real_exps)}.{_speech_features(rep)}", ""] + real + [""]
         if generated:
             lines += [EASIER.replace("real-data rows", "real-data rows above"), ""]
     lines += _not_run(rep)
