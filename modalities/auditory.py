@@ -214,6 +214,8 @@ def extract(raw: Any, *, keep: int = KEEP, cmn: bool = True, deltas: bool = True
     else:
         raise ValueError("auditory input: expected a WAV path or a (waveform, sample_rate) tuple, "
                          f"got {type(raw).__name__}")
+    if not isinstance(deltas, bool):
+        raise ValueError(f"deltas must be True or False, got {deltas!r}")
     if isinstance(delta_width, bool) or not isinstance(delta_width, numbers.Integral) or delta_width < 3 \
             or delta_width % 2 == 0:
         raise ValueError(f"delta_width must be an odd whole number of frames >= 3, got {delta_width!r}")

@@ -473,6 +473,8 @@ def test_auditory_bad_input(tmp_path):
     for width in (1, 4, 2.0, True, "3"):
         with pytest.raises(ValueError, match="delta_width must be an odd whole number"):
             modalities.get("auditory").extract((tone, 8000), delta_width=width)
+    with pytest.raises(ValueError, match="deltas must be True or False"):
+        modalities.get("auditory").extract((tone, 8000), deltas="no")
     with pytest.raises(ValueError, match=r"sample_rate 100 Hz is below"):
         auditory.mfcc(np.random.default_rng(0).standard_normal(7000), 100)
     with pytest.raises(ValueError, match="no speech energy"):
