@@ -1258,6 +1258,339 @@ static void add_moments(int64_t L, int64_t K, int64_t KP, int64_t F, const doubl
     }
 }
 
+/* ------------------------------------------------------------------- fused Gaussian E-step, 4 pairs per vector */
+/* Four lanes of AVX2's native width (comparisons and selections of wider vectors are split into scalar code). */
+typedef long long evi __attribute__((vector_size(32)));
+typedef unsigned long long evu __attribute__((vector_size(32)));
+typedef v4 ev;
+#define EL 4
+
+static inline __attribute__((always_inline)) ev esel(evi mask, ev a, ev b) { return (ev)((mask & (evi)a) | (~mask & (evi)b)); }
+
+/* exp_nonpos on four lanes (the same operations: the same results). */
+static inline __attribute__((always_inline)) ev exp_ev(ev x) {
+    const double shifter = 6755399441055744.0;
+    int64_t sbits;
+    memcpy(&sbits, &shifter, sizeof sbits);
+    const evi small = x < EXP_FLUSH_BELOW;
+    x = esel(small, (ev){0}, x);
+    const ev kd = x * 1.4426950408889634 + shifter;
+    const ev n = kd - shifter;
+    ev r = x - n * 6.93147180369123816490e-01;
+    r = r - n * 1.90821492927058770002e-10;
+    ev p = r * EXP_C11 + EXP_C10;
+#define EXP_STEP(c) p = p * r + (c);
+    EXP_POLY(EXP_STEP)
+#undef EXP_STEP
+    const ev sc = (ev)(((evi)kd - sbits + 1023) << 52);
+    return esel(small, (ev){0}, p * sc);
+}
+/* The E-step of many (sequence, model) pairs, four pairs to a vector (each lane its own pair and model): the
+ * emissions in the difference form, divided by each frame's best state as in gauss_emissions, the scaled forward
+ * pass rescaled by exact powers of two (every frame's scale is 1, or 2^-e bringing the mass into [1/2, 1); frame 0
+ * always), the backward pass with the underflow bound of DEFINE_CHAIN_IMPL (alpha-hat_t . beta-hat_t = 1 holds for
+ * any scales), the posteriors, expected transitions and moments of each pair summed over its frames. A lane past
+ * its sequence's end is frozen (nothing is added). BAND2 = 1: every transition of every lane goes from state j - 1
+ * or j to j (2 K products per step instead of K^2).
+ *
+ * Per-lane parameters (ep_t, [*][4] each): the log normalisers g [K], start [K], fin [K] (end, or 1), the chain
+ * (A [K, K], or stay [K] = A_jj and up [K] = A_{j-1, j}), diagonal densities as g_k - sum_d (x_d sq_dk + nms_dk)^2
+ * (sq = sqrt(0.5 / var), nms = -(mu - c) sq) or full ones by forward substitution (mu - c [K, D], the Cholesky
+ * factors [K, D, D], their inverse diagonal [K, D]). Frames xb [Tb, D, 4] are centred on each lane's model centre.
+ * Work (ev): b [Tb, K], alpha [Tb, K], scale [Tb]. Outputs per lane l: ll[l] (complete log-likelihood), flag[l]
+ * (1: the pass failed or the bound exceeds tol; nothing usable), start [K][4] (gamma_0), xi [K * K][4], post [K][4],
+ * mom [K * F][4] (sum_t gamma_t(k) feat_t(f), features as frame_features). */
+typedef struct {
+    ev *g, *start, *fin, *A, *stay, *up, *sq, *nms, *mu, *chol, *idg;
+} ep_t;
+
+static inline __attribute__((always_inline)) ev load_v8(const double *p) { ev v; memcpy(&v, p, sizeof v); return v; }
+
+static inline __attribute__((always_inline)) void estep_lanes_impl(
+    int64_t Tb, const int64_t K, int64_t D, int64_t F, int full, const int BAND2, const double *xb,
+    const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll, int *flag, ev *o_start, ev *o_xi,
+    ev *o_post, ev *o_mom) {
+    ev *bst = work, *ast = bst + Tb * K, *sst = ast + Tb * K;
+    ev lb[LANES_MAX_K], al[LANES_MAX_K], nw[LANES_MAX_K], be[LANES_MAX_K], z[16], ft[16 + 16 * 17 / 2];
+    ev Lv, shift = {0};
+    evi E = {0}, bad = {0};
+    for (int l = 0; l < EL; l++) Lv[l] = (double)Lb[l];
+    const double kk = underflow_unit(K);
+    for (int64_t t = 0; t < Tb; t++) {
+        const double *xt = xb + t * D * EL;
+        const evi act = (ev){0} + (double)t < Lv;
+        if (!full) {
+            for (int64_t k = 0; k < K; k++) lb[k] = ep->g[k];
+            for (int64_t d = 0; d < D; d++) {
+                const ev xd = load_v8(xt + d * EL);
+                const ev *sqd = ep->sq + d * K, *nmd = ep->nms + d * K;
+                for (int64_t k = 0; k < K; k++) {
+                    const ev e = xd * sqd[k] + nmd[k];
+                    lb[k] -= e * e;
+                }
+            }
+        } else {
+            for (int64_t k = 0; k < K; k++) {
+                const ev *mu = ep->mu + k * D, *Lk = ep->chol + k * D * D, *id = ep->idg + k * D;
+                ev acc = {0};
+                for (int64_t i = 0; i < D; i++) {
+                    ev zi = load_v8(xt + i * EL) - mu[i];
+                    for (int64_t j = 0; j < i; j++) zi -= Lk[i * D + j] * z[j];
+                    zi *= id[i];
+                    z[i] = zi;
+                    acc += zi * zi;
+                }
+                lb[k] = ep->g[k] - 0.5 * acc;
+            }
+        }
+        const ev ninf = (ev){0} - INFINITY;
+        ev mx = ninf;
+        for (int64_t k = 0; k < K; k++) {
+            lb[k] = esel(lb[k] != lb[k], ninf, lb[k]); /* NaN densities count as zero */
+            mx = esel(lb[k] > mx, lb[k], mx);
+        }
+        mx = esel(mx == ninf, (ev){0}, mx);
+        shift += esel(act, mx, (ev){0});
+        ev *bt = bst + t * K;
+        for (int64_t k = 0; k < K; k++) bt[k] = exp_ev(lb[k] - mx);
+        ev s = {0};
+        if (t == 0) {
+            for (int64_t k = 0; k < K; k++) { nw[k] = ep->start[k] * bt[k]; s += nw[k]; }
+        } else if (BAND2) {
+            nw[0] = ep->stay[0] * al[0] * bt[0];
+            s = nw[0];
+            for (int64_t j = 1; j < K; j++) { nw[j] = (ep->up[j] * al[j - 1] + ep->stay[j] * al[j]) * bt[j]; s += nw[j]; }
+        } else {
+            for (int64_t j = 0; j < K; j++) nw[j] = (ev){0};
+            for (int64_t i = 0; i < K; i++) {
+                const ev a = al[i], *row = ep->A + i * K;
+                for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;
+            }
+            for (int64_t j = 0; j < K; j++) { nw[j] *= bt[j]; s += nw[j]; }
+        }
+        evi lo = ((s < RESCALE_BELOW) | (t == 0 ? ((evi){0} - 1) : (evi){0})) & act;
+        bad |= ~(s >= DBL_MIN) & lo;
+        const evi ex = lo & (evi)((((evu)s >> 52) & 0x7ff) - 1022);
+        const ev scale = (ev)((1023 - ex) << 52);
+        for (int64_t k = 0; k < K; k++) al[k] = esel(act, nw[k] * scale, al[k]);
+        E += ex;
+        sst[t] = scale;
+        memcpy(ast + t * K, al, sizeof(ev) * (size_t)K);
+    }
+    ev c_end = {0};
+    for (int64_t k = 0; k < K; k++) c_end += al[k] * ep->fin[k];
+    const ev ie = 1.0 / c_end;
+    for (int64_t k = 0; k < K; k++) be[k] = ep->fin[k] * ie;
+    ev bound = {0};
+    for (int64_t q = 0; q < K * K; q++) o_xi[q] = (ev){0};
+    for (int64_t q = 0; q < K; q++) o_post[q] = (ev){0};
+    for (int64_t q = 0; q < K * F; q++) o_mom[q] = (ev){0};
+    ev xd[LANES_MAX_K], xu[LANES_MAX_K]; /* banded: the expected transitions i -> i and i -> i + 1 */
+    for (int64_t k = 0; k < K; k++) { xd[k] = (ev){0}; xu[k] = (ev){0}; }
+    for (int64_t t = Tb - 1; t >= 0; t--) {
+        const evi act = (ev){0} + (double)t < Lv;
+        const ev *at = ast + t * K;
+        ev mb = be[0];
+        for (int64_t k = 1; k < K; k++) mb = esel(be[k] > mb, be[k], mb);
+        bound += esel(act, mb * sst[t], (ev){0});
+        const double *xt = xb + t * D * EL;
+        for (int64_t d = 0; d < D; d++) ft[d] = load_v8(xt + d * EL);
+        if (full) {
+            int64_t f = D;
+            for (int64_t i = 0; i < D; i++)
+                for (int64_t j = i; j < D; j++) ft[f++] = ft[i] * ft[j];
+        } else {
+            for (int64_t d = 0; d < D; d++) ft[D + d] = ft[d] * ft[d];
+        }
+        for (int64_t k = 0; k < K; k++) {
+            const ev gk = esel(act, at[k] * be[k], (ev){0});
+            o_post[k] += gk;
+            ev *mk = o_mom + k * F;
+            for (int64_t f = 0; f < F; f++) mk[f] += gk * ft[f];
+            if (t == 0) o_start[k] = gk;
+        }
+        if (t == 0) break;
+        const ev *bt = bst + t * K, *ap = ast + (t - 1) * K;
+        const ev it = sst[t];
+        for (int64_t k = 0; k < K; k++) nw[k] = esel(act, be[k] * (bt[k] * it), (ev){0}); /* w_t */
+        if (BAND2) {
+            for (int64_t i = 0; i < K; i++) xd[i] += ap[i] * nw[i];
+            for (int64_t i = 0; i + 1 < K; i++) xu[i] += ap[i] * nw[i + 1];
+            for (int64_t i = 0; i + 1 < K; i++) {
+                const ev v = ep->stay[i] * nw[i] + ep->up[i + 1] * nw[i + 1];
+                be[i] = esel(act, v, be[i]);
+            }
+            be[K - 1] = esel(act, ep->stay[K - 1] * nw[K - 1], be[K - 1]);
+        } else {
+            for (int64_t i = 0; i < K; i++) {
+                const ev a = ap[i], *row = ep->A + i * K;
+                ev *xr = o_xi + i * K, acc = {0};
+                for (int64_t j = 0; j < K; j++) { xr[j] += a * nw[j]; acc += row[j] * nw[j]; }
+                be[i] = esel(act, acc, be[i]);
+            }
+        }
+    }
+    if (BAND2) { /* the two diagonals in the [K, K] layout, times A */
+        for (int64_t i = 0; i < K; i++) {
+            o_xi[i * K + i] = xd[i] * ep->stay[i];
+            if (i + 1 < K) o_xi[i * K + i + 1] = xu[i] * ep->up[i + 1];
+        }
+    } else {
+        for (int64_t q = 0; q < K * K; q++) o_xi[q] *= ep->A[q];
+    }
+    bound *= kk;
+    for (int l = 0; l < EL; l++) {
+        const double lr = (double)E[l] * 0.6931471805599453 + log(c_end[l]);
+        ll[l] = lr + shift[l];
+        flag[l] = !(!bad[l] && c_end[l] > 0.0 && isfinite(lr) && bound[l] <= tol);
+    }
+}
+
+MULTIVERSION static void estep_lanes_dense(int64_t Tb, int64_t K, int64_t D, int64_t F, int full, const double *xb,
+                                           const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll,
+                                           int *flag, ev *o_start, ev *o_xi, ev *o_post, ev *o_mom) {
+    estep_lanes_impl(Tb, K, D, F, full, 0, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom);
+}
+
+MULTIVERSION static void estep_lanes_band(int64_t Tb, int64_t K, int64_t D, int64_t F, int full, const double *xb,
+                                          const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll,
+                                          int *flag, ev *o_start, ev *o_xi, ev *o_post, ev *o_mom) {
+    estep_lanes_impl(Tb, K, D, F, full, 1, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom);
+}
+
+/* The per-lane parameters of one block of four pairs (pairs q[4], models owner[q]) into ep (storage: buf). */
+static void estep_lanes_params(const int64_t *q, const int64_t *owner, const chains_t *cs, const gauss_t *gs,
+                               const double *center, int banded, ep_t *ep) {
+    const int64_t K = cs->K, KP = cs->KP, D = gs->D;
+    for (int l = 0; l < EL; l++) {
+        const int64_t m = owner[q[l]];
+        const chain_t *ch = cs->c + m;
+        const double *c = center ? center + m * D : NULL, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;
+        for (int64_t k = 0; k < K; k++) {
+            ep->g[k][l] = gs->g[m * K + k];
+            ep->start[k][l] = ch->start[k];
+            ep->fin[k][l] = ch->fin[k];
+        }
+        if (banded)
+            for (int64_t j = 0; j < K; j++) {
+                ep->stay[j][l] = ch->A[j * KP + j];
+                ep->up[j][l] = j ? ch->A[(j - 1) * KP + j] : 0.0;
+            }
+        else
+            for (int64_t i = 0; i < K; i++)
+                for (int64_t j = 0; j < K; j++) ep->A[i * K + j][l] = ch->A[i * KP + j];
+        if (!gs->full)
+            for (int64_t k = 0; k < K; k++)
+                for (int64_t d = 0; d < D; d++) {
+                    const double sq = sqrt(hp[k * D + d]);
+                    ep->sq[d * K + k][l] = sq;
+                    ep->nms[d * K + k][l] = -((mean[k * D + d] - (c ? c[d] : 0.0)) * sq);
+                }
+        else
+            for (int64_t k = 0; k < K; k++) {
+                const double *Lk = gs->chol + (m * K + k) * D * D;
+                for (int64_t i = 0; i < D; i++) {
+                    ep->mu[k * D + i][l] = mean[k * D + i] - (c ? c[i] : 0.0);
+                    ep->idg[k * D + i][l] = hp[k * D + i];
+                    for (int64_t j = 0; j < D; j++) ep->chol[(k * D + i) * D + j][l] = Lk[i * D + j];
+                }
+            }
+    }
+}
+
+/* The E-step of B pairs, four to a vector (estep_lanes_impl), into per-pair sums: start [B, K], xi [B, K, K],
+ * post [B, K], mom [B, K, F], ll [B]. The pairs a block's bound does not vouch for are recomputed one by one
+ * (fb_pair, then the exact log-space posteriors). 0 when out of memory. */
+static int estep_lanes(int64_t B, int64_t T, int64_t D, int64_t F, const double *X, const int64_t *len,
+                       const int64_t *owner, const double *center, const chains_t *cs, const gauss_t *gs,
+                       pair_scratch_t *s, double *feat, double tol, double *p_start, double *p_xi, double *p_post,
+                       double *p_mom, double *p_ll) {
+    const int64_t K = cs->K, KP = cs->KP, full = gs->full;
+    const int64_t NB = (B + EL - 1) / EL;
+    const int64_t n_par = 3 * K + K * K + 2 * K + (full ? K * D * (D + 2) : 2 * K * D);
+    int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * EL) + sizeof(int) * (size_t)B);
+    ev *mem = (ev *)aligned_alloc(64, sizeof(ev) * (size_t)(n_par + T * D + T * (2 * K + 1) + K + K * K + K + K * F));
+    if (!order || !mem) { free(order); free(mem); return 0; }
+    int *p_flag = (int *)(order + NB * EL);
+    ep_t ep;
+    ev *q = mem;
+    ep.g = q; q += K; ep.start = q; q += K; ep.fin = q; q += K; ep.A = q; q += K * K;
+    ep.stay = q; q += K; ep.up = q; q += K;
+    if (full) { ep.mu = q; q += K * D; ep.idg = q; q += K * D; ep.chol = q; q += K * D * D; ep.sq = ep.nms = NULL; }
+    else { ep.sq = q; q += K * D; ep.nms = q; q += K * D; ep.mu = ep.idg = ep.chol = NULL; }
+    double *xb = (double *)q; q += T * D;
+    ev *work = q; q += T * (2 * K + 1);
+    ev *o_start = q; q += K;
+    ev *o_xi = q; q += K * K;
+    ev *o_post = q; q += K;
+    ev *o_mom = q;
+    /* the pairs by decreasing length (stable), idle lanes repeating the last one */
+    for (int64_t b = 0; b < B; b++) order[b] = b;
+    for (int64_t i = 1; i < B; i++) { /* insertion sort: lengths are mostly equal */
+        const int64_t v = order[i];
+        int64_t j = i;
+        while (j > 0 && len[order[j - 1]] < len[v]) { order[j] = order[j - 1]; j--; }
+        order[j] = v;
+    }
+    for (int64_t i = B; i < NB * EL; i++) order[i] = order[B - 1];
+    for (int64_t blk = 0; blk < NB; blk++) {
+        const int64_t *qb = order + blk * EL;
+        int64_t Lb[EL];
+        int banded = 1;
+        for (int l = 0; l < EL; l++) {
+            Lb[l] = len[qb[l]];
+            banded &= band2(cs->c + owner[qb[l]]);
+        }
+        const int64_t Tb = Lb[0];
+        estep_lanes_params(qb, owner, cs, gs, center, banded, &ep);
+        for (int l = 0; l < EL; l++) {
+            const int64_t b = qb[l], L = Lb[l], m = owner[b];
+            const double *x = X + b * T * D, *c = center ? center + m * D : NULL;
+            for (int64_t t = 0; t < Tb; t++)
+                for (int64_t d = 0; d < D; d++) xb[(t * D + d) * EL + l] = t < L ? x[t * D + d] - (c ? c[d] : 0.0) : 0.0;
+        }
+        double ll8[EL];
+        int fl8[EL];
+        (banded ? estep_lanes_band : estep_lanes_dense)(Tb, K, D, F, full, xb, Lb, &ep, work, tol, ll8, fl8, o_start,
+                                                        o_xi, o_post, o_mom);
+        for (int l = 0; l < EL && blk * EL + l < B; l++) {
+            const int64_t b = qb[l];
+            p_flag[b] = fl8[l];
+            if (fl8[l]) continue; /* recomputed below */
+            p_ll[b] = ll8[l];
+            for (int64_t k = 0; k < K; k++) { p_start[b * K + k] = o_start[k][l]; p_post[b * K + k] = o_post[k][l]; }
+            for (int64_t i = 0; i < K * K; i++) p_xi[b * K * K + i] = o_xi[i][l];
+            for (int64_t i = 0; i < K * F; i++) p_mom[b * K * F + i] = o_mom[i][l];
+        }
+    }
+    for (int64_t b = 0; b < B; b++) {
+        if (!p_flag[b]) continue;
+        const int64_t m = owner[b], L = len[b];
+        const double *x = X + b * T * D, *c = center ? center + m * D : NULL;
+        const chain_t *ch = cs->c + m;
+        double shift = gauss_emissions(L, x, c, gs, m, NULL, s->b, KP, s->work);
+        int flag;
+        double ll = fb_pair(L, ch, s->b, tol, s, &flag);
+        if (flag) {
+            gauss_emissions(L, x, c, gs, m, s->logb, s->b, KP, s->work);
+            ll = fb_log_padded(L, K, KP, ch, s->logb, s);
+        } else {
+            ll += shift;
+        }
+        p_ll[b] = ll;
+        for (int64_t k = 0; k < K; k++) p_start[b * K + k] = s->gamma[k];
+        for (int64_t i = 0; i < K; i++)
+            for (int64_t j = 0; j < K; j++) p_xi[(b * K + i) * K + j] = s->xi[i * KP + j];
+        memset(p_post + b * K, 0, sizeof(double) * (size_t)K);
+        memset(p_mom + b * K * F, 0, sizeof(double) * (size_t)(K * F));
+        frame_features(L, D, F, full, x, c, feat);
+        add_moments(L, K, KP, F, feat, s->gamma, 1.0, p_post + b * K, p_mom + b * K * F);
+    }
+    free(order);
+    free(mem);
+    return 1;
+}
+
 /* ------------------------------------------------------------------------- fused Gaussian E-step */
 /* gauss_estep(B, T, D, K, M, X [B, T, D], len [B], owner [B], weight [B], log_start, log_trans, log_end or 0,
  *             means, cov, full, center [M, D] or 0, tol,
@@ -1270,12 +1603,16 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
     long long B, T, D, K, M;
     unsigned long long px, plen, powner, pw, pls, plt, ple, pmean, pcov, pcenter;
     unsigned long long ostart, otrans, opost, oobs, oobs2, oll, owsum;
-    int full;
+    int full, lanes;
     double tol;
-    if (!PyArg_ParseTuple(args, "LLLLLKKKKKKKKKiKdKKKKKKK", &B, &T, &D, &K, &M, &px, &plen, &powner, &pw, &pls,
+    if (!PyArg_ParseTuple(args, "LLLLLKKKKKKKKKiKdKKKKKKKi", &B, &T, &D, &K, &M, &px, &plen, &powner, &pw, &pls,
                           &plt, &ple, &pmean, &pcov, &full, &pcenter, &tol, &ostart, &otrans, &opost, &oobs,
-                          &oobs2, &oll, &owsum))
+                          &oobs2, &oll, &owsum, &lanes))
         return NULL;
+    if (lanes && (K > LANES_MAX_K || D > 16)) {
+        PyErr_SetString(PyExc_ValueError, "gauss_estep with lanes: K <= 32, D <= 16");
+        return NULL;
+    }
     const double *X = (const double *)px, *wts = (const double *)pw, *center = (const double *)pcenter;
     const int64_t *len = (const int64_t *)plen, *owner = (const int64_t *)powner;
     double *s_start = (double *)ostart, *s_trans = (double *)otrans, *s_post = (double *)opost;
@@ -1283,8 +1620,13 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
     const int64_t F = full ? D + D * (D + 1) / 2 : 2 * D; /* moments: x_d, then x_d^2 or x_i x_j (i <= j) */
     fused_t f;
     if (!fused_setup(&f, M, T, D, K, pls, plt, ple, pmean, pcov, full)) return PyErr_NoMemory();
-    double *mom = (double *)calloc((size_t)(M * K * F + T * F), sizeof(double)); /* sums, then features */
+    /* sums, then features, then (lanes) the per-pair sums */
+    const int64_t per_pair = lanes ? K + K * K + K + K * F + 1 : 0;
+    double *mom = (double *)calloc((size_t)(M * K * F + T * F + B * per_pair), sizeof(double));
     if (!mom) { fused_free(&f); return PyErr_NoMemory(); }
+    double *p_start = mom + M * K * F + T * F, *p_xi = p_start + B * K, *p_post = p_xi + B * K * K;
+    double *p_mom = p_post + B * K, *p_ll = p_mom + B * K * F;
+    int oom = 0;
     chains_t cs = f.cs;
     gauss_t gs = f.gs;
     pair_scratch_t s = f.s;
@@ -1296,7 +1638,23 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
     memset(s_post, 0, sizeof(double) * (size_t)(M * K));
     memset(s_ll, 0, sizeof(double) * (size_t)M);
     memset(s_w, 0, sizeof(double) * (size_t)M);
-    for (int64_t q = 0; q < B; q++) {
+    if (lanes) {
+        oom = !estep_lanes(B, T, D, F, X, len, owner, center, &cs, &gs, &s, feat, tol, p_start, p_xi, p_post, p_mom,
+                           p_ll);
+        for (int64_t q = 0; q < B && !oom; q++) { /* in the order of the pairs, as the loop below */
+            const int64_t m = owner[q];
+            const double wq = wts[q];
+            s_w[m] += wq;
+            s_ll[m] += wq * p_ll[q];
+            for (int64_t k = 0; k < K; k++) {
+                s_start[m * K + k] += wq * p_start[q * K + k];
+                s_post[m * K + k] += wq * p_post[q * K + k];
+            }
+            for (int64_t i = 0; i < K * K; i++) s_trans[m * K * K + i] += wq * p_xi[q * K * K + i];
+            for (int64_t i = 0; i < K * F; i++) mom[m * K * F + i] += wq * p_mom[q * K * F + i];
+        }
+    }
+    for (int64_t q = 0; q < B && !lanes; q++) {
         const int64_t m = owner[q], L = len[q];
         const double *x = X + q * T * D, *c = center ? center + m * D : NULL;
         const chain_t *ch = cs.c + m;
@@ -1333,6 +1691,7 @@ static PyObject *py_gauss_estep(PyObject *self, PyObject *args) {
     Py_END_ALLOW_THREADS
     free(mom);
     fused_free(&f);
+    if (oom) return PyErr_NoMemory();
     Py_RETURN_NONE;
 }
 

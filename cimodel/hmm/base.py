@@ -12,6 +12,7 @@ batched Baum-Welch (:mod:`.em`), checked atomic files (:mod:`.serialization`).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import numbers
 import os
@@ -86,18 +87,38 @@ class BaseHMM(nn.Module):
         self.init_params = self._check_letters(self.LETTERS if init_params is None else init_params, "init_params")
         self.startprob_prior, self.transmat_prior = startprob_prior, transmat_prior
         self.algorithm, self.seed = algorithm, int(seed)
-        start_mask, trans_mask = bakis_masks(self.n_states, topology, self.max_jump)
-        self.register_buffer("start_mask", start_mask.to(device))
-        self.register_buffer("trans_mask", trans_mask.to(device))
-        K = self.n_states
-        self.start_logits = nn.Parameter(torch.zeros(K, dtype=dtype, device=device))
-        tm = trans_mask.to(dtype=dtype, device=device)
-        self.trans_logits = nn.Parameter(torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4))
+        start_mask, trans_mask, trans_logits = _initial_chain(self.n_states, topology, self.max_jump, dtype)
+        # copies: a model's buffers and parameters are its own (load_state_dict writes into them)
+        self._new_tensors_(buffers={"start_mask": start_mask.to(device, copy=True),
+                                    "trans_mask": trans_mask.to(device, copy=True)},
+                           parameters={"start_logits": torch.zeros(self.n_states, dtype=dtype, device=device),
+                                       "trans_logits": trans_logits.to(device, copy=True)})
         self.n_sequences_: float = 0.0
         self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, self.verbose)
         self.converged_: bool = False
         self._stats: SufficientStatistics | None = None
         self._set: set[str] = set()  # letters set by the user, a fit or a file (hmmlearn's "attribute is set")
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        """``nn.Module.__setattr__`` without its type checks for plain values (settings, fitted attributes) under
+        names that are no parameter, buffer or submodule: a model sets some thirty of them when it is built."""
+        if type(value) in _PLAIN_TYPES and name not in self.__dict__.get("_parameters", _NO_NAMES) \
+                and name not in self.__dict__.get("_buffers", _NO_NAMES) \
+                and name not in self.__dict__.get("_modules", _NO_NAMES):
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    def _new_tensors_(self, *, parameters: dict[str, Tensor] | None = None, buffers: dict[str, Tensor] | None = None
+                      ) -> None:
+        """Register the parameters and (persistent) buffers of a model being built: what ``register_parameter`` and
+        ``register_buffer`` do, without their lookup of each new name through ``__getattr__`` (which fails by
+        raising, some microseconds each)."""
+        for store, items, make in ((self._parameters, parameters, nn.Parameter), (self._buffers, buffers, None)):
+            for name, t in (items or {}).items():
+                if name in self.__dict__ or name in self._parameters or name in self._buffers or name in self._modules:
+                    raise KeyError(f"attribute {name!r} already exists")
+                store[name] = make(t) if make is not None else t
 
     def _check_letters(self, letters: str, name: str) -> str:
         bad = sorted(set(str(letters)) - set(self.LETTERS))
@@ -128,20 +149,33 @@ class BaseHMM(nn.Module):
     def _n_emission_parameters(self, letters: str) -> int:
         raise NotImplementedError
 
-    def load_stacked_(self, params: Any, index: int = 0, *, letters: str | None = None) -> "BaseHMM":
+    def load_stacked_(self, params: Any, index: int = 0, *, letters: str | None = None,
+                      raw: dict[str, tuple[str, Tensor, int]] | None = None) -> "BaseHMM":
         """Set the parameters named by ``letters`` (default: all) in place to those of model ``index`` of a
-        stack (padded states dropped); the others are not touched."""
+        stack (padded states dropped); the others are not touched. ``raw``: the stack's :meth:`raw_stack`, when
+        many models load from one stack (computed once for all of them)."""
         letters = self.LETTERS if letters is None else letters
         K = self.n_states
         with torch.no_grad():
-            if "s" in letters:
-                self.start_logits.copy_(params.log_startprob[index, :K].clamp_min(-1e4))
-            if "t" in letters:
-                self.trans_logits.copy_(params.log_transmat[index, :K, :K].clamp_min(-1e4))
-            self._load_emissions_(params, index, letters)
+            raw = type(self).raw_stack(params) if raw is None else raw
+            for ch in letters:
+                if ch in raw:
+                    name, t, state_axes = raw[ch]
+                    v = t[index]
+                    for ax in range(state_axes):
+                        v = v.narrow(ax, 0, K)
+                    self._parameters[name].copy_(v)
         return self
 
-    def _load_emissions_(self, params: Any, index: int, letters: str) -> None:
+    @classmethod
+    def raw_stack(cls, params: Any) -> dict[str, tuple[str, Tensor, int]]:
+        """The unconstrained parameters of every model of a stack, by letter: ``letter -> (parameter name,
+        [M, ...] tensor, number of leading state axes)`` (log-probabilities clamped at ``-1e4``)."""
+        return {"s": ("start_logits", params.log_startprob.clamp_min(-1e4), 1),
+                "t": ("trans_logits", params.log_transmat.clamp_min(-1e4), 2), **cls._raw_emission_stack(params)}
+
+    @classmethod
+    def _raw_emission_stack(cls, params: Any) -> dict[str, tuple[str, Tensor, int]]:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ the chain
@@ -584,6 +618,19 @@ class BaseHMM(nn.Module):
     def extra_repr(self) -> str:
         return (f"n_states={self.n_states}, n_features={self.n_features}, topology={self.topology!r}, "
                 f"n_sequences={self.n_sequences_:g}")
+
+
+_PLAIN_TYPES = frozenset({int, float, bool, str, type(None), set, ConvergenceMonitor, SufficientStatistics})
+_NO_NAMES: dict = {}
+
+
+@functools.lru_cache(maxsize=256)
+def _initial_chain(n_states: int, topology: str, max_jump: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+    """The masks of :func:`~cimodel.hmm.params.bakis_masks` and the logits of a uniform transition matrix over the
+    allowed entries (computed once per structure; the model copies them)."""
+    start_mask, trans_mask = bakis_masks(n_states, topology, max_jump)
+    tm = trans_mask.to(dtype)
+    return start_mask, trans_mask, torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4)
 
 
 def _plain(v: Any) -> Any:

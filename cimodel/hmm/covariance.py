@@ -64,14 +64,14 @@ def canonical(raw: Tensor, covariance_type: str, K: int, D: int) -> tuple[Tensor
 
 
 def raw_from_canonical(covars: Tensor, tril: Tensor | None, covariance_type: str) -> Tensor:
-    """Raw parameters of ONE model from its canonical covariances ``[K, D]`` / ``[K, D, D]`` (tied: state 0's,
-    all states equal)."""
+    """Raw parameters from canonical covariances ``[..., K, D]`` / ``[..., K, D, D]`` (one model, or a stack;
+    tied: state 0's, all states equal)."""
     if covariance_type == "diag":
         return torch.log(covars)
     if covariance_type == "spherical":
-        return torch.log(covars[:, 0])
+        return torch.log(covars[..., 0])
     L = tril if tril is not None else torch.linalg.cholesky(covars)
-    return _raw_from_tril(L[0] if covariance_type == "tied" else L)
+    return _raw_from_tril(L[..., 0, :, :] if covariance_type == "tied" else L)
 
 
 def view(covars: Tensor, covariance_type: str) -> Tensor:

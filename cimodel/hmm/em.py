@@ -197,13 +197,14 @@ def fit_models(
     owners: list[int] = []
     ws: list[Tensor] = []
     for i, (m, group) in enumerate(zip(models, sequence_groups)):
-        try:
-            g = m.validate(group)
+        try:  # NaN/Inf: one check of all frames below
+            g = m.validate(group, check_finite=False)
         except ValueError as exc:
             raise ValueError(f"model {i}: {exc}") from None
         seqs.extend(g)
         owners.extend([i] * len(g))
-        ws.append(sequence_weights(None if weights is None else weights[i], len(g), dt, dev))
+        if weights is not None:
+            ws.append(sequence_weights(weights[i], len(g), dt, dev))
     M = len(models)
     K = max(m.n_states for m in models)
     iters = [m.n_iter if n_iter is None else int(n_iter) for m in models]
@@ -216,8 +217,14 @@ def fit_models(
     with torch.no_grad():
         # computed in float64 whatever the models' dtype (float32 EM drifts), cast back when stored
         X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])
+        if not bool(torch.isfinite(X.sum())):  # the padding is 0; finite frames whose sum overflows pass below
+            for i, (m, group) in enumerate(zip(models, sequence_groups)):
+                try:
+                    m.validate(group)
+                except ValueError as exc:
+                    raise ValueError(f"model {i}: {exc}") from None
         owner = torch.tensor(owners, dtype=torch.long, device=dev)
-        w = torch.cat(ws).to(WORK_DTYPE)
+        w = torch.ones(len(seqs), dtype=WORK_DTYPE, device=dev) if weights is None else torch.cat(ws).to(WORK_DTYPE)
         center = frame_centers(X, lengths, owner, w, M)
         check_magnitude(X, lengths, owner, center, dt, m0.min_covar)
         frames = Frames(X, owner, center)
@@ -258,13 +265,14 @@ def fit_models(
             final_stats = stats0 if final_stats is None else stats0.where(zero, final_stats)
         check_finite(params, final_stats)
         per_model, n_sequences = final_stats.split(), final_stats.weight.tolist()
+        raw = family.raw_stack(params)
         for i, m in enumerate(models):
             h = monitors[i].history
             if warn and len(h) >= 2 and tols[i] > float("-inf") and not monitors[i].reached_tol:
                 log.warning("%sEM did not converge in %d iterations (last gain %.4g >= tol %g)", _who(models, i),
                             iters[i], h[-1] - h[-2], tols[i])
             letters = "".join(sorted(set(initialised[i]) | (set(m.params) if iters[i] > 0 else set())))
-            m.load_stacked_(params, i, letters=letters)
+            m.load_stacked_(params, i, letters=letters, raw=raw)
             m.statistics_ = per_model[i].states(m.n_states).to(dt)
             m.n_sequences_ = float(n_sequences[i])
             m.monitor_ = monitors[i]

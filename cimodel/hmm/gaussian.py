@@ -92,16 +92,15 @@ class GaussianHMM(BaseHMM):
         self.covars_prior, self.covars_weight = covars_prior, covars_weight
         K, D = self.n_states, self.n_features
         fk = dict(dtype=dtype, device=device)
-        self.means = nn.Parameter(torch.zeros(K, D, **fk))
         # log variances (spherical, diag) or a Cholesky factor with log diagonal (full, tied): unit variances, or
         # the floor when it is above 1 (so that an unfitted model still satisfies its own floor, e.g. on load)
-        raw = torch.zeros(cov.raw_shape(covariance_type, K, D), **fk)
         log_var = math.log(max(1.0, self.min_covar))
         if cov.is_full(covariance_type):
+            raw = torch.zeros(cov.raw_shape(covariance_type, K, D), **fk)
             torch.diagonal(raw, dim1=-2, dim2=-1).fill_(0.5 * log_var)
         else:
-            raw.fill_(log_var)
-        self.cov_raw = nn.Parameter(raw)
+            raw = torch.full(cov.raw_shape(covariance_type, K, D), log_var, **fk)
+        self._new_tensors_(parameters={"means": torch.zeros(K, D, **fk), "cov_raw": raw})
 
     # ------------------------------------------------------------------ the family's batched hooks
     def stack_family(self) -> tuple:
@@ -165,14 +164,12 @@ class GaussianHMM(BaseHMM):
         K, D = self.n_states, self.n_features
         return (K * D if "m" in letters else 0) + (cov.n_parameters(self.covariance_type, K, D) if "c" in letters else 0)
 
-    @torch.no_grad()
-    def _load_emissions_(self, params: StackedParams, index: int, letters: str) -> None:
-        K = self.n_states
-        if "m" in letters:
-            self.means.copy_(params.means[index, :K])
-        if "c" in letters:
-            tril = params.cholesky()[index, :K] if cov.is_full(self.covariance_type) else None
-            self.cov_raw.copy_(cov.raw_from_canonical(params.covars[index, :K], tril, self.covariance_type))
+    @classmethod
+    def _raw_emission_stack(cls, params: StackedParams) -> dict[str, tuple[str, Tensor, int]]:
+        ct = params.covariance_type
+        tril = params.cholesky() if cov.is_full(ct) else None
+        return {"m": ("means", params.means, 1),
+                "c": ("cov_raw", cov.raw_from_canonical(params.covars, tril, ct), 0 if ct == "tied" else 1)}
 
     def generalized_trajectory(self, T: int | None = None, *, interpolate: bool = False) -> Tensor:
         """Deterministic generalised trajectory ``[T, D]`` for regeneration (see

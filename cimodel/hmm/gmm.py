@@ -201,9 +201,9 @@ class GMMHMM(BaseHMM):
         self.covars_weight = default_weight if covars_weight is None else covars_weight
         K, C = self.n_states, self.n_mix
         fk = dict(dtype=self.dtype, device=self.device)
-        self.weight_logits = nn.Parameter(torch.zeros(K, C, **fk))
-        self.means = nn.Parameter(torch.zeros(K, C, D, **fk))
-        self.cov_raw = nn.Parameter(torch.zeros((K, C, D) if covariance_type == "diag" else (K, C, D, D), **fk))
+        self._new_tensors_(parameters={
+            "weight_logits": torch.zeros(K, C, **fk), "means": torch.zeros(K, C, D, **fk),
+            "cov_raw": torch.zeros((K, C, D) if covariance_type == "diag" else (K, C, D, D), **fk)})
 
     # ------------------------------------------------------------------ batched hooks
     def stack_family(self) -> tuple:
@@ -318,19 +318,15 @@ class GMMHMM(BaseHMM):
             n += K * C * (D if self.covariance_type == "diag" else D * (D + 1) // 2)
         return n + (K * (C - 1) if "w" in letters else 0)
 
-    @torch.no_grad()
-    def _load_emissions_(self, params: StackedGMM, index: int, letters: str) -> None:
-        K = self.n_states
-        if "w" in letters:
-            self.weight_logits.copy_(params.log_weights[index, :K].clamp_min(-1e4))
-        if "m" in letters:
-            self.means.copy_(params.means[index, :K])
-        if "c" in letters:
-            if self.covariance_type == "diag":
-                self.cov_raw.copy_(torch.log(params.covars[index, :K]))
-            else:
-                L = params.cholesky()[index, :K]
-                self.cov_raw.copy_(torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1))))
+    @classmethod
+    def _raw_emission_stack(cls, params: StackedGMM) -> dict[str, tuple[str, Tensor, int]]:
+        if params.covariance_type == "diag":
+            raw = torch.log(params.covars)
+        else:
+            L = params.cholesky()
+            raw = torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1)))
+        return {"w": ("weight_logits", params.log_weights.clamp_min(-1e4), 1), "m": ("means", params.means, 1),
+                "c": ("cov_raw", raw, 1)}
 
     @torch.no_grad()
     def apply_covariance_floor_(self) -> None:

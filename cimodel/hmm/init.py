@@ -18,15 +18,14 @@ from scipy.cluster.vq import kmeans2
 from torch import Tensor
 
 from . import covariance as cov
-from .params import StackedParams, pad_states, scatter, stack_parameters
+from .params import StackedParams, common_band, end_constraint, scatter, stack_states
 
 __all__ = ["hard_assignments", "masks", "initial_transitions", "initialise_gaussian", "pooled_moments"]
 
 
 def masks(models: Sequence[Any], K: int) -> tuple[Tensor, Tensor]:
     """Start ``[M, K]`` and transition ``[M, K, K]`` masks of the models, padded to ``K`` states."""
-    return (torch.stack([pad_states(m.start_mask, K, (0,), False) for m in models]),
-            torch.stack([pad_states(m.trans_mask, K, (0, 1), False) for m in models]))
+    return (stack_states(models, "start_mask", K, (0,), False), stack_states(models, "trans_mask", K, (0, 1), False))
 
 
 def hard_assignments(models: Sequence[Any], X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, K: int
@@ -107,7 +106,6 @@ def initialise_gaussian(models: Sequence[Any], X: Tensor, lengths: Tensor, owner
     m0 = models[0]
     D, ct, floor = m0.n_features, m0.covariance_type, m0.min_covar
     dt = X.dtype
-    params = stack_parameters(models, n_states=K).to(dt)
     g_mu, g_cov = pooled_moments(X, lengths, owner, w, center, floor)
     gamma, trans = hard_assignments(models, X, lengths, owner, w, K)
     wg = gamma * w[:, None, None]
@@ -132,4 +130,5 @@ def initialise_gaussian(models: Sequence[Any], X: Tensor, lengths: Tensor, owner
             covars = cov.tie(covars, pooled, torch.ones(M, 1, 1, dtype=dt, device=X.device), ct)
     covars = cov.floor(covars, ct, floor)
     log_start, log_trans = initial_transitions(models, trans, K)
-    return StackedParams(log_start, log_trans, mu + center.unsqueeze(1), covars, ct, params.log_endprob, params.band)
+    return StackedParams(log_start, log_trans, mu + center.unsqueeze(1), covars, ct,
+                         end_constraint(models, K, dt, X.device), common_band(models))

@@ -21,7 +21,8 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
            "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "LANES_MAX_K"]
 
-LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes (and n_features <= 16)
+LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes and of gauss_estep's lanes (and n_features <= 16)
+ESTEP_LANES_MIN = 4  # sequences from which gauss_estep runs eight pairs per vector
 
 _enabled = _kernels is not None and os.environ.get("CIMODEL_KERNELS", "1") != "0"
 _F64 = torch.float64
@@ -212,10 +213,13 @@ def gauss_score_lanes(X: Tensor, lengths: Tensor, log_start: Tensor, log_trans: 
 
 
 def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_start: Tensor, log_trans: Tensor,
-                log_end: Tensor | None, means: Tensor, covars: Tensor, center: Tensor | None, tol: float = EPS
-                ) -> dict[str, Tensor]:
+                log_end: Tensor | None, means: Tensor, covars: Tensor, center: Tensor | None, tol: float = EPS,
+                lanes: bool | None = None) -> dict[str, Tensor]:
     """Baum-Welch sufficient statistics of ``B`` weighted sequences ``X [B, T, D]`` (each under model
     ``owner[b]``; parameters as :func:`gauss_score`), moments about ``center [M, D]`` (``None``: the origin).
+
+    ``lanes``: eight pairs per vector (``n_states <= 32``, ``n_features <= 16``), the default from
+    :data:`ESTEP_LANES_MIN` sequences on; otherwise one pair at a time.
 
     Returns:
         ``start [M, K]``, ``trans [M, K, K]``, ``post [M, K]``, ``obs [M, K, D]``, ``obs2 [M, K, D]`` (variances)
@@ -229,6 +233,11 @@ def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_
     log_end = None if log_end is None else _c(log_end)
     means, covars, full = _gauss(means, covars)
     center = None if center is None else _c(center)
+    fits = K <= LANES_MAX_K and D <= 16
+    if lanes is None:
+        lanes = fits and B >= ESTEP_LANES_MIN
+    elif lanes and not fits:
+        raise ValueError(f"gauss_estep lanes need n_states <= {LANES_MAX_K} and n_features <= 16, got {K}, {D}")
     out = {"start": torch.empty(M, K, dtype=_F64), "trans": torch.empty(M, K, K, dtype=_F64),
            "post": torch.empty(M, K, dtype=_F64), "obs": torch.empty(M, K, D, dtype=_F64),
            "obs2": torch.empty((M, K, D, D) if full else (M, K, D), dtype=_F64),
@@ -236,7 +245,7 @@ def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_
     _kernels.gauss_estep(B, T, D, K, M, X.data_ptr(), lengths.data_ptr(), owner.data_ptr(), weights.data_ptr(),
                          log_start.data_ptr(), log_trans.data_ptr(), _ptr(log_end), means.data_ptr(),
                          covars.data_ptr(), full, _ptr(center), float(tol), *(out[k].data_ptr() for k in
-                         ("start", "trans", "post", "obs", "obs2", "loglik", "weight")))
+                         ("start", "trans", "post", "obs", "obs2", "loglik", "weight")), int(lanes))
     return out
 
 

@@ -26,7 +26,7 @@ from .statistics import SufficientStatistics
 
 __all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatible", "common_band", "bakis_masks",
            "masked_log_softmax", "scale_tril_from_raw", "raw_from_scale_tril", "min_length", "stack_priors",
-           "scatter", "pad_states", "version_key"]
+           "scatter", "pad_states", "version_key", "module_tensor", "stack_states", "end_constraint"]
 
 
 # Sequences from which the bank's kernel runs eight sequences per vector (gauss_score_lanes) rather than one pair at
@@ -337,8 +337,32 @@ def pad_states(t: Tensor, K: int, dims: tuple[int, ...], value: float) -> Tensor
     return t
 
 
-def _stack_raw(models: Sequence[Any], name: str, K: int, dims: tuple[int, ...], value: float) -> Tensor:
-    return torch.stack([pad_states(getattr(m, name), K, dims, value) for m in models])
+def module_tensor(m: Any, name: str) -> Tensor:
+    """The parameter or buffer ``name`` of model ``m`` (read from the module's tables: ``getattr`` on a module
+    costs a failed attribute lookup first)."""
+    t = m._parameters.get(name)
+    return t if t is not None else m._buffers[name]
+
+
+def stack_states(models: Sequence[Any], name: str, K: int, dims: tuple[int, ...], value: float) -> Tensor:
+    """The tensor ``name`` of every model, padded with ``value`` to ``K`` states along ``dims``, stacked."""
+    ts = [module_tensor(m, name) for m in models]
+    if all(m.n_states == K for m in models):
+        return torch.stack(ts)
+    return torch.stack([pad_states(t, K, dims, value) for t in ts])
+
+
+def end_constraint(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any) -> Tensor | None:
+    """``log_endprob [M, K]`` of a stack: 0 on the last state of strict models (and on every state of the others),
+    ``-inf`` elsewhere; ``None`` when no model is strict."""
+    if not any(m.strict for m in models):
+        return None
+    log_end = torch.zeros(len(models), K, dtype=dtype, device=device)
+    for i, m in enumerate(models):
+        if m.strict:
+            log_end[i, : m.n_states - 1] = float("-inf")
+            log_end[i, m.n_states:] = float("-inf")
+    return log_end
 
 
 def stack_parameters(models: Sequence[Any], *, differentiable: bool = False, n_states: int | None = None
@@ -361,23 +385,17 @@ def stack_parameters(models: Sequence[Any], *, differentiable: bool = False, n_s
     K = n_states or m0.n_states
     D, ct = m0.n_features, m0.covariance_type
     with torch.set_grad_enabled(differentiable and torch.is_grad_enabled()):
-        log_start = masked_log_softmax(_stack_raw(models, "start_logits", K, (0,), 0.0),
-                                       _stack_raw(models, "start_mask", K, (0,), False))
-        log_trans = masked_log_softmax(_stack_raw(models, "trans_logits", K, (0, 1), 0.0),
-                                       _stack_raw(models, "trans_mask", K, (0, 1), False))
+        log_start = masked_log_softmax(stack_states(models, "start_logits", K, (0,), 0.0),
+                                       stack_states(models, "start_mask", K, (0,), False))
+        log_trans = masked_log_softmax(stack_states(models, "trans_logits", K, (0, 1), 0.0),
+                                       stack_states(models, "trans_mask", K, (0, 1), False))
         log_trans = torch.where(torch.isnan(log_trans), torch.full_like(log_trans, float("-inf")), log_trans)
-        means = _stack_raw(models, "means", K, (0,), 0.0)
-        raw = _stack_raw(models, "cov_raw", K, (0,) if ct != "tied" else (), 0.0)
+        means = stack_states(models, "means", K, (0,), 0.0)
+        raw = stack_states(models, "cov_raw", K, (0,) if ct != "tied" else (), 0.0)
         if not differentiable:
             log_start, log_trans, means, raw = (t.detach() for t in (log_start, log_trans, means, raw))
         covars, tril = cov.canonical(raw, ct, K, D)
-        log_end = None
-        if any(m.strict for m in models):
-            log_end = torch.zeros(len(models), K, dtype=m0.dtype, device=m0.device)
-            for i, m in enumerate(models):
-                if m.strict:
-                    log_end[i, : m.n_states - 1] = float("-inf")
-                    log_end[i, m.n_states:] = float("-inf")
+        log_end = end_constraint(models, K, m0.dtype, m0.device)
     return StackedParams(log_start, log_trans, means, covars, ct, log_end, common_band(models), tril)
 
 
