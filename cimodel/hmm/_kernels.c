@@ -1299,152 +1299,221 @@ static inline __attribute__((always_inline)) ev exp_ev(ev x) {
  * factors [K, D, D], their inverse diagonal [K, D]). Frames xb [Tb, D, 4] are centred on each lane's model centre.
  * Work (ev): b [Tb, K], alpha [Tb, K], scale [Tb]. Outputs per lane l: ll[l] (complete log-likelihood), flag[l]
  * (1: the pass failed or the bound exceeds tol; nothing usable), start [K][4] (gamma_0), xi [K * K][4], post [K][4],
- * mom [K * F][4] (sum_t gamma_t(k) feat_t(f), features as frame_features). */
+ * mom [F * K][4] (sum_t gamma_t(k) feat_t(f), features as frame_features). */
 typedef struct {
     ev *g, *start, *fin, *A, *stay, *up, *sq, *nms, *mu, *chol, *idg;
 } ep_t;
 
-static inline __attribute__((always_inline)) ev load_v8(const double *p) { ev v; memcpy(&v, p, sizeof v); return v; }
+static inline __attribute__((always_inline)) ev load_ev(const double *p) { ev v; memcpy(&v, p, sizeof v); return v; }
+
+/* One frame t of the forward pass of estep_lanes_impl (MASKED = 0: every lane is inside its sequence). */
+static inline __attribute__((always_inline)) void estep_forward_frame(
+    int64_t t, const int MASKED, const int64_t K, int64_t D, int full, const int BAND2, const double *xb,
+    const ep_t *ep, ev Lv, ev *bst, ev *ast, ev *sst, ev *shift, evi *E, evi *bad) {
+    const ev *al = ast + (t ? t - 1 : 0) * K; /* alpha-hat of the previous frame */
+    ev *an = ast + t * K;
+    ev lb[LANES_MAX_K], nw[LANES_MAX_K], z[16];
+    const double *xt = xb + t * D * EL;
+    const evi act = MASKED ? (evi)((ev){0} + (double)t < Lv) : ((evi){0} - 1);
+    if (!full) {
+        _Pragma("GCC unroll 16")
+        for (int64_t k = 0; k < K; k++) lb[k] = ep->g[k];
+        for (int64_t d = 0; d < D; d++) {
+            const ev xd = load_ev(xt + d * EL);
+            const ev *sqd = ep->sq + d * K, *nmd = ep->nms + d * K;
+            _Pragma("GCC unroll 16")
+            for (int64_t k = 0; k < K; k++) {
+                const ev e = xd * sqd[k] + nmd[k];
+                lb[k] -= e * e;
+            }
+        }
+    } else {
+        _Pragma("GCC unroll 16")
+        for (int64_t k = 0; k < K; k++) {
+            const ev *mu = ep->mu + k * D, *Lk = ep->chol + k * D * D, *id = ep->idg + k * D;
+            ev acc = {0};
+            for (int64_t i = 0; i < D; i++) {
+                ev zi = load_ev(xt + i * EL) - mu[i];
+                for (int64_t j = 0; j < i; j++) zi -= Lk[i * D + j] * z[j];
+                zi *= id[i];
+                z[i] = zi;
+                acc += zi * zi;
+            }
+            lb[k] = ep->g[k] - 0.5 * acc;
+        }
+    }
+    const ev ninf = (ev){0} - INFINITY;
+    ev mx = ninf;
+    _Pragma("GCC unroll 16")
+    /* a NaN density (an expansion that overflowed) makes the pair's likelihood NaN: it is flagged and recomputed by
+     * the one-pair path, which counts such densities as zero */
+    for (int64_t k = 0; k < K; k++) mx = esel(lb[k] > mx, lb[k], mx);
+    mx = esel(mx == ninf, (ev){0}, mx);
+    *shift += MASKED ? esel(act, mx, (ev){0}) : mx;
+    ev *bt = bst + t * K;
+    _Pragma("GCC unroll 16")
+    for (int64_t k = 0; k < K; k++) bt[k] = exp_ev(lb[k] - mx);
+    ev s = {0};
+    if (t == 0) {
+        _Pragma("GCC unroll 16")
+        for (int64_t k = 0; k < K; k++) { nw[k] = ep->start[k] * bt[k]; s += nw[k]; }
+    } else if (BAND2) {
+        nw[0] = ep->stay[0] * al[0] * bt[0];
+        s = nw[0];
+        _Pragma("GCC unroll 16")
+        for (int64_t j = 1; j < K; j++) { nw[j] = (ep->up[j] * al[j - 1] + ep->stay[j] * al[j]) * bt[j]; s += nw[j]; }
+    } else {
+        _Pragma("GCC unroll 16")
+        for (int64_t j = 0; j < K; j++) nw[j] = (ev){0};
+        _Pragma("GCC unroll 16")
+        for (int64_t i = 0; i < K; i++) {
+            const ev a = al[i], *row = ep->A + i * K;
+            _Pragma("GCC unroll 16")
+            for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;
+        }
+        _Pragma("GCC unroll 16")
+        for (int64_t j = 0; j < K; j++) { nw[j] *= bt[j]; s += nw[j]; }
+    }
+    const evi lo = ((s < RESCALE_BELOW) | (t == 0 ? ((evi){0} - 1) : (evi){0})) & act;
+    *bad |= ~(s >= DBL_MIN) & lo;
+    const evi ex = lo & (evi)((((evu)s >> 52) & 0x7ff) - 1022);
+    const ev scale = (ev)((1023 - ex) << 52);
+    _Pragma("GCC unroll 16")
+    for (int64_t k = 0; k < K; k++) an[k] = MASKED ? esel(act, nw[k] * scale, al[k]) : nw[k] * scale;
+    *E += ex;
+    sst[t] = scale;
+}
+
+/* One frame t of the backward pass of estep_lanes_impl; returns 1 at frame 0 (the pass is done). */
+static inline __attribute__((always_inline)) void estep_backward_frame(
+    int64_t t, const int MASKED, const int64_t K, int64_t D, int64_t F, int full, const int BAND2, const double *xb,
+    const ep_t *ep, ev Lv, const ev *bst, const ev *ast, const ev *sst, ev *be, ev *bound, ev *xd, ev *xu,
+    ev *o_start, ev *o_xi, ev *o_post, ev *o_mom) {
+    ev nw[LANES_MAX_K], ft[16 + 16 * 17 / 2];
+    const evi act = MASKED ? (evi)((ev){0} + (double)t < Lv) : ((evi){0} - 1);
+    const ev *at = ast + t * K;
+    ev mb = be[0];
+    _Pragma("GCC unroll 16")
+    for (int64_t k = 1; k < K; k++) mb = esel(be[k] > mb, be[k], mb);
+    *bound += MASKED ? esel(act, mb * sst[t], (ev){0}) : mb * sst[t];
+    const double *xt = xb + t * D * EL;
+    for (int64_t d = 0; d < D; d++) ft[d] = load_ev(xt + d * EL);
+    if (full) {
+        int64_t f = D;
+        for (int64_t i = 0; i < D; i++)
+            for (int64_t j = i; j < D; j++) ft[f++] = ft[i] * ft[j];
+    } else {
+        for (int64_t d = 0; d < D; d++) ft[D + d] = ft[d] * ft[d];
+    }
+    ev gk[LANES_MAX_K];
+    _Pragma("GCC unroll 16")
+    for (int64_t k = 0; k < K; k++) {
+        gk[k] = MASKED ? esel(act, at[k] * be[k], (ev){0}) : at[k] * be[k];
+        o_post[k] += gk[k];
+    }
+    for (int64_t f = 0; f < F; f++) { /* o_mom [F][K] here (states innermost: unrolled) */
+        const ev x = ft[f];
+        ev *mf = o_mom + f * K;
+        _Pragma("GCC unroll 16")
+        for (int64_t k = 0; k < K; k++) mf[k] += gk[k] * x;
+    }
+    if (t == 0) {
+        _Pragma("GCC unroll 16")
+        for (int64_t k = 0; k < K; k++) o_start[k] = gk[k];
+        return;
+    }
+    const ev *bt = bst + t * K, *ap = ast + (t - 1) * K;
+    const ev it = sst[t];
+    _Pragma("GCC unroll 16")
+    for (int64_t k = 0; k < K; k++) nw[k] = MASKED ? esel(act, be[k] * (bt[k] * it), (ev){0}) : be[k] * (bt[k] * it);
+    if (BAND2) {
+        _Pragma("GCC unroll 16")
+        for (int64_t i = 0; i < K; i++) xd[i] += ap[i] * nw[i];
+        _Pragma("GCC unroll 16")
+        for (int64_t i = 0; i + 1 < K; i++) xu[i] += ap[i] * nw[i + 1];
+        _Pragma("GCC unroll 16")
+        for (int64_t i = 0; i + 1 < K; i++) {
+            const ev v = ep->stay[i] * nw[i] + ep->up[i + 1] * nw[i + 1];
+            be[i] = MASKED ? esel(act, v, be[i]) : v;
+        }
+        be[K - 1] = MASKED ? esel(act, ep->stay[K - 1] * nw[K - 1], be[K - 1]) : ep->stay[K - 1] * nw[K - 1];
+    } else {
+        _Pragma("GCC unroll 16")
+        for (int64_t i = 0; i < K; i++) {
+            const ev a = ap[i], *row = ep->A + i * K;
+            ev *xr = o_xi + i * K, acc = {0};
+            _Pragma("GCC unroll 16")
+            for (int64_t j = 0; j < K; j++) { xr[j] += a * nw[j]; acc += row[j] * nw[j]; }
+            be[i] = MASKED ? esel(act, acc, be[i]) : acc;
+        }
+    }
+}
 
 static inline __attribute__((always_inline)) void estep_lanes_impl(
     int64_t Tb, const int64_t K, int64_t D, int64_t F, int full, const int BAND2, const double *xb,
     const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll, int *flag, ev *o_start, ev *o_xi,
     ev *o_post, ev *o_mom) {
     ev *bst = work, *ast = bst + Tb * K, *sst = ast + Tb * K;
-    ev lb[LANES_MAX_K], al[LANES_MAX_K], nw[LANES_MAX_K], be[LANES_MAX_K], z[16], ft[16 + 16 * 17 / 2];
-    ev Lv, shift = {0};
+    ev be[LANES_MAX_K], xd[LANES_MAX_K], xu[LANES_MAX_K];
+    ev Lv, shift = {0}, bound = {0};
     evi E = {0}, bad = {0};
-    for (int l = 0; l < EL; l++) Lv[l] = (double)Lb[l];
-    const double kk = underflow_unit(K);
-    for (int64_t t = 0; t < Tb; t++) {
-        const double *xt = xb + t * D * EL;
-        const evi act = (ev){0} + (double)t < Lv;
-        if (!full) {
-            for (int64_t k = 0; k < K; k++) lb[k] = ep->g[k];
-            for (int64_t d = 0; d < D; d++) {
-                const ev xd = load_v8(xt + d * EL);
-                const ev *sqd = ep->sq + d * K, *nmd = ep->nms + d * K;
-                for (int64_t k = 0; k < K; k++) {
-                    const ev e = xd * sqd[k] + nmd[k];
-                    lb[k] -= e * e;
-                }
-            }
-        } else {
-            for (int64_t k = 0; k < K; k++) {
-                const ev *mu = ep->mu + k * D, *Lk = ep->chol + k * D * D, *id = ep->idg + k * D;
-                ev acc = {0};
-                for (int64_t i = 0; i < D; i++) {
-                    ev zi = load_v8(xt + i * EL) - mu[i];
-                    for (int64_t j = 0; j < i; j++) zi -= Lk[i * D + j] * z[j];
-                    zi *= id[i];
-                    z[i] = zi;
-                    acc += zi * zi;
-                }
-                lb[k] = ep->g[k] - 0.5 * acc;
-            }
-        }
-        const ev ninf = (ev){0} - INFINITY;
-        ev mx = ninf;
-        for (int64_t k = 0; k < K; k++) {
-            lb[k] = esel(lb[k] != lb[k], ninf, lb[k]); /* NaN densities count as zero */
-            mx = esel(lb[k] > mx, lb[k], mx);
-        }
-        mx = esel(mx == ninf, (ev){0}, mx);
-        shift += esel(act, mx, (ev){0});
-        ev *bt = bst + t * K;
-        for (int64_t k = 0; k < K; k++) bt[k] = exp_ev(lb[k] - mx);
-        ev s = {0};
-        if (t == 0) {
-            for (int64_t k = 0; k < K; k++) { nw[k] = ep->start[k] * bt[k]; s += nw[k]; }
-        } else if (BAND2) {
-            nw[0] = ep->stay[0] * al[0] * bt[0];
-            s = nw[0];
-            for (int64_t j = 1; j < K; j++) { nw[j] = (ep->up[j] * al[j - 1] + ep->stay[j] * al[j]) * bt[j]; s += nw[j]; }
-        } else {
-            for (int64_t j = 0; j < K; j++) nw[j] = (ev){0};
-            for (int64_t i = 0; i < K; i++) {
-                const ev a = al[i], *row = ep->A + i * K;
-                for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;
-            }
-            for (int64_t j = 0; j < K; j++) { nw[j] *= bt[j]; s += nw[j]; }
-        }
-        evi lo = ((s < RESCALE_BELOW) | (t == 0 ? ((evi){0} - 1) : (evi){0})) & act;
-        bad |= ~(s >= DBL_MIN) & lo;
-        const evi ex = lo & (evi)((((evu)s >> 52) & 0x7ff) - 1022);
-        const ev scale = (ev)((1023 - ex) << 52);
-        for (int64_t k = 0; k < K; k++) al[k] = esel(act, nw[k] * scale, al[k]);
-        E += ex;
-        sst[t] = scale;
-        memcpy(ast + t * K, al, sizeof(ev) * (size_t)K);
-    }
+    int64_t Lmin = Lb[0];
+    for (int l = 0; l < EL; l++) { Lv[l] = (double)Lb[l]; Lmin = Lb[l] < Lmin ? Lb[l] : Lmin; }
+    for (int64_t t = 0; t < Lmin; t++)
+        estep_forward_frame(t, 0, K, D, full, BAND2, xb, ep, Lv, bst, ast, sst, &shift, &E, &bad);
+    for (int64_t t = Lmin; t < Tb; t++)
+        estep_forward_frame(t, 1, K, D, full, BAND2, xb, ep, Lv, bst, ast, sst, &shift, &E, &bad);
+    const ev *al = ast + (Tb - 1) * K; /* each lane's last frame (frozen past its end) */
     ev c_end = {0};
+    _Pragma("GCC unroll 16")
     for (int64_t k = 0; k < K; k++) c_end += al[k] * ep->fin[k];
     const ev ie = 1.0 / c_end;
-    for (int64_t k = 0; k < K; k++) be[k] = ep->fin[k] * ie;
-    ev bound = {0};
+    _Pragma("GCC unroll 16")
+    for (int64_t k = 0; k < K; k++) { be[k] = ep->fin[k] * ie; xd[k] = (ev){0}; xu[k] = (ev){0}; }
+    _Pragma("GCC unroll 16")
     for (int64_t q = 0; q < K * K; q++) o_xi[q] = (ev){0};
+    _Pragma("GCC unroll 16")
     for (int64_t q = 0; q < K; q++) o_post[q] = (ev){0};
+    _Pragma("GCC unroll 16")
     for (int64_t q = 0; q < K * F; q++) o_mom[q] = (ev){0};
-    ev xd[LANES_MAX_K], xu[LANES_MAX_K]; /* banded: the expected transitions i -> i and i -> i + 1 */
-    for (int64_t k = 0; k < K; k++) { xd[k] = (ev){0}; xu[k] = (ev){0}; }
-    for (int64_t t = Tb - 1; t >= 0; t--) {
-        const evi act = (ev){0} + (double)t < Lv;
-        const ev *at = ast + t * K;
-        ev mb = be[0];
-        for (int64_t k = 1; k < K; k++) mb = esel(be[k] > mb, be[k], mb);
-        bound += esel(act, mb * sst[t], (ev){0});
-        const double *xt = xb + t * D * EL;
-        for (int64_t d = 0; d < D; d++) ft[d] = load_v8(xt + d * EL);
-        if (full) {
-            int64_t f = D;
-            for (int64_t i = 0; i < D; i++)
-                for (int64_t j = i; j < D; j++) ft[f++] = ft[i] * ft[j];
-        } else {
-            for (int64_t d = 0; d < D; d++) ft[D + d] = ft[d] * ft[d];
-        }
-        for (int64_t k = 0; k < K; k++) {
-            const ev gk = esel(act, at[k] * be[k], (ev){0});
-            o_post[k] += gk;
-            ev *mk = o_mom + k * F;
-            for (int64_t f = 0; f < F; f++) mk[f] += gk * ft[f];
-            if (t == 0) o_start[k] = gk;
-        }
-        if (t == 0) break;
-        const ev *bt = bst + t * K, *ap = ast + (t - 1) * K;
-        const ev it = sst[t];
-        for (int64_t k = 0; k < K; k++) nw[k] = esel(act, be[k] * (bt[k] * it), (ev){0}); /* w_t */
-        if (BAND2) {
-            for (int64_t i = 0; i < K; i++) xd[i] += ap[i] * nw[i];
-            for (int64_t i = 0; i + 1 < K; i++) xu[i] += ap[i] * nw[i + 1];
-            for (int64_t i = 0; i + 1 < K; i++) {
-                const ev v = ep->stay[i] * nw[i] + ep->up[i + 1] * nw[i + 1];
-                be[i] = esel(act, v, be[i]);
-            }
-            be[K - 1] = esel(act, ep->stay[K - 1] * nw[K - 1], be[K - 1]);
-        } else {
-            for (int64_t i = 0; i < K; i++) {
-                const ev a = ap[i], *row = ep->A + i * K;
-                ev *xr = o_xi + i * K, acc = {0};
-                for (int64_t j = 0; j < K; j++) { xr[j] += a * nw[j]; acc += row[j] * nw[j]; }
-                be[i] = esel(act, acc, be[i]);
-            }
-        }
-    }
+    for (int64_t t = Tb - 1; t >= Lmin; t--)
+        estep_backward_frame(t, 1, K, D, F, full, BAND2, xb, ep, Lv, bst, ast, sst, be, &bound, xd, xu, o_start, o_xi,
+                             o_post, o_mom);
+    for (int64_t t = Lmin - 1; t >= 0; t--)
+        estep_backward_frame(t, 0, K, D, F, full, BAND2, xb, ep, Lv, bst, ast, sst, be, &bound, xd, xu, o_start, o_xi,
+                             o_post, o_mom);
     if (BAND2) { /* the two diagonals in the [K, K] layout, times A */
+        _Pragma("GCC unroll 16")
         for (int64_t i = 0; i < K; i++) {
             o_xi[i * K + i] = xd[i] * ep->stay[i];
             if (i + 1 < K) o_xi[i * K + i + 1] = xu[i] * ep->up[i + 1];
         }
     } else {
+        _Pragma("GCC unroll 16")
         for (int64_t q = 0; q < K * K; q++) o_xi[q] *= ep->A[q];
     }
-    bound *= kk;
+    bound *= underflow_unit(K);
     for (int l = 0; l < EL; l++) {
         const double lr = (double)E[l] * 0.6931471805599453 + log(c_end[l]);
         ll[l] = lr + shift[l];
         flag[l] = !(!bad[l] && c_end[l] > 0.0 && isfinite(lr) && bound[l] <= tol);
     }
 }
+
+#define DEFINE_ESTEP(K_)                                                                                          \
+    MULTIVERSION static void estep_d##K_(int64_t Tb, int64_t D, int64_t F, int full, const double *xb,             \
+                                         const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll,      \
+                                         int *flag, ev *o_start, ev *o_xi, ev *o_post, ev *o_mom) {                \
+        estep_lanes_impl(Tb, K_, D, F, full, 0, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom);    \
+    }                                                                                                             \
+    MULTIVERSION static void estep_b##K_(int64_t Tb, int64_t D, int64_t F, int full, const double *xb,             \
+                                         const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll,      \
+                                         int *flag, ev *o_start, ev *o_xi, ev *o_post, ev *o_mom) {                \
+        estep_lanes_impl(Tb, K_, D, F, full, 1, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom);    \
+    }
+DEFINE_ESTEP(1) DEFINE_ESTEP(2) DEFINE_ESTEP(3) DEFINE_ESTEP(4) DEFINE_ESTEP(5) DEFINE_ESTEP(6) DEFINE_ESTEP(7)
+DEFINE_ESTEP(8) DEFINE_ESTEP(9) DEFINE_ESTEP(10) DEFINE_ESTEP(11) DEFINE_ESTEP(12) DEFINE_ESTEP(13)
+DEFINE_ESTEP(14) DEFINE_ESTEP(15) DEFINE_ESTEP(16)
 
 MULTIVERSION static void estep_lanes_dense(int64_t Tb, int64_t K, int64_t D, int64_t F, int full, const double *xb,
                                            const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll,
@@ -1456,6 +1525,23 @@ MULTIVERSION static void estep_lanes_band(int64_t Tb, int64_t K, int64_t D, int6
                                           const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll,
                                           int *flag, ev *o_start, ev *o_xi, ev *o_post, ev *o_mom) {
     estep_lanes_impl(Tb, K, D, F, full, 1, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom);
+}
+
+/* The instance for the block: fixed K up to 16 (loops over states unrolled), dense or banded. */
+static void estep_block(int64_t Tb, int64_t K, int64_t D, int64_t F, int full, int banded, const double *xb,
+                        const int64_t *Lb, const ep_t *ep, ev *work, double tol, double *ll, int *flag, ev *o_start,
+                        ev *o_xi, ev *o_post, ev *o_mom) {
+    switch (K * 2 + (banded != 0)) {
+#define ESTEP_CASE(K_) case 2 * K_: estep_d##K_(Tb, D, F, full, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom); break; \
+                       case 2 * K_ + 1: estep_b##K_(Tb, D, F, full, xb, Lb, ep, work, tol, ll, flag, o_start, o_xi, o_post, o_mom); break;
+    ESTEP_CASE(1) ESTEP_CASE(2) ESTEP_CASE(3) ESTEP_CASE(4) ESTEP_CASE(5) ESTEP_CASE(6) ESTEP_CASE(7) ESTEP_CASE(8)
+    ESTEP_CASE(9) ESTEP_CASE(10) ESTEP_CASE(11) ESTEP_CASE(12) ESTEP_CASE(13) ESTEP_CASE(14) ESTEP_CASE(15)
+    ESTEP_CASE(16)
+#undef ESTEP_CASE
+    default:
+        (banded ? estep_lanes_band : estep_lanes_dense)(Tb, K, D, F, full, xb, Lb, ep, work, tol, ll, flag, o_start,
+                                                        o_xi, o_post, o_mom);
+    }
 }
 
 /* The per-lane parameters of one block of four pairs (pairs q[4], models owner[q]) into ep (storage: buf). */
@@ -1508,10 +1594,11 @@ static int estep_lanes(int64_t B, int64_t T, int64_t D, int64_t F, const double 
     const int64_t K = cs->K, KP = cs->KP, full = gs->full;
     const int64_t NB = (B + EL - 1) / EL;
     const int64_t n_par = 3 * K + K * K + 2 * K + (full ? K * D * (D + 2) : 2 * K * D);
-    int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * EL) + sizeof(int) * (size_t)B);
+    int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * EL) + sizeof(int) * (size_t)B + (size_t)cs->M);
     ev *mem = (ev *)aligned_alloc(64, sizeof(ev) * (size_t)(n_par + T * D + T * (2 * K + 1) + K + K * K + K + K * F));
     if (!order || !mem) { free(order); free(mem); return 0; }
     int *p_flag = (int *)(order + NB * EL);
+    char *m_band = (char *)(p_flag + B);
     ep_t ep;
     ev *q = mem;
     ep.g = q; q += K; ep.start = q; q += K; ep.fin = q; q += K; ep.A = q; q += K * K;
@@ -1533,26 +1620,30 @@ static int estep_lanes(int64_t B, int64_t T, int64_t D, int64_t F, const double 
         order[j] = v;
     }
     for (int64_t i = B; i < NB * EL; i++) order[i] = order[B - 1];
+    for (int64_t m = 0; m < cs->M; m++) m_band[m] = (char)band2(cs->c + m);
     for (int64_t blk = 0; blk < NB; blk++) {
         const int64_t *qb = order + blk * EL;
         int64_t Lb[EL];
         int banded = 1;
         for (int l = 0; l < EL; l++) {
             Lb[l] = len[qb[l]];
-            banded &= band2(cs->c + owner[qb[l]]);
+            banded &= m_band[owner[qb[l]]];
         }
         const int64_t Tb = Lb[0];
         estep_lanes_params(qb, owner, cs, gs, center, banded, &ep);
         for (int l = 0; l < EL; l++) {
             const int64_t b = qb[l], L = Lb[l], m = owner[b];
             const double *x = X + b * T * D, *c = center ? center + m * D : NULL;
-            for (int64_t t = 0; t < Tb; t++)
-                for (int64_t d = 0; d < D; d++) xb[(t * D + d) * EL + l] = t < L ? x[t * D + d] - (c ? c[d] : 0.0) : 0.0;
+            double cd[16];
+            for (int64_t d = 0; d < D; d++) cd[d] = c ? c[d] : 0.0;
+            for (int64_t t = 0; t < L; t++)
+                for (int64_t d = 0; d < D; d++) xb[(t * D + d) * EL + l] = x[t * D + d] - cd[d];
+            for (int64_t t = L; t < Tb; t++)
+                for (int64_t d = 0; d < D; d++) xb[(t * D + d) * EL + l] = 0.0;
         }
         double ll8[EL];
         int fl8[EL];
-        (banded ? estep_lanes_band : estep_lanes_dense)(Tb, K, D, F, full, xb, Lb, &ep, work, tol, ll8, fl8, o_start,
-                                                        o_xi, o_post, o_mom);
+        estep_block(Tb, K, D, F, full, banded, xb, Lb, &ep, work, tol, ll8, fl8, o_start, o_xi, o_post, o_mom);
         for (int l = 0; l < EL && blk * EL + l < B; l++) {
             const int64_t b = qb[l];
             p_flag[b] = fl8[l];
@@ -1560,7 +1651,8 @@ static int estep_lanes(int64_t B, int64_t T, int64_t D, int64_t F, const double 
             p_ll[b] = ll8[l];
             for (int64_t k = 0; k < K; k++) { p_start[b * K + k] = o_start[k][l]; p_post[b * K + k] = o_post[k][l]; }
             for (int64_t i = 0; i < K * K; i++) p_xi[b * K * K + i] = o_xi[i][l];
-            for (int64_t i = 0; i < K * F; i++) p_mom[b * K * F + i] = o_mom[i][l];
+            for (int64_t k = 0; k < K; k++)
+                for (int64_t f = 0; f < F; f++) p_mom[(b * K + k) * F + f] = o_mom[f * K + k][l];
         }
     }
     for (int64_t b = 0; b < B; b++) {

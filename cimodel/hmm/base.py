@@ -80,24 +80,21 @@ class BaseHMM(nn.Module):
             raise ValueError("strict=True (end in the last state) needs topology='left-right'")
         if algorithm not in ("viterbi", "map"):
             raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
-        self.n_states, self.n_features = int(n_states), int(n_features)
-        self.topology, self.max_jump, self.strict = topology, int(max_jump), bool(strict)
-        self.min_covar, self.n_iter, self.tol, self.verbose = float(min_covar), int(n_iter), float(tol), bool(verbose)
-        self.params = self._check_letters(self.LETTERS if params is None else params, "params")
-        self.init_params = self._check_letters(self.LETTERS if init_params is None else init_params, "init_params")
-        self.startprob_prior, self.transmat_prior = startprob_prior, transmat_prior
-        self.algorithm, self.seed = algorithm, int(seed)
+        self._settings_(
+            n_states=int(n_states), n_features=int(n_features), topology=topology, max_jump=int(max_jump),
+            strict=bool(strict), min_covar=float(min_covar), n_iter=int(n_iter), tol=float(tol), verbose=bool(verbose),
+            params=self._check_letters(self.LETTERS if params is None else params, "params"),
+            init_params=self._check_letters(self.LETTERS if init_params is None else init_params, "init_params"),
+            startprob_prior=startprob_prior, transmat_prior=transmat_prior, algorithm=algorithm, seed=int(seed))
         start_mask, trans_mask, trans_logits = _initial_chain(self.n_states, topology, self.max_jump, dtype)
         # copies: a model's buffers and parameters are its own (load_state_dict writes into them)
         self._new_tensors_(buffers={"start_mask": start_mask.to(device, copy=True),
                                     "trans_mask": trans_mask.to(device, copy=True)},
                            parameters={"start_logits": torch.zeros(self.n_states, dtype=dtype, device=device),
                                        "trans_logits": trans_logits.to(device, copy=True)})
-        self.n_sequences_: float = 0.0
-        self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, self.verbose)
-        self.converged_: bool = False
-        self._stats: SufficientStatistics | None = None
-        self._set: set[str] = set()  # letters set by the user, a fit or a file (hmmlearn's "attribute is set")
+        # _set: the letters set by the user, a fit or a file (hmmlearn's "attribute is set")
+        self._settings_(n_sequences_=0.0, monitor_=ConvergenceMonitor(self.tol, self.n_iter, self.verbose),
+                        converged_=False, _stats=None, _set=set())
 
     def __setattr__(self, name: str, value: Any) -> None:
         """``nn.Module.__setattr__`` without its type checks for plain values (settings, fitted attributes) under
@@ -108,6 +105,13 @@ class BaseHMM(nn.Module):
             object.__setattr__(self, name, value)
         else:
             super().__setattr__(name, value)
+
+    def _settings_(self, **values: Any) -> None:
+        """Set plain attributes (no tensors or modules) of a model being built, in one step."""
+        for name, v in values.items():
+            if isinstance(v, (Tensor, nn.Module)) or name in self._parameters or name in self._buffers:
+                raise TypeError(f"{name!r} is not a plain setting")
+        self.__dict__.update(values)
 
     def _new_tensors_(self, *, parameters: dict[str, Tensor] | None = None, buffers: dict[str, Tensor] | None = None
                       ) -> None:
@@ -153,7 +157,8 @@ class BaseHMM(nn.Module):
                       raw: dict[str, tuple[str, Tensor, int]] | None = None) -> "BaseHMM":
         """Set the parameters named by ``letters`` (default: all) in place to those of model ``index`` of a
         stack (padded states dropped); the others are not touched. ``raw``: the stack's :meth:`raw_stack`, when
-        many models load from one stack (computed once for all of them)."""
+        many models load from one stack (computed once for all of them; its tensors may be given as sequences of
+        the models' rows)."""
         letters = self.LETTERS if letters is None else letters
         K = self.n_states
         with torch.no_grad():
@@ -163,7 +168,8 @@ class BaseHMM(nn.Module):
                     name, t, state_axes = raw[ch]
                     v = t[index]
                     for ax in range(state_axes):
-                        v = v.narrow(ax, 0, K)
+                        if v.shape[ax] != K:
+                            v = v.narrow(ax, 0, K)
                     self._parameters[name].copy_(v)
         return self
 
@@ -652,10 +658,10 @@ def _check_settings(*, n_states: Any, n_features: Any, max_jump: Any, min_covar:
                     dtype: Any, seed: Any) -> None:
     """Raise ``ValueError`` naming the first constructor argument of the wrong type or out of range."""
     def is_int(v: Any) -> bool:
-        return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+        return type(v) is int or isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
     def is_real(v: Any) -> bool:
-        return isinstance(v, numbers.Real) and not isinstance(v, bool)
+        return type(v) in (float, int) or isinstance(v, numbers.Real) and not isinstance(v, bool)
 
     for name, v, low in (("n_states", n_states, 1), ("n_features", n_features, 1), ("max_jump", max_jump, 1),
                          ("n_iter", n_iter, 0)):

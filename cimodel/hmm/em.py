@@ -216,7 +216,7 @@ def fit_models(
 
     with torch.no_grad():
         # computed in float64 whatever the models' dtype (float32 EM drifts), cast back when stored
-        X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])
+        X, lengths = pad_sequences([s if s.dtype == WORK_DTYPE else s.to(WORK_DTYPE) for s in seqs])
         if not bool(torch.isfinite(X.sum())):  # the padding is 0; finite frames whose sum overflows pass below
             for i, (m, group) in enumerate(zip(models, sequence_groups)):
                 try:
@@ -265,7 +265,7 @@ def fit_models(
             final_stats = stats0 if final_stats is None else stats0.where(zero, final_stats)
         check_finite(params, final_stats)
         per_model, n_sequences = final_stats.split(), final_stats.weight.tolist()
-        raw = family.raw_stack(params)
+        raw = {ch: (name, t.unbind(0), axes) for ch, (name, t, axes) in family.raw_stack(params).items()}
         for i, m in enumerate(models):
             h = monitors[i].history
             if warn and len(h) >= 2 and tols[i] > float("-inf") and not monitors[i].reached_tol:

@@ -87,9 +87,8 @@ class GaussianHMM(BaseHMM):
                          n_iter=n_iter, tol=tol, verbose=verbose, params=params, init_params=init_params,
                          startprob_prior=startprob_prior, transmat_prior=transmat_prior, algorithm=algorithm,
                          dtype=dtype, device=device, seed=seed)
-        self.covariance_type = covariance_type
-        self.means_prior, self.means_weight = means_prior, means_weight
-        self.covars_prior, self.covars_weight = covars_prior, covars_weight
+        self._settings_(covariance_type=covariance_type, means_prior=means_prior, means_weight=means_weight,
+                        covars_prior=covars_prior, covars_weight=covars_weight)
         K, D = self.n_states, self.n_features
         fk = dict(dtype=dtype, device=device)
         # log variances (spherical, diag) or a Cholesky factor with log diagonal (full, tied): unit variances, or
