@@ -445,6 +445,13 @@ class BaseHMM(nn.Module):
         """Record that the parameters named by ``letters`` now hold fitted values."""
         self._set |= set(letters)
 
+    def fitted_(self, stats: SufficientStatistics, n_sequences: float, monitor: ConvergenceMonitor, letters: str
+                ) -> None:
+        """Record the outcome of a fit: its statistics, their weight, the monitor (``converged_``: the gain fell
+        below ``tol``) and the letters that now hold fitted values (:meth:`mark_fitted_`)."""
+        self._settings_(_stats=stats, n_sequences_=n_sequences, monitor_=monitor, converged_=monitor.reached_tol)
+        self.mark_fitted_(letters)
+
     def _padded(self, sequences: Any, weights: Sequence[float] | Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
         seqs = self.validate(sequences)
         X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])

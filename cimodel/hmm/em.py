@@ -257,7 +257,7 @@ def fit_models(
                 final_stats = stats if final_stats is None else stats.where(mask, final_stats)
             for i, ll in enumerate(stats.loglik.tolist()):
                 if active[i]:
-                    monitors[i].report(ll, warn=warn, who=_who(models, i))
+                    monitors[i].report(ll, warn=warn, who=_who(models, i) if warn else "")
                     active[i] = not monitors[i].converged
         if final_stats is None or max(iters) == 0 or min(iters) == 0:  # models that only initialise
             stats0 = e_step(params, X, lengths, owner, w, M, center, frames)
@@ -273,11 +273,7 @@ def fit_models(
                             iters[i], h[-1] - h[-2], tols[i])
             letters = "".join(sorted(set(initialised[i]) | (set(m.params) if iters[i] > 0 else set())))
             m.load_stacked_(params, i, letters=letters, raw=raw)
-            m.statistics_ = per_model[i].states(m.n_states).to(dt)
-            m.n_sequences_ = float(n_sequences[i])
-            m.monitor_ = monitors[i]
-            m.converged_ = monitors[i].reached_tol
-            m.mark_fitted_(letters)
+            m.fitted_(per_model[i].states(m.n_states).to(dt), float(n_sequences[i]), monitors[i], letters)
     return models
 
 

@@ -12,6 +12,7 @@ import numpy as np
 __all__ = ["ConvergenceMonitor", "log"]
 
 log = logging.getLogger("cimodel.hmm")
+_PRECISION = sys.float_info.epsilon ** 0.5  # a decrease below this is rounding, not divergence (hmmlearn)
 
 
 class ConvergenceMonitor:
@@ -47,8 +48,7 @@ class ConvergenceMonitor:
         if self.verbose:
             delta = log_prob - self.history[-1] if self.history else math.nan
             print(self._template.format(iter=self.iter + 1, log_prob=log_prob, delta=delta), file=sys.stderr)
-        precision = sys.float_info.epsilon ** 0.5
-        if warn and self.history and log_prob - self.history[-1] < -precision:
+        if warn and self.history and log_prob - self.history[-1] < -_PRECISION:
             log.warning("%sModel is not converging.  Current: %s is not greater than %s. Delta is %s", who,
                         log_prob, self.history[-1], log_prob - self.history[-1])
         self.history.append(float(log_prob))
