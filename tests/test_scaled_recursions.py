@@ -192,3 +192,30 @@ def test_float32_posteriors_are_computed_wide_and_returned_narrow():
     assert all(t.dtype == torch.float32 for t in got)
     torch.testing.assert_close(got[2].double(), ref[2], rtol=1e-6, atol=1e-2)
     torch.testing.assert_close(got[0].double(), ref[0], rtol=0, atol=1e-4)
+
+
+@pytest.mark.parametrize("cov", ["diag", "full", "spherical", "tied"])
+@pytest.mark.parametrize("topology,strict", [("left-right", False), ("left-right", True), ("ergodic", False)])
+def test_fused_estep_four_pairs_per_vector_equals_one_pair_at_a_time(cov, topology, strict):
+    # gauss_estep's lanes (four pairs of any models per vector, ragged lengths, flagged pairs recomputed one by
+    # one) against the one-pair kernel, with a badly fitting pair (reversed arcs) among them
+    from cimodel.hmm import kernels
+    from cimodel.hmm.em import frame_centers
+
+    if not kernels.available():
+        pytest.skip("compiled kernels not built")
+    g = torch.Generator().manual_seed(3)
+    groups = [[_arc(int(T), d, g) for T in torch.randint(12, 45, (3,), generator=g)] for d in (1.0, -1.0, 1.0)]
+    models = fit_models([GaussianHMM(5, 2, cov, topology, strict=strict, seed=i) for i in range(3)], groups, n_iter=3)
+    groups[1].append(_arc(40, 1.0, g))  # model 1 learnt reversed arcs
+    p = GaussianHMM.stack(models).to(torch.float64)
+    seqs = [s for grp in groups for s in grp]
+    X, lengths = pad_sequences(seqs)
+    owner = torch.tensor([i for i, grp in enumerate(groups) for _ in grp])
+    w = torch.rand(len(seqs), generator=g, dtype=torch.float64) + 0.5
+    center = frame_centers(X, lengths, owner, w, 3)
+    args = (X, lengths, owner, w, p.log_startprob, p.log_transmat, p.log_endprob, p.means, p.emission_covars(), center)
+    one, lanes = kernels.gauss_estep(*args, lanes=False), kernels.gauss_estep(*args, lanes=True)
+    assert float(lanes["loglik"][1]) < -500
+    for k in one:
+        torch.testing.assert_close(lanes[k], one[k], rtol=1e-12, atol=1e-12 * float(one[k].abs().max()))

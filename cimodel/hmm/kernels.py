@@ -19,10 +19,12 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
     _kernels = None
 
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
-           "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "LANES_MAX_K"]
+           "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "LANES_MAX_K",
+           "ESTEP_LANES_MIN"]
 
 LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes and of gauss_estep's lanes (and n_features <= 16)
-ESTEP_LANES_MIN = 4  # sequences from which gauss_estep runs eight pairs per vector
+# sequences from which gauss_estep runs four pairs per vector (faster from 2 on: K = 4, 10, T = 80-2,000, one thread)
+ESTEP_LANES_MIN = 2
 
 _enabled = _kernels is not None and os.environ.get("CIMODEL_KERNELS", "1") != "0"
 _F64 = torch.float64
@@ -218,7 +220,7 @@ def gauss_estep(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, log_
     """Baum-Welch sufficient statistics of ``B`` weighted sequences ``X [B, T, D]`` (each under model
     ``owner[b]``; parameters as :func:`gauss_score`), moments about ``center [M, D]`` (``None``: the origin).
 
-    ``lanes``: eight pairs per vector (``n_states <= 32``, ``n_features <= 16``), the default from
+    ``lanes``: four pairs per vector (``n_states <= 32``, ``n_features <= 16``), the default from
     :data:`ESTEP_LANES_MIN` sequences on; otherwise one pair at a time.
 
     Returns:
