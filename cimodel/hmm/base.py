@@ -12,6 +12,7 @@ batched Baum-Welch (:mod:`.em`), checked atomic files (:mod:`.serialization`).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import numbers
 import os
@@ -79,25 +80,49 @@ class BaseHMM(nn.Module):
             raise ValueError("strict=True (end in the last state) needs topology='left-right'")
         if algorithm not in ("viterbi", "map"):
             raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
-        self.n_states, self.n_features = int(n_states), int(n_features)
-        self.topology, self.max_jump, self.strict = topology, int(max_jump), bool(strict)
-        self.min_covar, self.n_iter, self.tol, self.verbose = float(min_covar), int(n_iter), float(tol), bool(verbose)
-        self.params = self._check_letters(self.LETTERS if params is None else params, "params")
-        self.init_params = self._check_letters(self.LETTERS if init_params is None else init_params, "init_params")
-        self.startprob_prior, self.transmat_prior = startprob_prior, transmat_prior
-        self.algorithm, self.seed = algorithm, int(seed)
-        start_mask, trans_mask = bakis_masks(self.n_states, topology, self.max_jump)
-        self.register_buffer("start_mask", start_mask.to(device))
-        self.register_buffer("trans_mask", trans_mask.to(device))
-        K = self.n_states
-        self.start_logits = nn.Parameter(torch.zeros(K, dtype=dtype, device=device))
-        tm = trans_mask.to(dtype=dtype, device=device)
-        self.trans_logits = nn.Parameter(torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4))
-        self.n_sequences_: float = 0.0
-        self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, self.verbose)
-        self.converged_: bool = False
-        self._stats: SufficientStatistics | None = None
-        self._set: set[str] = set()  # letters set by the user, a fit or a file (hmmlearn's "attribute is set")
+        self._settings_(
+            n_states=int(n_states), n_features=int(n_features), topology=topology, max_jump=int(max_jump),
+            strict=bool(strict), min_covar=float(min_covar), n_iter=int(n_iter), tol=float(tol), verbose=bool(verbose),
+            params=self._check_letters(self.LETTERS if params is None else params, "params"),
+            init_params=self._check_letters(self.LETTERS if init_params is None else init_params, "init_params"),
+            startprob_prior=startprob_prior, transmat_prior=transmat_prior, algorithm=algorithm, seed=int(seed))
+        start_mask, trans_mask, trans_logits = _initial_chain(self.n_states, topology, self.max_jump, dtype)
+        # copies: a model's buffers and parameters are its own (load_state_dict writes into them)
+        self._new_tensors_(buffers={"start_mask": start_mask.to(device, copy=True),
+                                    "trans_mask": trans_mask.to(device, copy=True)},
+                           parameters={"start_logits": torch.zeros(self.n_states, dtype=dtype, device=device),
+                                       "trans_logits": trans_logits.to(device, copy=True)})
+        # _set: the letters set by the user, a fit or a file (hmmlearn's "attribute is set")
+        self._settings_(n_sequences_=0.0, monitor_=ConvergenceMonitor(self.tol, self.n_iter, self.verbose),
+                        converged_=False, _stats=None, _set=set())
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        """``nn.Module.__setattr__`` without its type checks for plain values (settings, fitted attributes) under
+        names that are no parameter, buffer or submodule: a model sets some thirty of them when it is built."""
+        if type(value) in _PLAIN_TYPES and name not in self.__dict__.get("_parameters", _NO_NAMES) \
+                and name not in self.__dict__.get("_buffers", _NO_NAMES) \
+                and name not in self.__dict__.get("_modules", _NO_NAMES):
+            object.__setattr__(self, name, value)
+        else:
+            super().__setattr__(name, value)
+
+    def _settings_(self, **values: Any) -> None:
+        """Set plain attributes (no tensors or modules) of a model being built, in one step."""
+        for name, v in values.items():
+            if isinstance(v, (Tensor, nn.Module)) or name in self._parameters or name in self._buffers:
+                raise TypeError(f"{name!r} is not a plain setting")
+        self.__dict__.update(values)
+
+    def _new_tensors_(self, *, parameters: dict[str, Tensor] | None = None, buffers: dict[str, Tensor] | None = None
+                      ) -> None:
+        """Register the parameters and (persistent) buffers of a model being built: what ``register_parameter`` and
+        ``register_buffer`` do, without their lookup of each new name through ``__getattr__`` (which fails by
+        raising, some microseconds each)."""
+        for store, items, make in ((self._parameters, parameters, nn.Parameter), (self._buffers, buffers, None)):
+            for name, t in (items or {}).items():
+                if name in self.__dict__ or name in self._parameters or name in self._buffers or name in self._modules:
+                    raise KeyError(f"attribute {name!r} already exists")
+                store[name] = make(t) if make is not None else t
 
     def _check_letters(self, letters: str, name: str) -> str:
         bad = sorted(set(str(letters)) - set(self.LETTERS))
@@ -128,20 +153,35 @@ class BaseHMM(nn.Module):
     def _n_emission_parameters(self, letters: str) -> int:
         raise NotImplementedError
 
-    def load_stacked_(self, params: Any, index: int = 0, *, letters: str | None = None) -> "BaseHMM":
+    def load_stacked_(self, params: Any, index: int = 0, *, letters: str | None = None,
+                      raw: dict[str, tuple[str, Tensor, int]] | None = None) -> "BaseHMM":
         """Set the parameters named by ``letters`` (default: all) in place to those of model ``index`` of a
-        stack (padded states dropped); the others are not touched."""
+        stack (padded states dropped); the others are not touched. ``raw``: the stack's :meth:`raw_stack`, when
+        many models load from one stack (computed once for all of them; its tensors may be given as sequences of
+        the models' rows)."""
         letters = self.LETTERS if letters is None else letters
         K = self.n_states
         with torch.no_grad():
-            if "s" in letters:
-                self.start_logits.copy_(params.log_startprob[index, :K].clamp_min(-1e4))
-            if "t" in letters:
-                self.trans_logits.copy_(params.log_transmat[index, :K, :K].clamp_min(-1e4))
-            self._load_emissions_(params, index, letters)
+            raw = type(self).raw_stack(params) if raw is None else raw
+            for ch in letters:
+                if ch in raw:
+                    name, t, state_axes = raw[ch]
+                    v = t[index]
+                    for ax in range(state_axes):
+                        if v.shape[ax] != K:
+                            v = v.narrow(ax, 0, K)
+                    self._parameters[name].copy_(v)
         return self
 
-    def _load_emissions_(self, params: Any, index: int, letters: str) -> None:
+    @classmethod
+    def raw_stack(cls, params: Any) -> dict[str, tuple[str, Tensor, int]]:
+        """The unconstrained parameters of every model of a stack, by letter: ``letter -> (parameter name,
+        [M, ...] tensor, number of leading state axes)`` (log-probabilities clamped at ``-1e4``)."""
+        return {"s": ("start_logits", params.log_startprob.clamp_min(-1e4), 1),
+                "t": ("trans_logits", params.log_transmat.clamp_min(-1e4), 2), **cls._raw_emission_stack(params)}
+
+    @classmethod
+    def _raw_emission_stack(cls, params: Any) -> dict[str, tuple[str, Tensor, int]]:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ the chain
@@ -405,6 +445,13 @@ class BaseHMM(nn.Module):
         """Record that the parameters named by ``letters`` now hold fitted values."""
         self._set |= set(letters)
 
+    def fitted_(self, stats: SufficientStatistics, n_sequences: float, monitor: ConvergenceMonitor, letters: str
+                ) -> None:
+        """Record the outcome of a fit: its statistics, their weight, the monitor (``converged_``: the gain fell
+        below ``tol``) and the letters that now hold fitted values (:meth:`mark_fitted_`)."""
+        self._settings_(_stats=stats, n_sequences_=n_sequences, monitor_=monitor, converged_=monitor.reached_tol)
+        self.mark_fitted_(letters)
+
     def _padded(self, sequences: Any, weights: Sequence[float] | Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
         seqs = self.validate(sequences)
         X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in seqs])
@@ -586,6 +633,19 @@ class BaseHMM(nn.Module):
                 f"n_sequences={self.n_sequences_:g}")
 
 
+_PLAIN_TYPES = frozenset({int, float, bool, str, type(None), set, ConvergenceMonitor, SufficientStatistics})
+_NO_NAMES: dict = {}
+
+
+@functools.lru_cache(maxsize=256)
+def _initial_chain(n_states: int, topology: str, max_jump: int, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+    """The masks of :func:`~cimodel.hmm.params.bakis_masks` and the logits of a uniform transition matrix over the
+    allowed entries (computed once per structure; the model copies them)."""
+    start_mask, trans_mask = bakis_masks(n_states, topology, max_jump)
+    tm = trans_mask.to(dtype)
+    return start_mask, trans_mask, torch.log(tm / tm.sum(-1, keepdim=True)).clamp_min(-1e4)
+
+
 def _plain(v: Any) -> Any:
     """A prior as a float or nested lists (files hold primitives)."""
     if isinstance(v, (int, float)):
@@ -605,10 +665,10 @@ def _check_settings(*, n_states: Any, n_features: Any, max_jump: Any, min_covar:
                     dtype: Any, seed: Any) -> None:
     """Raise ``ValueError`` naming the first constructor argument of the wrong type or out of range."""
     def is_int(v: Any) -> bool:
-        return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+        return type(v) is int or isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
     def is_real(v: Any) -> bool:
-        return isinstance(v, numbers.Real) and not isinstance(v, bool)
+        return type(v) in (float, int) or isinstance(v, numbers.Real) and not isinstance(v, bool)
 
     for name, v, low in (("n_states", n_states, 1), ("n_features", n_features, 1), ("max_jump", max_jump, 1),
                          ("n_iter", n_iter, 0)):
