@@ -902,18 +902,45 @@ static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
     return PyBool_FromLong(!bad);
 }
 
-/* ------------------------------------------------------------------- fused Gaussian scoring, 8 lanes */
+/* Four lanes of AVX2's native width (comparisons and selections of wider vectors are split into scalar code). */
+typedef long long evi __attribute__((vector_size(32)));
+typedef unsigned long long evu __attribute__((vector_size(32)));
+typedef v4 ev;
+#define EL 4
+
+static inline __attribute__((always_inline)) ev esel(evi mask, ev a, ev b) { return (ev)((mask & (evi)a) | (~mask & (evi)b)); }
+
+/* exp_nonpos on four lanes (the same operations: the same results). */
+static inline __attribute__((always_inline)) ev exp_ev(ev x) {
+    const double shifter = 6755399441055744.0;
+    int64_t sbits;
+    memcpy(&sbits, &shifter, sizeof sbits);
+    const evi small = x < EXP_FLUSH_BELOW;
+    x = esel(small, (ev){0}, x);
+    const ev kd = x * 1.4426950408889634 + shifter;
+    const ev n = kd - shifter;
+    ev r = x - n * 6.93147180369123816490e-01;
+    r = r - n * 1.90821492927058770002e-10;
+    ev p = r * EXP_C11 + EXP_C10;
+#define EXP_STEP(c) p = p * r + (c);
+    EXP_POLY(EXP_STEP)
+#undef EXP_STEP
+    const ev sc = (ev)(((evi)kd - sbits + 1023) << 52);
+    return esel(small, (ev){0}, p * sc);
+}
+
+/* ------------------------------------------------------------------- fused Gaussian scoring, 8 or 4 lanes */
 /* gauss_score_lanes(N, T, D, K, M, X [N, T, D], len [N], order [N] (the sequences by decreasing length), log_start,
  *                   log_trans, log_end or 0, means, cov, full, out ll [M, N], tol) -> True, or False when a frame
  *                   is not finite
- * Every sequence under every model (the bank's cross product): sequences sorted by length are interleaved eight
- * to a vector once, then each model runs its recursion on eight sequences at a time (emissions in the difference
+ * Every sequence under every model (the bank's cross product): sequences sorted by length are interleaved W to a
+ * vector once (W = 8 or 4, see lanes_wide), then each model runs its recursion on W sequences at a time (emissions in the difference
  * form, exp(log b_k - g_max) <= 1 with g_max the model's largest log normaliser, the chain's non-zero entries
  * only, rescaling by exact powers of two when a lane's mass falls below 2^-64). Each pair is vouched for by the
  * mixing or the decay bound of forward_pair; the pairs neither vouches for are recomputed by score_pair. */
 typedef double v8 __attribute__((vector_size(64)));
 typedef long long v8i __attribute__((vector_size(64)));
-#define LANES 8
+#define LANES 8 /* the most lanes per vector */
 #define LANES_MAX_K 32
 
 static inline v8 vsel(v8i mask, v8 a, v8 b) { return (v8)((mask & (v8i)a) | (~mask & (v8i)b)); }
@@ -967,131 +994,177 @@ static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, lane_mod
     lm->rho = ch->rho;
 }
 
-/* One model on one block of eight sequences xb [Tb, D, 8] with lengths Lb[8] (descending). Writes the complete
- * log-likelihoods ll[8] and flag[8] (1: neither bound vouches for the pair). K is a constant in the fixed-size
+/* One model on one block of LW sequences xb [Tb, D, LW] with lengths Lb[LW] (descending). Writes the complete
+ * log-likelihoods ll[LW] and flag[LW] (1: neither bound vouches for the pair). K is a constant in the fixed-size
  * instances (all loops over states unrolled); BAND2 = 1: every transition goes from state j - 1 or j to j (a
  * left-right chain with jumps of one state), so the transition step costs 2 K products instead of K^2. */
-static inline __attribute__((always_inline)) void lanes_impl(
-    int64_t Tb, int64_t D, const int64_t K, const int BAND2, const double *xb, const int64_t *Lb, const chain_t *ch,
-    const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {
-    const int64_t KP = ch->KP;
-    const double *A = ch->A, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;
-    const double *chol = gs->full ? gs->chol + m * K * D * D : NULL;
-    const double kk = underflow_unit(K);
-    v8 al[LANES_MAX_K], bk[LANES_MAX_K], nw[LANES_MAX_K], z[16];
-    v8 smin = {0}, s0 = {0}, last_scale = {0};
-    v8i E = {0}, bad = {0};
-    int64_t next = 0; /* the last `next` lanes have ended */
-    /* diagonal densities as g_k - sum_d (x_d sq_dk - mu_kd sq_dk)^2 with sq = sqrt(0.5 / var): a product-sum and a
-     * product-difference per dimension, dimensions outermost (the states are independent chains) */
-    double sq[LANES_MAX_K * 16], nms[LANES_MAX_K * 16];
-    if (!chol)
-        for (int64_t k = 0; k < K; k++)
-            for (int64_t d = 0; d < D; d++) {
-                sq[d * K + k] = sqrt(hp[k * D + d]);
-                nms[d * K + k] = -(mean[k * D + d] * sq[d * K + k]);
-            }
-    for (int64_t t = 0; t < Tb; t++) {
-        const double *xt = xb + t * D * LANES;
-        if (!chol) {
-            _Pragma("GCC unroll 16")
-            for (int64_t k = 0; k < K; k++) bk[k] = (v8){0} + lm->g[k];
-            for (int64_t d = 0; d < D; d++) {
-                v8 xd;
-                memcpy(&xd, xt + d * LANES, sizeof xd);
-                const double *sqd = sq + d * K, *nmd = nms + d * K;
-                _Pragma("GCC unroll 16")
-                for (int64_t k = 0; k < K; k++) {
-                    const v8 e = xd * sqd[k] + nmd[k];
-                    bk[k] -= e * e;
-                }
-            }
-        } else {
-            for (int64_t k = 0; k < K; k++) {
-                const double *mu = mean + k * D, *h = hp + k * D, *Lk = chol + k * D * D;
-                v8 acc = {0};
-                for (int64_t i = 0; i < D; i++) {
-                    v8 zi;
-                    memcpy(&zi, xt + i * LANES, sizeof zi);
-                    zi -= mu[i];
-                    for (int64_t j = 0; j < i; j++) zi -= Lk[i * D + j] * z[j];
-                    zi *= h[i];
-                    z[i] = zi;
-                    acc += zi * zi;
-                }
-                bk[k] = lm->g[k] - 0.5 * acc;
-            }
-        }
-        _Pragma("GCC unroll 16")
-        for (int64_t k = 0; k < K; k++) bk[k] = exp_v8(bk[k]); /* unrolled: K independent chains */
-        v8 s = {0};
-        if (t == 0) {
-            for (int64_t k = 0; k < K; k++) { al[k] = lm->start[k] * bk[k]; s += al[k]; }
-            s0 = s;
-            smin = s;
-        } else {
-            if (BAND2) {
-                _Pragma("GCC unroll 16")
-                for (int64_t j = 0; j < K; j++)
-                    nw[j] = j ? A[(j - 1) * KP + j] * al[j - 1] + A[j * KP + j] * al[j] : A[0] * al[0];
-            } else {
-                for (int64_t j = 0; j < K; j++) nw[j] = (v8){0};
-                _Pragma("GCC unroll 16")
-                for (int64_t i = 0; i < K; i++) {
-                    const v8 a = al[i];
-                    const double *row = A + i * KP;
-                    _Pragma("GCC unroll 16")
-                    for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;
-                }
-            }
-            for (int64_t j = 0; j < K; j++) { al[j] = nw[j] * bk[j]; s += al[j]; }
-            smin = vsel(s < smin, s, smin);
-        }
-        /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */
-        v8i lo = (s < RESCALE_BELOW) | (t == 0 ? (v8i){-1, -1, -1, -1, -1, -1, -1, -1} : (v8i){0});
-        bad |= ~(s >= DBL_MIN) & lo;
-        v8i ex = lo & ((((v8i)s >> 52) & 0x7ff) - 1022);
-        const v8 scale = (v8)((1023 - ex) << 52);
-        for (int64_t k = 0; k < K; k++) al[k] *= scale;
-        E += ex;
-        last_scale = scale;
-        while (next < LANES && Lb[LANES - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */
-            const int l = (int)(LANES - 1 - next);
-            double c_end = 0.0;
-            for (int64_t k = 0; k < K; k++) c_end += al[k][l] * lm->fin[k];
-            const double lr = (double)E[l] * 0.6931471805599453 + log(c_end);
-            const double L = (double)Lb[l];
-            const int ok = !bad[l] && c_end > 0.0 && isfinite(lr);
-            const int mixing = kk * (lm->rho * L / smin[l] + last_scale[l] / c_end) <= tol;
-            const int decay = log(s0[l]) - lr <= loss_limit(Lb[l], K);
-            ll[l] = lr + L * lm->gmax;
-            flag[l] = !(ok && (mixing || decay));
-            next++;
-        }
-        if (next == LANES) break;
-    }
+#define DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL)                                                               \
+static inline __attribute__((always_inline)) void lanes_impl_##SFX(                                                    \
+    int64_t Tb, int64_t D, const int64_t K, const int BAND2, const double *xb, const int64_t *Lb, const chain_t *ch,   \
+    const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {                         \
+    const int64_t KP = ch->KP;                                                                                         \
+    const double *A = ch->A, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;                                   \
+    const double *chol = gs->full ? gs->chol + m * K * D * D : NULL;                                                   \
+    const double kk = underflow_unit(K);                                                                               \
+    LV al[LANES_MAX_K], bk[LANES_MAX_K], nw[LANES_MAX_K], z[16];                                                       \
+    LV smin = {0}, s0 = {0}, last_scale = {0};                                                                         \
+    LVI E = {0}, bad = {0};                                                                                            \
+    int64_t next = 0; /* the last `next` lanes have ended */                                                           \
+    /* diagonal densities as g_k - sum_d (x_d sq_dk - mu_kd sq_dk)^2 with sq = sqrt(0.5 / var): a product-sum and a    \
+     * product-difference per dimension, dimensions outermost (the states are independent chains) */                   \
+    double sq[LANES_MAX_K * 16], nms[LANES_MAX_K * 16];                                                                \
+    if (!chol)                                                                                                         \
+        for (int64_t k = 0; k < K; k++)                                                                                \
+            for (int64_t d = 0; d < D; d++) {                                                                          \
+                sq[d * K + k] = sqrt(hp[k * D + d]);                                                                   \
+                nms[d * K + k] = -(mean[k * D + d] * sq[d * K + k]);                                                   \
+            }                                                                                                          \
+    for (int64_t t = 0; t < Tb; t++) {                                                                                 \
+        const double *xt = xb + t * D * LW;                                                                            \
+        if (!chol) {                                                                                                   \
+            _Pragma("GCC unroll 16")                                                                                   \
+            for (int64_t k = 0; k < K; k++) bk[k] = (LV){0} + lm->g[k];                                                \
+            for (int64_t d = 0; d < D; d++) {                                                                          \
+                LV xd;                                                                                                 \
+                memcpy(&xd, xt + d * LW, sizeof xd);                                                                   \
+                const double *sqd = sq + d * K, *nmd = nms + d * K;                                                    \
+                _Pragma("GCC unroll 16")                                                                               \
+                for (int64_t k = 0; k < K; k++) {                                                                      \
+                    const LV e = xd * sqd[k] + nmd[k];                                                                 \
+                    bk[k] -= e * e;                                                                                    \
+                }                                                                                                      \
+            }                                                                                                          \
+        } else {                                                                                                       \
+            for (int64_t k = 0; k < K; k++) {                                                                          \
+                const double *mu = mean + k * D, *h = hp + k * D, *Lk = chol + k * D * D;                              \
+                LV acc = {0};                                                                                          \
+                for (int64_t i = 0; i < D; i++) {                                                                      \
+                    LV zi;                                                                                             \
+                    memcpy(&zi, xt + i * LW, sizeof zi);                                                               \
+                    zi -= mu[i];                                                                                       \
+                    for (int64_t j = 0; j < i; j++) zi -= Lk[i * D + j] * z[j];                                        \
+                    zi *= h[i];                                                                                        \
+                    z[i] = zi;                                                                                         \
+                    acc += zi * zi;                                                                                    \
+                }                                                                                                      \
+                bk[k] = lm->g[k] - 0.5 * acc;                                                                          \
+            }                                                                                                          \
+        }                                                                                                              \
+        _Pragma("GCC unroll 16")                                                                                       \
+        for (int64_t k = 0; k < K; k++) bk[k] = LEXP(bk[k]); /* unrolled: K independent chains */                      \
+        LV s = {0};                                                                                                    \
+        if (t == 0) {                                                                                                  \
+            for (int64_t k = 0; k < K; k++) { al[k] = lm->start[k] * bk[k]; s += al[k]; }                              \
+            s0 = s;                                                                                                    \
+            smin = s;                                                                                                  \
+        } else {                                                                                                       \
+            if (BAND2) {                                                                                               \
+                _Pragma("GCC unroll 16")                                                                               \
+                for (int64_t j = 0; j < K; j++)                                                                        \
+                    nw[j] = j ? A[(j - 1) * KP + j] * al[j - 1] + A[j * KP + j] * al[j] : A[0] * al[0];                \
+            } else {                                                                                                   \
+                for (int64_t j = 0; j < K; j++) nw[j] = (LV){0};                                                       \
+                _Pragma("GCC unroll 16")                                                                               \
+                for (int64_t i = 0; i < K; i++) {                                                                      \
+                    const LV a = al[i];                                                                                \
+                    const double *row = A + i * KP;                                                                    \
+                    _Pragma("GCC unroll 16")                                                                           \
+                    for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;                                               \
+                }                                                                                                      \
+            }                                                                                                          \
+            for (int64_t j = 0; j < K; j++) { al[j] = nw[j] * bk[j]; s += al[j]; }                                     \
+            smin = LSEL(s < smin, s, smin);                                                                            \
+        }                                                                                                              \
+        /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */     \
+        LVI lo = (s < RESCALE_BELOW) | (t == 0 ? ~(LVI){0} : (LVI){0});                                                \
+        bad |= ~(s >= DBL_MIN) & lo;                                                                                   \
+        LVI ex = lo & ((((LVI)s >> 52) & 0x7ff) - 1022);                                                               \
+        const LV scale = (LV)((1023 - ex) << 52);                                                                      \
+        for (int64_t k = 0; k < K; k++) al[k] *= scale;                                                                \
+        E += ex;                                                                                                       \
+        last_scale = scale;                                                                                            \
+        while (next < LW && Lb[LW - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */                  \
+            const int l = (int)(LW - 1 - next);                                                                        \
+            double c_end = 0.0;                                                                                        \
+            for (int64_t k = 0; k < K; k++) c_end += al[k][l] * lm->fin[k];                                            \
+            const double lr = (double)E[l] * 0.6931471805599453 + log(c_end);                                          \
+            const double L = (double)Lb[l];                                                                            \
+            const int ok = !bad[l] && c_end > 0.0 && isfinite(lr);                                                     \
+            const int mixing = kk * (lm->rho * L / smin[l] + last_scale[l] / c_end) <= tol;                            \
+            const int decay = log(s0[l]) - lr <= loss_limit(Lb[l], K);                                                 \
+            ll[l] = lr + L * lm->gmax;                                                                                 \
+            flag[l] = !(ok && (mixing || decay));                                                                      \
+            next++;                                                                                                    \
+        }                                                                                                              \
+        if (next == LW) break;                                                                                         \
+    }                                                                                                                  \
 }
 
-#define DEFINE_LANES(K_)                                                                                          \
-    MULTIVERSION static void lanes_d##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,              \
-                                         const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
-                                         double tol, double *ll, int *flag) {                                     \
-        lanes_impl(Tb, D, K_, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                           \
+/* The instances of one width SFX (vector types LV, LVI, LW lanes) compiled for TARGET: fixed K up to 16, dense or
+ * banded, and any K. */
+#define DEFINE_LANES_K(SFX, TARGET, K_)                                                                           \
+    TARGET static void lanes_##SFX##_d##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,            \
+                                           const chain_t *ch, const lane_model_t *lm, const gauss_t *gs,          \
+                                           int64_t m, double tol, double *ll, int *flag) {                        \
+        lanes_impl_##SFX(Tb, D, K_, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                     \
     }                                                                                                             \
-    MULTIVERSION static void lanes_b##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,              \
-                                         const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
-                                         double tol, double *ll, int *flag) {                                     \
-        lanes_impl(Tb, D, K_, 1, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                           \
+    TARGET static void lanes_##SFX##_b##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,            \
+                                           const chain_t *ch, const lane_model_t *lm, const gauss_t *gs,          \
+                                           int64_t m, double tol, double *ll, int *flag) {                        \
+        lanes_impl_##SFX(Tb, D, K_, 1, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                     \
     }
-DEFINE_LANES(1) DEFINE_LANES(2) DEFINE_LANES(3) DEFINE_LANES(4) DEFINE_LANES(5) DEFINE_LANES(6) DEFINE_LANES(7)
-DEFINE_LANES(8) DEFINE_LANES(9) DEFINE_LANES(10) DEFINE_LANES(11) DEFINE_LANES(12) DEFINE_LANES(13)
-DEFINE_LANES(14) DEFINE_LANES(15) DEFINE_LANES(16)
+#define LANES_CASE(SFX, K_)                                                                                       \
+    case 2 * K_: lanes_##SFX##_d##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;                        \
+    case 2 * K_ + 1: lanes_##SFX##_b##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;
+#define DEFINE_LANES(SFX, TARGET, LV, LVI, LW, LEXP, LSEL)                                                        \
+    DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL)                                                               \
+    DEFINE_LANES_K(SFX, TARGET, 1) DEFINE_LANES_K(SFX, TARGET, 2) DEFINE_LANES_K(SFX, TARGET, 3)                  \
+    DEFINE_LANES_K(SFX, TARGET, 4) DEFINE_LANES_K(SFX, TARGET, 5) DEFINE_LANES_K(SFX, TARGET, 6)                  \
+    DEFINE_LANES_K(SFX, TARGET, 7) DEFINE_LANES_K(SFX, TARGET, 8) DEFINE_LANES_K(SFX, TARGET, 9)                  \
+    DEFINE_LANES_K(SFX, TARGET, 10) DEFINE_LANES_K(SFX, TARGET, 11) DEFINE_LANES_K(SFX, TARGET, 12)               \
+    DEFINE_LANES_K(SFX, TARGET, 13) DEFINE_LANES_K(SFX, TARGET, 14) DEFINE_LANES_K(SFX, TARGET, 15)               \
+    DEFINE_LANES_K(SFX, TARGET, 16)                                                                               \
+    TARGET static void lanes_##SFX##_dn(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,               \
+                                        const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
+                                        double tol, double *ll, int *flag) {                                      \
+        lanes_impl_##SFX(Tb, D, ch->K, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                  \
+    }                                                                                                             \
+    static void lanes_##SFX##_block(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,\
+                                    const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll,  \
+                                    int *flag, int banded) {                                                      \
+        switch (ch->K * 2 + (banded != 0)) {                                                                      \
+        LANES_CASE(SFX, 1) LANES_CASE(SFX, 2) LANES_CASE(SFX, 3) LANES_CASE(SFX, 4) LANES_CASE(SFX, 5)             \
+        LANES_CASE(SFX, 6) LANES_CASE(SFX, 7) LANES_CASE(SFX, 8) LANES_CASE(SFX, 9) LANES_CASE(SFX, 10)            \
+        LANES_CASE(SFX, 11) LANES_CASE(SFX, 12) LANES_CASE(SFX, 13) LANES_CASE(SFX, 14) LANES_CASE(SFX, 15)        \
+        LANES_CASE(SFX, 16)                                                                                       \
+        default: lanes_##SFX##_dn(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                   \
+        }                                                                                                         \
+    }
 
-MULTIVERSION static void lanes_dn(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,
-                                  const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll,
-                                  int *flag) {
-    lanes_impl(Tb, D, ch->K, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);
+/* Eight lanes (exp_v8) where the CPU has AVX-512 (x86-64-v4), compiled for it alone; four lanes of AVX2's native
+ * width (exp_ev) on the other x86 CPUs, where the eight-lane code is split into 256-bit halves and its table
+ * permutation, comparisons and shifts into scalar code (measured 10x slower on an AVX2-only EPYC). The widths
+ * differ only in exp's last bit (both within 1 ulp of libm's exp). Other architectures: eight lanes, as compiled. */
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__) && __GNUC__ >= 11
+#define LANES_WIDE_TARGET __attribute__((target("arch=x86-64-v4")))
+#define LANES_NARROW_TARGET __attribute__((target_clones("arch=x86-64-v3", "default")))
+static int lanes_wide(void) {
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+           __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") &&
+           __builtin_cpu_supports("avx512cd");
 }
+#elif defined(__x86_64__)
+#define LANES_WIDE_TARGET MULTIVERSION
+#define LANES_NARROW_TARGET MULTIVERSION
+static int lanes_wide(void) { return 0; }
+#else
+#define LANES_WIDE_TARGET MULTIVERSION
+#define LANES_NARROW_TARGET MULTIVERSION
+static int lanes_wide(void) { return 1; }
+#endif
+DEFINE_LANES(w8, LANES_WIDE_TARGET, v8, v8i, 8, exp_v8, vsel)
+DEFINE_LANES(w4, LANES_NARROW_TARGET, ev, evi, EL, exp_ev, esel)
 
 /* Whether every transition of the chain goes from state j - 1 or j to j. */
 static int band2(const chain_t *ch) {
@@ -1099,21 +1172,6 @@ static int band2(const chain_t *ch) {
         for (int64_t j = 0; j < ch->K; j++)
             if (ch->A[i * ch->KP + j] != 0.0 && (j < i || j > i + 1)) return 0;
     return 1;
-}
-
-/* The instance for the chain: fixed K up to 16, dense or banded. */
-static void lanes_block(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,
-                        const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag,
-                        int banded) {
-    switch (ch->K * 2 + (banded != 0)) {
-#define LANES_CASE(K_) case 2 * K_: lanes_d##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break; \
-                       case 2 * K_ + 1: lanes_b##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;
-    LANES_CASE(1) LANES_CASE(2) LANES_CASE(3) LANES_CASE(4) LANES_CASE(5) LANES_CASE(6) LANES_CASE(7) LANES_CASE(8)
-    LANES_CASE(9) LANES_CASE(10) LANES_CASE(11) LANES_CASE(12) LANES_CASE(13) LANES_CASE(14) LANES_CASE(15)
-    LANES_CASE(16)
-#undef LANES_CASE
-    default: lanes_dn(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag);
-    }
 }
 
 static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
@@ -1130,9 +1188,10 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
     double *ll = (double *)pll;
     fused_t f;
     if (!fused_setup(&f, M, T, D, K, pls, plt, ple, pmean, pcov, full)) return PyErr_NoMemory();
-    const int64_t NB = (N + LANES - 1) / LANES;
-    int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * LANES));
-    double *xb = (double *)malloc(sizeof(double) * (size_t)(NB * T * D * LANES));
+    const int W = lanes_wide() ? 8 : EL; /* lanes per vector */
+    const int64_t NB = (N + W - 1) / W;
+    int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * W));
+    double *xb = (double *)malloc(sizeof(double) * (size_t)(NB * T * D * W));
     lane_model_t *lms = (lane_model_t *)malloc(sizeof(lane_model_t) * (size_t)M);
     int *flags = (int *)malloc(sizeof(int) * (size_t)(M * N));
     if (!order || !xb || !lms || !flags) {
@@ -1144,14 +1203,14 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
     for (int64_t n = 0; n < N && !bad; n++) bad = !all_finite(X + n * T * D, len[n] * D);
     if (!bad) {
         memcpy(order, (const int64_t *)porder, sizeof(int64_t) * (size_t)N);
-        for (int64_t i = N; i < NB * LANES; i++) order[i] = order[N - 1]; /* idle lanes repeat the last sequence */
+        for (int64_t i = N; i < NB * W; i++) order[i] = order[N - 1]; /* idle lanes repeat the last sequence */
         for (int64_t blk = 0; blk < NB; blk++) {
-            double *o = xb + blk * T * D * LANES;
-            for (int l = 0; l < LANES; l++) {
-                const int64_t n = order[blk * LANES + l], L = len[n];
+            double *o = xb + blk * T * D * W;
+            for (int l = 0; l < W; l++) {
+                const int64_t n = order[blk * W + l], L = len[n];
                 const double *x = X + n * T * D;
                 for (int64_t t = 0; t < T; t++)
-                    for (int64_t d = 0; d < D; d++) o[(t * D + d) * LANES + l] = t < L ? x[t * D + d] : 0.0;
+                    for (int64_t d = 0; d < D; d++) o[(t * D + d) * W + l] = t < L ? x[t * D + d] : 0.0;
             }
         }
         for (int64_t m = 0; m < M; m++) lane_model(f.cs.c + m, &f.gs, m, lms + m);
@@ -1161,11 +1220,11 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
                 int64_t Lb[LANES];
                 double lb[LANES];
                 int fl[LANES];
-                for (int l = 0; l < LANES; l++) Lb[l] = len[order[blk * LANES + l]];
-                lanes_block(Lb[0], D, xb + blk * T * D * LANES, Lb, f.cs.c + m, lms + m, &f.gs, m, tol, lb, fl,
-                            banded);
-                for (int l = 0; l < LANES && blk * LANES + l < N; l++) {
-                    const int64_t n = order[blk * LANES + l];
+                for (int l = 0; l < W; l++) Lb[l] = len[order[blk * W + l]];
+                (W == 8 ? lanes_w8_block : lanes_w4_block)(Lb[0], D, xb + blk * T * D * W, Lb, f.cs.c + m,
+                                                           lms + m, &f.gs, m, tol, lb, fl, banded);
+                for (int l = 0; l < W && blk * W + l < N; l++) {
+                    const int64_t n = order[blk * W + l];
                     ll[m * N + n] = lb[l];
                     flags[m * N + n] = fl[l];
                 }
@@ -1259,32 +1318,6 @@ static void add_moments(int64_t L, int64_t K, int64_t KP, int64_t F, const doubl
 }
 
 /* ------------------------------------------------------------------- fused Gaussian E-step, 4 pairs per vector */
-/* Four lanes of AVX2's native width (comparisons and selections of wider vectors are split into scalar code). */
-typedef long long evi __attribute__((vector_size(32)));
-typedef unsigned long long evu __attribute__((vector_size(32)));
-typedef v4 ev;
-#define EL 4
-
-static inline __attribute__((always_inline)) ev esel(evi mask, ev a, ev b) { return (ev)((mask & (evi)a) | (~mask & (evi)b)); }
-
-/* exp_nonpos on four lanes (the same operations: the same results). */
-static inline __attribute__((always_inline)) ev exp_ev(ev x) {
-    const double shifter = 6755399441055744.0;
-    int64_t sbits;
-    memcpy(&sbits, &shifter, sizeof sbits);
-    const evi small = x < EXP_FLUSH_BELOW;
-    x = esel(small, (ev){0}, x);
-    const ev kd = x * 1.4426950408889634 + shifter;
-    const ev n = kd - shifter;
-    ev r = x - n * 6.93147180369123816490e-01;
-    r = r - n * 1.90821492927058770002e-10;
-    ev p = r * EXP_C11 + EXP_C10;
-#define EXP_STEP(c) p = p * r + (c);
-    EXP_POLY(EXP_STEP)
-#undef EXP_STEP
-    const ev sc = (ev)(((evi)kd - sbits + 1023) << 52);
-    return esel(small, (ev){0}, p * sc);
-}
 /* The E-step of many (sequence, model) pairs, four pairs to a vector (each lane its own pair and model): the
  * emissions in the difference form, divided by each frame's best state as in gauss_emissions, the scaled forward
  * pass rescaled by exact powers of two (every frame's scale is 1, or 2^-e bringing the mass into [1/2, 1); frame 0

@@ -2,8 +2,9 @@
 
 This is the hot path of recognition (eqs. 2-3, 16) and of the pseudo-distance matrix (eq. 18). Gaussian HMMs on
 the CPU without autograd: one compiled call computes the emissions and the exact recursions of every pair
-(:meth:`~cimodel.hmm.params.StackedParams.score_cross`: eight sequences per vector for many pairs, one pair at a
-time for few). Otherwise (autograd, an accelerator, mixtures, the kernels off) two ways, the same numbers:
+(:meth:`~cimodel.hmm.params.StackedParams.score_cross`: eight sequences per vector with AVX-512, four otherwise, for
+many pairs, one pair at a time for few). Otherwise (autograd, an accelerator, mixtures, the kernels off) two ways,
+the same numbers:
 
 * many (model, sequence) pairs of Gaussian HMMs: the fused scaled recursion
   (:func:`cimodel.hmm.scaled.forward_loglik_shared_gaussian`): each frame's emissions of all pairs come from

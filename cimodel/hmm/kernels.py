@@ -195,7 +195,8 @@ def gauss_score(X: Tensor, lengths: Tensor, seq: Tensor | None, model: Tensor | 
 def gauss_score_lanes(X: Tensor, lengths: Tensor, log_start: Tensor, log_trans: Tensor, log_end: Tensor | None,
                       means: Tensor, covars: Tensor, tol: float = EPS) -> Tensor | None:
     """Exact ``log P(x_n | model m)`` of every sequence under every model -> ``[M, N]`` (arguments as
-    :func:`gauss_score`), eight sequences per vector: what many pairs need (``n_states <= 32``, ``D <= 16``).
+    :func:`gauss_score`), eight sequences per vector with AVX-512, four otherwise: what many pairs need
+    (``n_states <= 32``, ``D <= 16``).
 
     Returns:
         ``None`` when a frame is not finite.

@@ -29,8 +29,9 @@ __all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatibl
            "scatter", "pad_states", "version_key", "module_tensor", "stack_states", "end_constraint"]
 
 
-# Sequences from which the bank's kernel runs eight sequences per vector (gauss_score_lanes) rather than one pair at
-# a time (gauss_score): the crossover measured over T = 100 and 2,000, K = 2-10, 10 models (one thread)
+# Sequences from which the bank's kernel runs eight (AVX-512) or four sequences per vector (gauss_score_lanes) rather
+# than one pair at a time (gauss_score): the crossover measured over T = 100 and 2,000, K = 2-10, 10 models (one
+# thread, eight lanes)
 LANES_MIN = 5
 
 
@@ -206,8 +207,8 @@ class StackedParams(CachedCholesky, StackedChain):
                                    self.means, self.emission_covars())
 
     def score_cross(self, X: Tensor, lengths: Tensor) -> Tensor | None:
-        """Eight sequences per vector (:func:`cimodel.hmm.kernels.gauss_score_lanes`) from :data:`LANES_MIN`
-        sequences on, one pair at a time (:meth:`score_fused`) below."""
+        """Eight or four sequences per vector (:func:`cimodel.hmm.kernels.gauss_score_lanes`) from
+        :data:`LANES_MIN` sequences on, one pair at a time (:meth:`score_fused`) below."""
         if not self._fusable(X):
             return None
         N, D = X.shape[0], X.shape[-1]
