@@ -42,8 +42,9 @@ the mel filters of a 25 ms frame hold (almost) no FFT bins: the MFCCs would be z
 KEEP = 10
 """MFCCs kept per frame by default (c0..c9, with their deltas: 20 features). The paper keeps the first four and
 says nothing of deltas (Sec. V-B; :data:`PAPER_FEATURES`). Four coefficients hold too little of the spectrum to
-tell the digits of several speakers apart: on FSDD (benchmarks/README.md, "The auditory features") batch
-perceptual HMMs reach 0.79 with c0..c3 and 0.89-0.94 with c0..c9, and the incremental learner follows them."""
+tell the digits of several speakers apart: on FSDD's four speakers (fsdd-mixed, seed 0; benchmarks/README.md, "The
+auditory features") batch perceptual HMMs reach 0.795 with c0..c3, 0.890 with c0..c9 and 0.929 with their slopes
+too, and the incremental learner follows them (0.810, 0.900, 0.938)."""
 DELTA_WIDTH = 3
 """Frames over which :func:`extract` measures each coefficient's slope (``compute_deltas``' ``win_length``)."""
 PAPER_FEATURES: dict[str, Any] = {"keep": 4, "deltas": False}
