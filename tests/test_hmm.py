@@ -260,6 +260,31 @@ def test_sampling_and_generalized_trajectory_reproducible():
     assert s1.shape == (2, 3, 20, 2) and torch.equal(s1, s2)
 
 
+@pytest.mark.parametrize("n_states, topology, n, T, chunk", [(5, "left-right", 4, 40, None), (10, "ergodic", 3, 120, 64),
+                                                         (2, "ergodic", 1, 3000, None)])
+def test_state_paths_are_torch_multinomial_draws(monkeypatch, n_states, topology, n, T, chunk):
+    """The path walk draws exactly what ``torch.multinomial(row, 1)`` frame after frame draws from the same
+    generator (so sampled sequences, and the eq. 18 distances built on them, stay those of a per-frame loop),
+    also when the exponentials come in chunks of frames."""
+    from cimodel.hmm import sampling
+    if chunk is not None:
+        monkeypatch.setattr(sampling, "_CHUNK", chunk)
+    params = HMMBank([random_model(n_states, 2, "diag", topology, seed=s) for s in (18, 19)]).stacked()
+    g = torch.Generator().manual_seed(7)
+    X, paths = sampling.sample_stacked(params, n, T, g)
+    ref = torch.Generator().manual_seed(7)
+    trans = params.transmat.detach().double()
+    rows = params.startprob.detach().double().repeat_interleave(n, dim=0)
+    s = torch.multinomial(rows, 1, generator=ref).squeeze(1)
+    want = [s]
+    owner = torch.arange(2).repeat_interleave(n)
+    for _ in range(1, T):
+        s = torch.multinomial(trans[owner, s], 1, generator=ref).squeeze(1)
+        want.append(s)
+    assert torch.equal(paths.reshape(2 * n, T), torch.stack(want, 1))
+    assert torch.equal(X, params.sample_emissions(paths, ref))  # the emissions then draw from the same point
+
+
 def test_sample_statistics_match_model():
     m = random_model(2, 1, "diag", "ergodic", seed=16)
     X = HMMBank([m]).sample(400, 50, torch.Generator().manual_seed(0))[0]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -48,10 +49,34 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
         if bool((s < 0).any()) or bool((s >= K).any()):
             raise ValueError(f"currstate must lie in [0, {K - 1}], got {torch.as_tensor(currstate).tolist()}")
     states[:, :, 0] = s
-    m_idx = torch.arange(M)[:, None].expand(M, n)
-    for t in range(1, T):
-        rows = trans[m_idx, s].reshape(M * n, K)
-        s = torch.multinomial(rows, 1, generator=generator).reshape(M, n)
-        states[:, :, t] = s
+    if T > 1:
+        _walk(states, s.reshape(M * n), trans.repeat_interleave(n, dim=0), generator)
     states_d = states.to(params.log_startprob.device)
     return params.sample_emissions(states_d, generator), states_d
+
+
+
+_CHUNK = 1 << 20
+"""Exponentials drawn at once (a chunk of frames of every row and state)."""
+
+
+def _walk(states: Tensor, s: Tensor, trans: Tensor, generator: torch.Generator) -> None:
+    """Fill ``states [M, n, T]`` from frame 1 on, each row's next state drawn from ``trans [M n, K, K]``.
+
+    The same draws as ``torch.multinomial(trans[r, s_r], 1)`` frame after frame, whose one-sample path is
+    ``argmax(p / q)`` with ``q`` standard exponentials, one per row and state: the exponentials of a chunk of
+    frames come from one call (the generator's stream is the same), and the walk over frames runs on NumPy views
+    (a few microseconds a frame instead of a multinomial call's tens).
+    """
+    M, n, T = states.shape
+    R, K = trans.shape[0], trans.shape[-1]
+    step = max(1, _CHUNK // (R * K))
+    flat = states.view(R, T).numpy()
+    p = trans.numpy()
+    rows = np.arange(R)
+    col = s.numpy()
+    for t0 in range(1, T, step):
+        q = torch.empty(min(step, T - t0), R, K, dtype=trans.dtype).exponential_(1, generator=generator).numpy()
+        for c in range(q.shape[0]):
+            col = (p[rows, col] / q[c]).argmax(1)
+            flat[:, t0 + c] = col
