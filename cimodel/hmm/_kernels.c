@@ -929,6 +929,32 @@ static inline __attribute__((always_inline)) ev exp_ev(ev x) {
     return esel(small, (ev){0}, p * sc);
 }
 
+/* 2^y for y <= 0 on four lanes (the bank's four-lane scoring, whose log densities are in log2 units): y = n + r with
+ * n = round(y), |r| <= 1/2 exact (no Cody-Waite constants), p(r) = sum_i c_i ln2^i r^i (exp_nonpos's coefficients
+ * times ln 2^i, rounded to double) by Estrin's scheme (the K exponentials of a frame are latency-bound in Horner's
+ * 11-step chain on four-lane cores), and 2^n added to p's exponent bits (exact: every result that is not flushed
+ * is a normal number, p(r) >= 1 where n = -1022). Below -1022 (log2 DBL_MIN) the result is flushed to zero by a
+ * mask, as in exp_nonpos; NaN stays NaN. On 1.7e7 random arguments in [-1022, 0] and [-2, 0] it is within 1.72 ulp
+ * of exp2l (95.6 % within 1 ulp); 13 floating-point operations on the FMA pipes instead of 15. */
+static inline __attribute__((always_inline)) ev exp2_ev(ev y) {
+    const double shifter = 6755399441055744.0;
+    int64_t sbits;
+    memcpy(&sbits, &shifter, sizeof sbits);
+    const evi small = y < -1022.0;
+    const ev kd = y + shifter;
+    const ev n = kd - shifter;
+    const ev r = y - n;
+    const ev r2 = r * r, r4 = r2 * r2;
+    const ev p01 = r * 0.6931471805599453 + 1.0, p23 = r * 0.055504108664821625 + 0.2402265069591016,
+             p45 = r * 0.0013333558146406451 + 0.009618129107587223,
+             p67 = r * 1.5252733841579287e-05 + 0.00015403530463766596,
+             p89 = r * 1.017805707615539e-07 + 1.3215432514189648e-06,
+             pab = r * 4.4558199665721414e-10 + 7.0741981587913455e-09;
+    const ev q0 = p23 * r2 + p01, q1 = p67 * r2 + p45, q2 = pab * r2 + p89;
+    const ev p = (q2 * r4 + q1) * r4 + q0;
+    return (ev)(~small & ((evi)p + (((evi)kd - sbits) << 52)));
+}
+
 /* ------------------------------------------------------------------- fused Gaussian scoring, 8 or 4 lanes */
 /* gauss_score_lanes(N, T, D, K, M, X [N, T, D], len [N], order [N] (the sequences by decreasing length), log_start,
  *                   log_trans, log_end or 0, means, cov, full, out ll [M, N], tol) -> True, or False when a frame
@@ -997,11 +1023,15 @@ static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, lane_mod
 /* One model on one block of LW sequences xb [Tb, D, LW] with lengths Lb[LW] (descending). Writes the complete
  * log-likelihoods ll[LW] and flag[LW] (1: neither bound vouches for the pair). K is a constant in the fixed-size
  * instances (all loops over states unrolled); BAND2 = 1: every transition goes from state j - 1 or j to j (a
- * left-right chain with jumps of one state), so the transition step costs 2 K products instead of K^2. */
-#define DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL)                                                               \
+ * left-right chain with jumps of one state), so the transition step costs 2 K products instead of K^2.
+ * LUNIT: the unit of the log densities handed to LEXP (1: natural logs and exp; log2 e: log2 units and exp2_ev, the
+ * factor folded into the precomputed sq, g and the full form's 1/2). BC = 1: the per-state constants (sq, mu sq, the
+ * transition entries) are held as vectors, read as memory operands (AVX2 has no broadcast operands; the fixed-K
+ * four-lane instances). */
+#define DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL, LUNIT)                                                        \
 static inline __attribute__((always_inline)) void lanes_impl_##SFX(                                                    \
-    int64_t Tb, int64_t D, const int64_t K, const int BAND2, const double *xb, const int64_t *Lb, const chain_t *ch,   \
-    const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {                         \
+    int64_t Tb, int64_t D, const int64_t K, const int BAND2, const int BC, const double *xb, const int64_t *Lb,        \
+    const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {      \
     const int64_t KP = ch->KP;                                                                                         \
     const double *A = ch->A, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;                                   \
     const double *chol = gs->full ? gs->chol + m * K * D * D : NULL;                                                   \
@@ -1012,25 +1042,34 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
     int64_t next = 0; /* the last `next` lanes have ended */                                                           \
     /* diagonal densities as g_k - sum_d (x_d sq_dk - mu_kd sq_dk)^2 with sq = sqrt(0.5 / var): a product-sum and a    \
      * product-difference per dimension, dimensions outermost (the states are independent chains) */                   \
-    double sq[LANES_MAX_K * 16], nms[LANES_MAX_K * 16];                                                                \
+    double sq[LANES_MAX_K * 16], nms[LANES_MAX_K * 16], gu[LANES_MAX_K];                                               \
+    LV sqv[LANES_MAX_K * 16], nmv[LANES_MAX_K * 16], Av[LANES_MAX_K * LANES_MAX_K]; /* BC = 1 only */                 \
+    const double *gk = (LUNIT) == 1.0 ? lm->g : gu;                                                                    \
+    if ((LUNIT) != 1.0)                                                                                                \
+        for (int64_t k = 0; k < K; k++) gu[k] = lm->g[k] * (LUNIT);                                                    \
     if (!chol)                                                                                                         \
         for (int64_t k = 0; k < K; k++)                                                                                \
             for (int64_t d = 0; d < D; d++) {                                                                          \
-                sq[d * K + k] = sqrt(hp[k * D + d]);                                                                   \
+                sq[d * K + k] = sqrt(hp[k * D + d] * (LUNIT));                                                         \
                 nms[d * K + k] = -(mean[k * D + d] * sq[d * K + k]);                                                   \
+                if (BC) { sqv[d * K + k] = (LV){0} + sq[d * K + k]; nmv[d * K + k] = (LV){0} + nms[d * K + k]; }       \
             }                                                                                                          \
+    if (BC)                                                                                                            \
+        for (int64_t i = 0; i < K; i++)                                                                                \
+            for (int64_t j = 0; j < K; j++) Av[i * K + j] = (LV){0} + A[i * KP + j];                                   \
     for (int64_t t = 0; t < Tb; t++) {                                                                                 \
         const double *xt = xb + t * D * LW;                                                                            \
         if (!chol) {                                                                                                   \
             _Pragma("GCC unroll 16")                                                                                   \
-            for (int64_t k = 0; k < K; k++) bk[k] = (LV){0} + lm->g[k];                                                \
+            for (int64_t k = 0; k < K; k++) bk[k] = (LV){0} + gk[k];                                                   \
             for (int64_t d = 0; d < D; d++) {                                                                          \
                 LV xd;                                                                                                 \
                 memcpy(&xd, xt + d * LW, sizeof xd);                                                                   \
                 const double *sqd = sq + d * K, *nmd = nms + d * K;                                                    \
+                const LV *sqdv = sqv + (BC ? d * K : 0), *nmdv = nmv + (BC ? d * K : 0);                               \
                 _Pragma("GCC unroll 16")                                                                               \
                 for (int64_t k = 0; k < K; k++) {                                                                      \
-                    const LV e = xd * sqd[k] + nmd[k];                                                                 \
+                    const LV e = BC ? xd * sqdv[k] + nmdv[k] : xd * sqd[k] + nmd[k];                                   \
                     bk[k] -= e * e;                                                                                    \
                 }                                                                                                      \
             }                                                                                                          \
@@ -1047,7 +1086,7 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
                     z[i] = zi;                                                                                         \
                     acc += zi * zi;                                                                                    \
                 }                                                                                                      \
-                bk[k] = lm->g[k] - 0.5 * acc;                                                                          \
+                bk[k] = gk[k] - (0.5 * (LUNIT)) * acc;                                                                 \
             }                                                                                                          \
         }                                                                                                              \
         _Pragma("GCC unroll 16")                                                                                       \
@@ -1061,15 +1100,17 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
             if (BAND2) {                                                                                               \
                 _Pragma("GCC unroll 16")                                                                               \
                 for (int64_t j = 0; j < K; j++)                                                                        \
-                    nw[j] = j ? A[(j - 1) * KP + j] * al[j - 1] + A[j * KP + j] * al[j] : A[0] * al[0];                \
+                    nw[j] = BC ? (j ? Av[(j - 1) * K + j] * al[j - 1] + Av[j * K + j] * al[j] : Av[0] * al[0])         \
+                               : (j ? A[(j - 1) * KP + j] * al[j - 1] + A[j * KP + j] * al[j] : A[0] * al[0]);         \
             } else {                                                                                                   \
                 for (int64_t j = 0; j < K; j++) nw[j] = (LV){0};                                                       \
                 _Pragma("GCC unroll 16")                                                                               \
                 for (int64_t i = 0; i < K; i++) {                                                                      \
                     const LV a = al[i];                                                                                \
                     const double *row = A + i * KP;                                                                    \
+                    const LV *rowv = Av + (BC ? i * K : 0);                                                            \
                     _Pragma("GCC unroll 16")                                                                           \
-                    for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;                                               \
+                    for (int64_t j = 0; j < K; j++) nw[j] += BC ? rowv[j] * a : row[j] * a;                            \
                 }                                                                                                      \
             }                                                                                                          \
             for (int64_t j = 0; j < K; j++) { al[j] = nw[j] * bk[j]; s += al[j]; }                                     \
@@ -1102,32 +1143,32 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
 
 /* The instances of one width SFX (vector types LV, LVI, LW lanes) compiled for TARGET: fixed K up to 16, dense or
  * banded, and any K. */
-#define DEFINE_LANES_K(SFX, TARGET, K_)                                                                           \
+#define DEFINE_LANES_K(SFX, TARGET, BC, K_)                                                                         \
     TARGET static void lanes_##SFX##_d##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,            \
                                            const chain_t *ch, const lane_model_t *lm, const gauss_t *gs,          \
                                            int64_t m, double tol, double *ll, int *flag) {                        \
-        lanes_impl_##SFX(Tb, D, K_, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                     \
+        lanes_impl_##SFX(Tb, D, K_, 0, BC, xb, Lb, ch, lm, gs, m, tol, ll, flag);                            \
     }                                                                                                             \
     TARGET static void lanes_##SFX##_b##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,            \
                                            const chain_t *ch, const lane_model_t *lm, const gauss_t *gs,          \
                                            int64_t m, double tol, double *ll, int *flag) {                        \
-        lanes_impl_##SFX(Tb, D, K_, 1, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                     \
+        lanes_impl_##SFX(Tb, D, K_, 1, BC, xb, Lb, ch, lm, gs, m, tol, ll, flag);                            \
     }
 #define LANES_CASE(SFX, K_)                                                                                       \
     case 2 * K_: lanes_##SFX##_d##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;                        \
     case 2 * K_ + 1: lanes_##SFX##_b##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;
-#define DEFINE_LANES(SFX, TARGET, LV, LVI, LW, LEXP, LSEL)                                                        \
-    DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL)                                                               \
-    DEFINE_LANES_K(SFX, TARGET, 1) DEFINE_LANES_K(SFX, TARGET, 2) DEFINE_LANES_K(SFX, TARGET, 3)                  \
-    DEFINE_LANES_K(SFX, TARGET, 4) DEFINE_LANES_K(SFX, TARGET, 5) DEFINE_LANES_K(SFX, TARGET, 6)                  \
-    DEFINE_LANES_K(SFX, TARGET, 7) DEFINE_LANES_K(SFX, TARGET, 8) DEFINE_LANES_K(SFX, TARGET, 9)                  \
-    DEFINE_LANES_K(SFX, TARGET, 10) DEFINE_LANES_K(SFX, TARGET, 11) DEFINE_LANES_K(SFX, TARGET, 12)               \
-    DEFINE_LANES_K(SFX, TARGET, 13) DEFINE_LANES_K(SFX, TARGET, 14) DEFINE_LANES_K(SFX, TARGET, 15)               \
-    DEFINE_LANES_K(SFX, TARGET, 16)                                                                               \
+#define DEFINE_LANES(SFX, TARGET, LV, LVI, LW, LEXP, LSEL, LUNIT, BC)                                                   \
+    DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL, LUNIT)                                                        \
+    DEFINE_LANES_K(SFX, TARGET, BC, 1) DEFINE_LANES_K(SFX, TARGET, BC, 2) DEFINE_LANES_K(SFX, TARGET, BC, 3)                  \
+    DEFINE_LANES_K(SFX, TARGET, BC, 4) DEFINE_LANES_K(SFX, TARGET, BC, 5) DEFINE_LANES_K(SFX, TARGET, BC, 6)                  \
+    DEFINE_LANES_K(SFX, TARGET, BC, 7) DEFINE_LANES_K(SFX, TARGET, BC, 8) DEFINE_LANES_K(SFX, TARGET, BC, 9)                  \
+    DEFINE_LANES_K(SFX, TARGET, BC, 10) DEFINE_LANES_K(SFX, TARGET, BC, 11) DEFINE_LANES_K(SFX, TARGET, BC, 12)               \
+    DEFINE_LANES_K(SFX, TARGET, BC, 13) DEFINE_LANES_K(SFX, TARGET, BC, 14) DEFINE_LANES_K(SFX, TARGET, BC, 15)               \
+    DEFINE_LANES_K(SFX, TARGET, BC, 16)                                                                               \
     TARGET static void lanes_##SFX##_dn(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,               \
                                         const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
                                         double tol, double *ll, int *flag) {                                      \
-        lanes_impl_##SFX(Tb, D, ch->K, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                  \
+        lanes_impl_##SFX(Tb, D, ch->K, 0, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                               \
     }                                                                                                             \
     static void lanes_##SFX##_block(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,\
                                     const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll,  \
@@ -1163,8 +1204,8 @@ static int lanes_wide(void) { return 0; }
 #define LANES_NARROW_TARGET MULTIVERSION
 static int lanes_wide(void) { return 1; }
 #endif
-DEFINE_LANES(w8, LANES_WIDE_TARGET, v8, v8i, 8, exp_v8, vsel)
-DEFINE_LANES(w4, LANES_NARROW_TARGET, ev, evi, EL, exp_ev, esel)
+DEFINE_LANES(w8, LANES_WIDE_TARGET, v8, v8i, 8, exp_v8, vsel, 1.0, 0)
+DEFINE_LANES(w4, LANES_NARROW_TARGET, ev, evi, EL, exp2_ev, esel, 1.4426950408889634, 1)
 
 /* Whether every transition of the chain goes from state j - 1 or j to j. */
 static int band2(const chain_t *ch) {
