@@ -115,6 +115,34 @@ static inline double underflow_unit(int64_t K) { return (double)((K + 1) * K) * 
 typedef double v2 __attribute__((vector_size(16)));
 typedef double v4 __attribute__((vector_size(32)));
 
+/* Four lanes of AVX2's native width (comparisons and selections of wider vectors are split into scalar code). */
+typedef long long evi __attribute__((vector_size(32)));
+typedef unsigned long long evu __attribute__((vector_size(32)));
+typedef v4 ev;
+#define EL 4
+
+static inline __attribute__((always_inline)) ev esel(evi mask, ev a, ev b) { return (ev)((mask & (evi)a) | (~mask & (evi)b)); }
+
+/* exp_nonpos on four lanes (the same operations: the same results). */
+static inline __attribute__((always_inline)) ev exp_ev(ev x) {
+    const double shifter = 6755399441055744.0;
+    int64_t sbits;
+    memcpy(&sbits, &shifter, sizeof sbits);
+    const evi small = x < EXP_FLUSH_BELOW;
+    x = esel(small, (ev){0}, x);
+    const ev kd = x * 1.4426950408889634 + shifter;
+    const ev n = kd - shifter;
+    ev r = x - n * 6.93147180369123816490e-01;
+    r = r - n * 1.90821492927058770002e-10;
+    ev p = r * EXP_C11 + EXP_C10;
+#define EXP_STEP(c) p = p * r + (c);
+    EXP_POLY(EXP_STEP)
+#undef EXP_STEP
+    const ev sc = (ev)(((evi)kd - sbits + 1023) << 52);
+    return esel(small, (ev){0}, p * sc);
+}
+
+
 typedef struct {
     int64_t K, KP;
     const double *start, *A, *AT, *fin;     /* padded [KP], [KP, KP], [KP, KP] (A^T), [KP]: end, or 1 (any) */
@@ -540,7 +568,15 @@ static double gauss_emissions(int64_t L, const double *x, const double *c, const
                 double *lo = logb + t0 * K + k;
                 for (int64_t t = 0; t < n; t++) lo[t * K] = acc[t];
             }
-            for (int64_t t = 0; t < n; t++) acc[t] = exp_nonpos(acc[t] - mx[t]);
+            int64_t t = 0;
+            for (; t + EL <= n; t += EL) { /* exp_ev: exp_nonpos on four frames (the same results) */
+                ev a, mv;
+                memcpy(&a, acc + t, sizeof a);
+                memcpy(&mv, mx + t, sizeof mv);
+                a = exp_ev(a - mv);
+                memcpy(acc + t, &a, sizeof a);
+            }
+            for (; t < n; t++) acc[t] = exp_nonpos(acc[t] - mx[t]);
             double *bo = b + t0 * KP + k;
             for (int64_t t = 0; t < n; t++) bo[t * KP] = acc[t];
         }
@@ -900,33 +936,6 @@ static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
     Py_END_ALLOW_THREADS
     fused_free(&f);
     return PyBool_FromLong(!bad);
-}
-
-/* Four lanes of AVX2's native width (comparisons and selections of wider vectors are split into scalar code). */
-typedef long long evi __attribute__((vector_size(32)));
-typedef unsigned long long evu __attribute__((vector_size(32)));
-typedef v4 ev;
-#define EL 4
-
-static inline __attribute__((always_inline)) ev esel(evi mask, ev a, ev b) { return (ev)((mask & (evi)a) | (~mask & (evi)b)); }
-
-/* exp_nonpos on four lanes (the same operations: the same results). */
-static inline __attribute__((always_inline)) ev exp_ev(ev x) {
-    const double shifter = 6755399441055744.0;
-    int64_t sbits;
-    memcpy(&sbits, &shifter, sizeof sbits);
-    const evi small = x < EXP_FLUSH_BELOW;
-    x = esel(small, (ev){0}, x);
-    const ev kd = x * 1.4426950408889634 + shifter;
-    const ev n = kd - shifter;
-    ev r = x - n * 6.93147180369123816490e-01;
-    r = r - n * 1.90821492927058770002e-10;
-    ev p = r * EXP_C11 + EXP_C10;
-#define EXP_STEP(c) p = p * r + (c);
-    EXP_POLY(EXP_STEP)
-#undef EXP_STEP
-    const ev sc = (ev)(((evi)kd - sbits + 1023) << 52);
-    return esel(small, (ev){0}, p * sc);
 }
 
 /* 2^y for y <= 0 on four lanes (the bank's four-lane scoring, whose log densities are in log2 units): y = n + r with

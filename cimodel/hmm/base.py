@@ -318,10 +318,12 @@ class BaseHMM(nn.Module):
         """
         if not (torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())):
             # the kernel checks the frames: a NaN/Inf sends the call to the path below, whose validation names it
-            X, lengths = pad_sequences([s.to(WORK_DTYPE) for s in self.validate(sequences, check_finite=False)])
+            X, lengths = pad_sequences([s if s.dtype == WORK_DTYPE else s.to(WORK_DTYPE)
+                                        for s in self.validate(sequences, check_finite=False)])
             ll = self.stacked_work().score_fused(X, lengths)
             if ll is not None:
-                return ll.to(self.dtype)
+                dtype = self.dtype
+                return ll if dtype == WORK_DTYPE else ll.to(dtype)
         ls, lt, lb, lengths, le, owner = self._terms(sequences)
         return forward_pairs(ls[None], lt[None], lb, lengths, owner, None if le is None else le[None],
                              self.band).to(self.dtype)
@@ -332,7 +334,8 @@ class BaseHMM(nn.Module):
     def score(self, x: Any, lengths: Sequence[int] | None = None) -> float:
         """Total log-likelihood of one ``[T, D]`` sequence, a list of them, or hmmlearn's ``(X, lengths)``."""
         with torch.no_grad():
-            return float(self.log_likelihood(as_sequence_list(split_lengths(x, lengths))).sum(dtype=torch.float64))
+            ll = self.log_likelihood(as_sequence_list(split_lengths(x, lengths)))
+        return float(ll) if ll.numel() == 1 else float(ll.sum(dtype=torch.float64))  # one sequence: no reduction
 
     @torch.no_grad()
     def score_samples(self, x: Any, lengths: Sequence[int] | None = None) -> tuple[float, Tensor]:

@@ -118,12 +118,13 @@ def pad_sequences(sequences: Sequence[Tensor], *, pad_value: float = 0.0) -> tup
 
     Padding frames repeat ``pad_value``; inference masks them out through ``lengths``.
     """
+    if len(sequences) == 1:  # one long sequence (scoring, decoding): the fewest tensor operations
+        s0 = sequences[0]
+        return s0[None], torch.full((1,), s0.shape[0], dtype=torch.int64, device=s0.device)
     # through numpy: torch.tensor of a Python list costs several microseconds even for one sequence
     lengths = torch.from_numpy(np.fromiter((s.shape[0] for s in sequences), dtype=np.int64, count=len(sequences)))
     if sequences[0].device.type != "cpu":
         lengths = lengths.to(sequences[0].device)
-    if len(sequences) == 1:
-        return sequences[0].unsqueeze(0), lengths
     if all(s.shape[0] == sequences[0].shape[0] for s in sequences):  # nothing to pad: a plain stack is ~8x faster
         return torch.stack(list(sequences)), lengths
     X = torch.nn.utils.rnn.pad_sequence(list(sequences), batch_first=True, padding_value=pad_value)
