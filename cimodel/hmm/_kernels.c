@@ -1191,10 +1191,11 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
         }                                                                                                         \
     }
 
-/* Eight lanes (exp_v8) where the CPU has AVX-512 (x86-64-v4), compiled for it alone; four lanes of AVX2's native
- * width (exp_ev) on the other x86 CPUs, where the eight-lane code is split into 256-bit halves and its table
- * permutation, comparisons and shifts into scalar code (measured 10x slower on an AVX2-only EPYC). The widths
- * differ only in exp's last bit (both within 1 ulp of libm's exp). Other architectures: eight lanes, as compiled. */
+/* Eight lanes (exp_v8, natural units) where the CPU has AVX-512 (x86-64-v4), compiled for it alone; four lanes of
+ * AVX2's native width (log2 units, exp2_ev, constants as vectors) on the other x86 CPUs, where the eight-lane code is
+ * split into 256-bit halves and its table permutation, comparisons and shifts into scalar code (measured 10x slower
+ * on an AVX2-only EPYC). The widths differ in the last bits (exp_v8 within 1 ulp of libm's exp, exp2_ev within
+ * 1.72 ulp of exp2l; the log2 units round the densities differently). Other architectures: eight lanes. */
 #if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__) && __GNUC__ >= 11
 #define LANES_WIDE_TARGET __attribute__((target("arch=x86-64-v4")))
 #define LANES_NARROW_TARGET __attribute__((target_clones("arch=x86-64-v3", "default")))
