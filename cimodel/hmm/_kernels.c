@@ -1927,6 +1927,8 @@ static PyObject *py_frame_stats(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+static PyObject *py_lanes_width(PyObject *self, PyObject *noargs) { return PyLong_FromLong(lanes_wide() ? 8 : EL); }
+
 static PyMethodDef methods[] = {
     {"forward", py_forward, METH_VARARGS, "Scaled forward pass of P pairs with an underflow bound."},
     {"forward_backward", py_forward_backward, METH_VARARGS, "Scaled forward-backward posteriors of P pairs."},
@@ -1937,6 +1939,7 @@ static PyMethodDef methods[] = {
     {"gauss_score_lanes", py_gauss_score_lanes, METH_VARARGS, "Exact log-likelihoods of N sequences x M models."},
     {"gauss_estep", py_gauss_estep, METH_VARARGS, "Baum-Welch sufficient statistics of Gaussian HMMs."},
     {"frame_stats", py_frame_stats, METH_VARARGS, "Per-model mean frame, largest deviation and frame count."},
+    {"lanes_width", py_lanes_width, METH_NOARGS, "Sequences per vector of gauss_score_lanes on this CPU (8 or 4)."},
     {NULL, NULL, 0, NULL},
 };
 

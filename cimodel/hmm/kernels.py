@@ -20,7 +20,7 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
 
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
            "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "LANES_MAX_K",
-           "ESTEP_LANES_MIN"]
+           "ESTEP_LANES_MIN", "lanes_width"]
 
 LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes and of gauss_estep's lanes (and n_features <= 16)
 # sequences from which gauss_estep runs four pairs per vector (faster from 2 on: K = 4, 10, T = 80-2,000, one thread)
@@ -57,6 +57,12 @@ def usable(*tensors: Tensor | None) -> bool:
         if t is not None and (t.device.type != "cpu" or (t.requires_grad and torch.is_grad_enabled())):
             return False
     return True
+
+
+def lanes_width() -> int:
+    """Sequences per vector of :func:`gauss_score_lanes` on this CPU: 8 with AVX-512, 4 otherwise (8 when the
+    kernels are not built)."""
+    return 8 if _kernels is None else int(_kernels.lanes_width())
 
 
 def _c(t: Tensor, dtype: torch.dtype = _F64) -> Tensor:

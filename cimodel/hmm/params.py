@@ -30,9 +30,9 @@ __all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatibl
 
 
 # Sequences from which the bank's kernel runs eight (AVX-512) or four sequences per vector (gauss_score_lanes) rather
-# than one pair at a time (gauss_score): the crossover measured over T = 100 and 2,000, K = 2-10, 10 models (one
-# thread, eight lanes)
-LANES_MIN = 5
+# than one pair at a time (gauss_score): the crossovers measured over T = 100 and 2,000, K = 2-10, 10 models with
+# eight lanes, and T = 100-2,000, K = 3-10, 10-50 models with four (one thread)
+LANES_MIN = 5 if kernels.lanes_width() == 8 else 2
 
 
 def bakis_masks(n_states: int, topology: str, max_jump: int) -> tuple[Tensor, Tensor]:
