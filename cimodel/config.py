@@ -57,11 +57,13 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
 PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
     "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None, "recall": "prototypes",
-    "num_th": 3, "min_cluster_exemplars": 3,
+    "num_th": 3, "min_cluster_exemplars": 3, "tol": 1e-4,
 }
 """The paper's literal reading of every point where the defaults (LearnerConfig's or a modality's: the auditory
-and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``) are our measured choice (benchmarks/README.md,
-"Real recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``."""
+and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``, the auditory ``tol=1e-2``) are our measured
+choice (benchmarks/README.md, "Real recordings"): ``LearnerConfig.paper(n_features)`` or
+``config.replace(**PAPER_READING)``. The paper gives no EM stopping rule; ``tol`` is LearnerConfig's own 1e-4,
+kept here so that the paper's reading of speech is the one measured before the auditory change."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
 MAX_DISTANCE_SAMPLES = 1_000
 """Most sequences sampled per model for eq. 18 (a tampered file must not make a clustering allocate gigabytes)."""

@@ -47,12 +47,19 @@ __all__ = [
 # with 3 and 3 the $1 splits leave 7.6-11.2 % bare (seeds 0-4), 84-89 % of them in concepts with <= Num_th
 # exemplars; with 2 and 2, 4.7-6.1 %, mean accuracy over the 4 $1 splits 0.953 -> 0.956 (seeds 0-4; writers mixed
 # 0.958 -> 0.948), the generated signs still 1.0 ("The $1 gestures' bare exemplars"). Motor keeps 3 and 3.
+# Speech refits its conceptual prototypes when what they encode has doubled (refit_growth 2; the LearnerConfig
+# default 1.25 elsewhere) and stops Baum-Welch at hmmlearn's tol 1e-2 (LearnerConfig: 1e-4): its 20-D emissions
+# had made the refits the largest cost on FSDD (time per demonstration 1.6-1.7x the paper's reading, over issue
+# 10's 1.5x budget); with both, the same accuracy (4 FSDD splits, seeds 0-2: mean 0.910 -> 0.907, speakers mixed
+# 0.932 -> 0.935, batch perceptual 0.927) at about 1.4x. On the $1 gestures refit_growth 2 would cost 0.003
+# (benchmarks/README.md, "Speed: time per demonstration").
 _GESTURE = {"covariance_type": "full"}
 _SMALL_CLUSTERS = {"num_th": 2, "min_cluster_exemplars": 2}
 _DEFAULTS = {
     "visual": {**_GESTURE, "min_covar": 1e-2, **_SMALL_CLUSTERS},
     "motor": {**_GESTURE, "min_covar": 1e-5},
-    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS},
+    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS, "refit_growth": 2.0,
+                 "tol": 1e-2},
     "emotion": _GESTURE,
     "tactile": _GESTURE,
 }
