@@ -49,9 +49,9 @@ __all__ = [
 # 0.958 -> 0.948), the generated signs still 1.0 ("The $1 gestures' bare exemplars"). Motor keeps 3 and 3.
 # Speech refits its conceptual prototypes when what they encode has doubled (refit_growth 2; the LearnerConfig
 # default 1.25 elsewhere) and stops Baum-Welch at hmmlearn's tol 1e-2 (LearnerConfig: 1e-4): its 20-D emissions
-# had made the refits the largest cost on FSDD (time per demonstration 1.6-1.7x the paper's reading, over issue
-# 10's 1.5x budget); with both, the same accuracy (4 FSDD splits, seeds 0-2: mean 0.910 -> 0.907, speakers mixed
-# 0.932 -> 0.935, batch perceptual 0.927) at about 1.4x. On the $1 gestures refit_growth 2 would cost 0.003
+# had made the refits the largest cost on FSDD (time per demonstration 1.76x the paper's reading, over issue 10's
+# 1.5x budget); with both, the same accuracy (4 FSDD splits, seeds 0-2: mean 0.910 -> 0.907, speakers mixed
+# 0.932 -> 0.935, batch perceptual 0.927) at 1.47-1.51x. On the $1 gestures refit_growth 2 would cost 0.003
 # (benchmarks/README.md, "Speed: time per demonstration").
 _GESTURE = {"covariance_type": "full"}
 _SMALL_CLUSTERS = {"num_th": 2, "min_cluster_exemplars": 2}

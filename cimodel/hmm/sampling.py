@@ -55,7 +55,6 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
     return params.sample_emissions(states_d, generator), states_d
 
 
-
 _CHUNK = 1 << 20
 """Exponentials drawn at once (a chunk of frames of every row and state)."""
 
@@ -68,8 +67,7 @@ def _walk(states: Tensor, s: Tensor, trans: Tensor, generator: torch.Generator) 
     frames come from one call (the generator's stream is the same), and the walk over frames runs on NumPy views
     (a few microseconds a frame instead of a multinomial call's tens).
     """
-    M, n, T = states.shape
-    R, K = trans.shape[0], trans.shape[-1]
+    R, K, T = trans.shape[0], trans.shape[-1], states.shape[-1]
     step = max(1, _CHUNK // (R * K))
     flat = states.view(R, T).numpy()
     p = trans.numpy()
