@@ -1423,7 +1423,7 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
                 z[i] = zi;
                 acc += zi * zi;
             }
-            lb[k] = ep->g[k] - 0.5 * acc;
+            lb[k] = ep->g[k] - (0.5 * 1.4426950408889634) * acc;
         }
     }
     const ev ninf = (ev){0} - INFINITY;
@@ -1436,7 +1436,7 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
     *shift += MASKED ? esel(act, mx, (ev){0}) : mx;
     ev *bt = bst + t * K;
     _Pragma("GCC unroll 16")
-    for (int64_t k = 0; k < K; k++) bt[k] = exp_ev(lb[k] - mx);
+    for (int64_t k = 0; k < K; k++) bt[k] = exp2_ev(lb[k] - mx);
     ev s = {0};
     if (t == 0) {
         _Pragma("GCC unroll 16")
@@ -1579,7 +1579,7 @@ static inline __attribute__((always_inline)) void estep_lanes_impl(
     bound *= underflow_unit(K);
     for (int l = 0; l < EL; l++) {
         const double lr = (double)E[l] * 0.6931471805599453 + log(c_end[l]);
-        ll[l] = lr + shift[l];
+        ll[l] = lr + shift[l] * 0.6931471805599453;
         flag[l] = !(!bad[l] && c_end[l] > 0.0 && isfinite(lr) && bound[l] <= tol);
     }
 }
@@ -1637,7 +1637,7 @@ static void estep_lanes_params(const int64_t *q, const int64_t *owner, const cha
         const chain_t *ch = cs->c + m;
         const double *c = center ? center + m * D : NULL, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;
         for (int64_t k = 0; k < K; k++) {
-            ep->g[k][l] = gs->g[m * K + k];
+            ep->g[k][l] = gs->g[m * K + k] * 1.4426950408889634; /* log2 units (exp2_ev) */
             ep->start[k][l] = ch->start[k];
             ep->fin[k][l] = ch->fin[k];
         }
@@ -1652,7 +1652,7 @@ static void estep_lanes_params(const int64_t *q, const int64_t *owner, const cha
         if (!gs->full)
             for (int64_t k = 0; k < K; k++)
                 for (int64_t d = 0; d < D; d++) {
-                    const double sq = sqrt(hp[k * D + d]);
+                    const double sq = sqrt(hp[k * D + d] * 1.4426950408889634);
                     ep->sq[d * K + k][l] = sq;
                     ep->nms[d * K + k][l] = -((mean[k * D + d] - (c ? c[d] : 0.0)) * sq);
                 }

@@ -88,10 +88,10 @@ class BaseHMM(nn.Module):
             startprob_prior=startprob_prior, transmat_prior=transmat_prior, algorithm=algorithm, seed=int(seed))
         start_mask, trans_mask, trans_logits = _initial_chain(self.n_states, topology, self.max_jump, dtype)
         # copies: a model's buffers and parameters are its own (load_state_dict writes into them)
-        self._new_tensors_(buffers={"start_mask": start_mask.to(device, copy=True),
-                                    "trans_mask": trans_mask.to(device, copy=True)},
+        own = Tensor.clone if device is None else functools.partial(Tensor.to, device=device, copy=True)
+        self._new_tensors_(buffers={"start_mask": own(start_mask), "trans_mask": own(trans_mask)},
                            parameters={"start_logits": torch.zeros(self.n_states, dtype=dtype, device=device),
-                                       "trans_logits": trans_logits.to(device, copy=True)})
+                                       "trans_logits": own(trans_logits)})
         # _set: the letters set by the user, a fit or a file (hmmlearn's "attribute is set")
         self._settings_(n_sequences_=0.0, monitor_=ConvergenceMonitor(self.tol, self.n_iter, self.verbose),
                         converged_=False, _stats=None, _set=set())
@@ -108,8 +108,9 @@ class BaseHMM(nn.Module):
 
     def _settings_(self, **values: Any) -> None:
         """Set plain attributes (no tensors or modules) of a model being built, in one step."""
+        params, buffers = self._parameters, self._buffers
         for name, v in values.items():
-            if isinstance(v, (Tensor, nn.Module)) or name in self._parameters or name in self._buffers:
+            if (type(v) not in _PLAIN_TYPES and isinstance(v, (Tensor, nn.Module))) or name in params or name in buffers:
                 raise TypeError(f"{name!r} is not a plain setting")
         self.__dict__.update(values)
 
@@ -125,6 +126,8 @@ class BaseHMM(nn.Module):
                 store[name] = make(t) if make is not None else t
 
     def _check_letters(self, letters: str, name: str) -> str:
+        if letters is self.LETTERS:
+            return letters
         bad = sorted(set(str(letters)) - set(self.LETTERS))
         if bad:
             raise ValueError(f"{name} may contain only the letters {self.LETTERS!r}, got {letters!r}")

@@ -22,7 +22,7 @@ from torch import Tensor, nn
 from . import covariance as cov
 from .base import BaseHMM, _plain
 from .emissions import log_emission_cross, log_emission_diag, log_emission_full
-from .init import hard_assignments, initial_transitions, pooled_moments
+from .init import hard_assignments, initial_transitions, pooled_moments, state_moments
 from .mstep import Priors, Update, keep
 from .params import CachedCholesky, StackedChain, check_compatible, common_band, masked_log_softmax, pad_states, scatter
 from .records import check_chain, check_common, check_config, check_floor, check_tensor
@@ -251,23 +251,25 @@ class GMMHMM(BaseHMM):
         pooled covariance (+ ``min_covar`` I, as hmmlearn)."""
         M, m0 = len(models), models[0]
         C, D, dt, dev = m0.n_mix, m0.n_features, X.dtype, X.device
-        gamma, trans = hard_assignments(models, X, lengths, owner, w, K)
-        g_mu, g_cov = pooled_moments(X, lengths, owner, w, center, m0.min_covar)
+        labels, trans = hard_assignments(models, X, lengths, owner, w, K)
+        full = m0.covariance_type == "full"
+        g_mu, g_cov = pooled_moments(*state_moments(labels, lengths, owner, w, X - center[owner].unsqueeze(1), M, K,
+                                                    full), m0.min_covar)
         means = (g_mu + center)[:, None, None, :].expand(M, K, C, D).clone()
         t = torch.arange(X.shape[1], device=dev)
         valid = t[None, :] < lengths[:, None]
         for i, m in enumerate(models):
             rows = (owner == i).nonzero().flatten()
-            frames, labels = X[rows][valid[rows]], gamma[rows][valid[rows]].argmax(-1)
+            frames, states = X[rows][valid[rows]], labels[rows][valid[rows]]
             for k in range(m.n_states):
-                fk = frames[labels == k].cpu().double().numpy()
+                fk = frames[states == k].cpu().double().numpy()
                 if len(fk) >= C:
                     centers, _ = kmeans2(fk, C, minit="++", seed=m.seed + k)
                     means[i, k] = torch.from_numpy(centers).to(dt)
                 elif len(fk):
                     means[i, k] = torch.from_numpy(fk.mean(0)).to(dt)
         if m0.covariance_type == "diag":
-            covars = torch.diagonal(g_cov, dim1=-2, dim2=-1)[:, None, None, :].expand(M, K, C, D).clone()
+            covars = g_cov[:, None, None, :].expand(M, K, C, D).clone()
         else:
             covars = g_cov[:, None, None].expand(M, K, C, D, D).clone()
         log_w = torch.full((M, K, C), -math.log(C), dtype=dt, device=dev)

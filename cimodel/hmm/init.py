@@ -18,9 +18,10 @@ from scipy.cluster.vq import kmeans2
 from torch import Tensor
 
 from . import covariance as cov
-from .params import StackedParams, common_band, end_constraint, scatter, stack_states
+from .params import StackedParams, common_band, end_constraint, stack_states
 
-__all__ = ["hard_assignments", "masks", "initial_transitions", "initialise_gaussian", "pooled_moments"]
+__all__ = ["hard_assignments", "masks", "initial_transitions", "initialise_gaussian", "pooled_moments",
+           "state_moments"]
 
 
 def masks(models: Sequence[Any], K: int) -> tuple[Tensor, Tensor]:
@@ -30,21 +31,19 @@ def masks(models: Sequence[Any], K: int) -> tuple[Tensor, Tensor]:
 
 def hard_assignments(models: Sequence[Any], X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, K: int
                      ) -> tuple[Tensor, Tensor]:
-    """One-hot state of every frame ``[B, T, K]`` (zero on padding) and the weighted transition counts of the
-    hard paths ``[M, K, K]`` (ergodic models: ones)."""
+    """The state of every frame ``[B, T]`` (uniform segmentation, or k-means labels for ergodic models; any state
+    on padding) and the weighted transition counts of the hard paths ``[M, K, K]`` (ergodic models: ones)."""
     B, T, D = X.shape
     M, dev, dt = len(models), X.device, X.dtype
     Ks = torch.tensor([m.n_states for m in models], device=dev)[owner]  # [B]
     t = torch.arange(T, device=dev)
-    seg = torch.minimum((t[None, :] * Ks[:, None]) // lengths[:, None], Ks[:, None] - 1)  # [B, T]
+    labels = torch.minimum((t[None, :] * Ks[:, None]) // lengths[:, None], Ks[:, None] - 1)  # [B, T]
     valid = t[None, :] < lengths[:, None]
-    gamma = torch.zeros(B, T, K, dtype=dt, device=dev).scatter_(2, seg[..., None], valid[..., None].to(dt))
     # every step of every sequence, those past its end with weight 0 (no boolean selection: the same sums)
     moves = w[:, None] * valid[:, 1:].to(dt)
-    trans = torch.zeros(B, K, K, dtype=dt, device=dev)
-    idx_b = torch.arange(B, device=dev)[:, None].expand(B, T - 1)
-    trans.index_put_((idx_b, seg[:, :-1], seg[:, 1:]), moves, accumulate=True)
-    trans = scatter(trans, owner, M)
+    trans = torch.zeros(M * K * K, dtype=dt, device=dev)
+    trans.index_add_(0, ((owner[:, None] * K + labels[:, :-1]) * K + labels[:, 1:]).reshape(-1), moves.reshape(-1))
+    trans = trans.reshape(M, K, K)
     # k-means for ergodic models (init only: a per-model loop over scipy is acceptable here)
     for i, m in enumerate(models):
         if m.topology == "left-right":
@@ -52,15 +51,37 @@ def hard_assignments(models: Sequence[Any], X: Tensor, lengths: Tensor, owner: T
         rows = (owner == i).nonzero().flatten().tolist()
         frames = torch.cat([X[b, : lengths[b]] for b in rows]).cpu().double().numpy()
         k = min(m.n_states, len(frames))
-        _, labels = kmeans2(frames, k, minit="++", seed=m.seed)
-        onehot = torch.from_numpy(np.eye(K)[labels]).to(dt).to(dev)
+        _, found = kmeans2(frames, k, minit="++", seed=m.seed)
+        found = torch.from_numpy(found).to(dev)
         start = 0
         for b in rows:
             L = int(lengths[b])
-            gamma[b, :L] = onehot[start:start + L]
+            labels[b, :L] = found[start:start + L]
             start += L
         trans[i] = torch.ones(K, K, dtype=dt, device=dev)
-    return gamma, trans
+    return labels, trans
+
+
+def state_moments(labels: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, Xc: Tensor, M: int, K: int,
+                  full: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """Weighted frame counts ``[M, K]``, sums ``[M, K, D]`` and second moments (``[M, K, D]`` squares, or
+    ``[M, K, D, D]`` outer products when ``full``) of the frames ``Xc [B, T, D]`` of each hard state."""
+    B, T, D = Xc.shape
+    dt, dev = Xc.dtype, Xc.device
+    idx = (owner[:, None] * K + labels).reshape(-1)
+    wf = (w[:, None] * (torch.arange(T, device=dev)[None, :] < lengths[:, None]).to(dt)).reshape(-1, 1)
+    xf = Xc.reshape(-1, D) * wf  # padding frames weigh 0: no boolean selection, the same sums
+    post = torch.zeros(M * K, dtype=dt, device=dev).index_add_(0, idx, wf[:, 0]).reshape(M, K)
+    obs = torch.zeros(M * K, D, dtype=dt, device=dev).index_add_(0, idx, xf).reshape(M, K, D)
+    if not full:
+        second = torch.zeros(M * K, D, dtype=dt, device=dev).index_add_(0, idx, xf * Xc.reshape(-1, D))
+        return post, obs, second.reshape(M, K, D)
+    second = torch.zeros(M * K, D, D, dtype=dt, device=dev)
+    chunk = max(1, (1 << 22) // (D * D))  # outer products of at most ~4M entries at a time
+    for a in range(0, idx.shape[0], chunk):
+        x = Xc.reshape(-1, D)[a:a + chunk]
+        second.index_add_(0, idx[a:a + chunk], xf[a:a + chunk, :, None] * x[:, None, :])
+    return post, obs, second.reshape(M, K, D, D)
 
 
 def initial_transitions(models: Sequence[Any], trans_counts: Tensor, K: int) -> tuple[Tensor, Tensor]:
@@ -75,20 +96,18 @@ def initial_transitions(models: Sequence[Any], trans_counts: Tensor, K: int) -> 
     return torch.log(sm / sm.sum(-1, keepdim=True)), torch.log(transmat)
 
 
-def pooled_moments(X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, center: Tensor, min_covar: float
-                   ) -> tuple[Tensor, Tensor]:
-    """Each model's mean about its centre ``[M, D]`` and floored covariance (+ ``min_covar`` I) ``[M, D, D]``."""
-    M, D = center.shape
-    dt, dev = X.dtype, X.device
-    Xc = X - center[owner].unsqueeze(1)
-    t = torch.arange(X.shape[1], device=dev)
-    valid = (t[None, :] < lengths[:, None]).to(dt) * w[:, None]
-    cnt = scatter(valid.sum(1), owner, M)
-    s1 = scatter(torch.einsum("bt,btd->bd", valid, Xc), owner, M)
-    s2 = scatter(torch.einsum("bt,btd,bte->bde", valid, Xc, Xc), owner, M)
-    mu = s1 / cnt[:, None]
+def pooled_moments(post: Tensor, obs: Tensor, second: Tensor, min_covar: float) -> tuple[Tensor, Tensor]:
+    """Each model's mean about its centre ``[M, D]`` and floored covariance (+ ``min_covar``), from the per-state
+    sums of :func:`state_moments`: variances ``[M, D]`` when ``second`` holds squares, else matrices
+    ``[M, D, D]`` (eigenvalues floored)."""
+    cnt = post.sum(1)
+    mu = obs.sum(1) / cnt[:, None]
+    s2 = second.sum(1)
+    if s2.dim() == 2:  # the diagonal of the full case below: its eigenvalues are >= min_covar already
+        return mu, (s2 / cnt[:, None] - mu * mu + min_covar).clamp_min(min_covar)
+    D = mu.shape[-1]
     g_cov = s2 / cnt[:, None, None] - mu[:, :, None] * mu[:, None, :]
-    g_cov = cov.floor(g_cov + min_covar * torch.eye(D, dtype=dt, device=dev), "full", min_covar)
+    g_cov = cov.floor(g_cov + min_covar * torch.eye(D, dtype=mu.dtype, device=mu.device), "full", min_covar)
     return mu, g_cov
 
 
@@ -106,22 +125,18 @@ def initialise_gaussian(models: Sequence[Any], X: Tensor, lengths: Tensor, owner
     m0 = models[0]
     D, ct, floor = m0.n_features, m0.covariance_type, m0.min_covar
     dt = X.dtype
-    g_mu, g_cov = pooled_moments(X, lengths, owner, w, center, floor)
-    gamma, trans = hard_assignments(models, X, lengths, owner, w, K)
-    wg = gamma * w[:, None, None]
+    labels, trans = hard_assignments(models, X, lengths, owner, w, K)
     Xc = X - center[owner].unsqueeze(1)
-    post = scatter(wg.sum(1), owner, M)
-    obs = scatter(torch.bmm(wg.transpose(1, 2), Xc), owner, M)
+    post, obs, second = state_moments(labels, lengths, owner, w, Xc, M, K, cov.is_full(ct))
+    g_mu, g_cov = pooled_moments(post, obs, second, floor)
     seen = post > 0.5
     denom = post.clamp_min(1e-10)[..., None]
     mu = torch.where(seen[..., None], obs / denom, g_mu[:, None, :].expand(M, K, D))  # about the centre
     if not cov.is_full(ct):
-        var = scatter(torch.bmm(wg.transpose(1, 2), Xc * Xc), owner, M) / denom - mu * mu
-        g_var = torch.diagonal(g_cov, dim1=-2, dim2=-1)
-        covars = torch.where((post > 1.5)[..., None], var, g_var[:, None, :].expand(M, K, D))
+        var = second / denom - mu * mu
+        covars = torch.where((post > 1.5)[..., None], var, g_cov[:, None, :].expand(M, K, D))
         covars = cov.tie(covars, None, None, ct)
     else:
-        second = scatter(torch.einsum("btk,btd,bte->bkde", wg, Xc, Xc), owner, M)
         covars = torch.where((post > D + 0.5)[..., None, None], second / denom[..., None] - mu[..., :, None] * mu[..., None, :],
                              g_cov[:, None].expand(M, K, D, D))
         if ct == "tied":  # the within-state scatter pooled over states

@@ -97,7 +97,9 @@ def _dirichlet_map(counts: Tensor, prior: Tensor, mask: Tensor, previous_log: Te
     eps = 1e-300 if counts.dtype == torch.float64 else 1e-30
     num = torch.clamp(prior - 1.0 + counts, min=0.0) * mask
     total = num.sum(-1, keepdim=True)
-    return torch.where(total > eps, torch.log(num / total.clamp_min(eps)), previous_log)
+    # the log of the allowed entries only: log(0) of the structural zeros is a slow path of torch.log (4x)
+    log_p = torch.where(mask, torch.log(torch.where(mask, num / total.clamp_min(eps), 1.0)), float("-inf"))
+    return torch.where(total > eps, log_p, previous_log)
 
 
 def transition_m_step(stats: SufficientStatistics, log_startprob: Tensor, log_transmat: Tensor, start_mask: Tensor,
