@@ -1390,6 +1390,33 @@ typedef struct {
 
 static inline __attribute__((always_inline)) ev load_ev(const double *p) { ev v; memcpy(&v, p, sizeof v); return v; }
 
+/* The sum and the maximum of v[0..K) by pairs, a tree of depth ceil(log2 K) instead of a chain of K - 1 steps: the
+ * forward pass's per-frame dependency chain runs through the sum of the new mass. The maximum ignores a NaN only
+ * where a chain would not (a NaN density flags its pair either way). */
+static inline __attribute__((always_inline)) ev tree_sum_ev(const ev *v, const int64_t K) {
+    ev p[LANES_MAX_K] = {0};
+    _Pragma("GCC unroll 32")
+    for (int64_t k = 0; k < K; k++) p[k] = v[k];
+    _Pragma("GCC unroll 6")
+    for (int64_t w = 1; w < K; w *= 2) {
+        _Pragma("GCC unroll 32")
+        for (int64_t i = 0; i + w < K; i += 2 * w) p[i] += p[i + w];
+    }
+    return p[0];
+}
+
+static inline __attribute__((always_inline)) ev tree_max_ev(const ev *v, const int64_t K) {
+    ev p[LANES_MAX_K] = {0};
+    _Pragma("GCC unroll 32")
+    for (int64_t k = 0; k < K; k++) p[k] = v[k];
+    _Pragma("GCC unroll 6")
+    for (int64_t w = 1; w < K; w *= 2) {
+        _Pragma("GCC unroll 32")
+        for (int64_t i = 0; i + w < K; i += 2 * w) p[i] = esel(p[i + w] > p[i], p[i + w], p[i]);
+    }
+    return p[0];
+}
+
 /* One frame t of the forward pass of estep_lanes_impl (MASKED = 0: every lane is inside its sequence). */
 static inline __attribute__((always_inline)) void estep_forward_frame(
     int64_t t, const int MASKED, const int64_t K, int64_t D, int full, const int BAND2, const double *xb,
@@ -1427,11 +1454,9 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
         }
     }
     const ev ninf = (ev){0} - INFINITY;
-    ev mx = ninf;
-    _Pragma("GCC unroll 16")
     /* a NaN density (an expansion that overflowed) makes the pair's likelihood NaN: it is flagged and recomputed by
      * the one-pair path, which counts such densities as zero */
-    for (int64_t k = 0; k < K; k++) mx = esel(lb[k] > mx, lb[k], mx);
+    ev mx = tree_max_ev(lb, K);
     mx = esel(mx == ninf, (ev){0}, mx);
     *shift += MASKED ? esel(act, mx, (ev){0}) : mx;
     ev *bt = bst + t * K;
@@ -1440,12 +1465,11 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
     ev s = {0};
     if (t == 0) {
         _Pragma("GCC unroll 16")
-        for (int64_t k = 0; k < K; k++) { nw[k] = ep->start[k] * bt[k]; s += nw[k]; }
+        for (int64_t k = 0; k < K; k++) nw[k] = ep->start[k] * bt[k];
     } else if (BAND2) {
         nw[0] = ep->stay[0] * al[0] * bt[0];
-        s = nw[0];
         _Pragma("GCC unroll 16")
-        for (int64_t j = 1; j < K; j++) { nw[j] = (ep->up[j] * al[j - 1] + ep->stay[j] * al[j]) * bt[j]; s += nw[j]; }
+        for (int64_t j = 1; j < K; j++) nw[j] = (ep->up[j] * al[j - 1] + ep->stay[j] * al[j]) * bt[j];
     } else {
         _Pragma("GCC unroll 16")
         for (int64_t j = 0; j < K; j++) nw[j] = (ev){0};
@@ -1456,8 +1480,9 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
             for (int64_t j = 0; j < K; j++) nw[j] += row[j] * a;
         }
         _Pragma("GCC unroll 16")
-        for (int64_t j = 0; j < K; j++) { nw[j] *= bt[j]; s += nw[j]; }
+        for (int64_t j = 0; j < K; j++) nw[j] *= bt[j];
     }
+    s = tree_sum_ev(nw, K);
     const evi lo = ((s < RESCALE_BELOW) | (t == 0 ? ((evi){0} - 1) : (evi){0})) & act;
     *bad |= ~(s >= DBL_MIN) & lo;
     const evi ex = lo & (evi)((((evu)s >> 52) & 0x7ff) - 1022);

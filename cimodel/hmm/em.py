@@ -257,8 +257,7 @@ def fit_models(
                 final_stats = stats if final_stats is None else stats.where(mask, final_stats)
             for i, ll in enumerate(stats.loglik.tolist()):
                 if active[i]:
-                    monitors[i].report(ll, warn=warn, who=_who(models, i) if warn else "")
-                    active[i] = not monitors[i].converged
+                    active[i] = not monitors[i].report(ll, warn=warn, who=_who(models, i) if warn else "")
         if final_stats is None or max(iters) == 0 or min(iters) == 0:  # models that only initialise
             stats0 = e_step(params, X, lengths, owner, w, M, center, frames)
             zero = torch.tensor([n == 0 for n in iters], dtype=torch.bool, device=dev)

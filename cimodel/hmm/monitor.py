@@ -43,16 +43,19 @@ class ConvergenceMonitor:
         self.iter = 0
         self.history.clear()
 
-    def report(self, log_prob: float, *, warn: bool = True, who: str = "") -> None:
-        """Record one iteration's log-likelihood (and warn, as hmmlearn, when it decreased)."""
+    def report(self, log_prob: float, *, warn: bool = True, who: str = "") -> bool:
+        """Record one iteration's log-likelihood (and warn, as hmmlearn, when it decreased); returns
+        :attr:`converged`."""
+        h = self.history
         if self.verbose:
-            delta = log_prob - self.history[-1] if self.history else math.nan
+            delta = log_prob - h[-1] if h else math.nan
             print(self._template.format(iter=self.iter + 1, log_prob=log_prob, delta=delta), file=sys.stderr)
-        if warn and self.history and log_prob - self.history[-1] < -_PRECISION:
+        if warn and h and log_prob - h[-1] < -_PRECISION:
             log.warning("%sModel is not converging.  Current: %s is not greater than %s. Delta is %s", who,
-                        log_prob, self.history[-1], log_prob - self.history[-1])
-        self.history.append(float(log_prob))
+                        log_prob, h[-1], log_prob - h[-1])
+        h.append(float(log_prob))
         self.iter += 1
+        return self.converged
 
     @property
     def reached_tol(self) -> bool:

@@ -63,7 +63,7 @@ def validate_sequences(
         raise ValueError("no sequences given (empty list)")
     out: list[Tensor] = []
     for i, s in enumerate(sequences):
-        t = _as_tensor(s, name.format(i=i))
+        t = s if type(s) is Tensor and not s.is_complex() else _as_tensor(s, name.format(i=i))
         if (dtype is not None and t.dtype != dtype) or (device is not None and t.device != device):
             t = t.to(dtype=dtype or (t.dtype if t.is_floating_point() else torch.get_default_dtype()), device=device)
         if not t.is_floating_point():
