@@ -1122,7 +1122,15 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
                     for (int64_t j = 0; j < K; j++) nw[j] += BC ? rowv[j] * a : row[j] * a;                            \
                 }                                                                                                      \
             }                                                                                                          \
-            for (int64_t j = 0; j < K; j++) { al[j] = nw[j] * bk[j]; s += al[j]; }                                     \
+            LV part[LANES_MAX_K] = {0}; /* the new mass summed by pairs (a tree, not a chain of K additions) */         \
+            _Pragma("GCC unroll 16")                                                                                   \
+            for (int64_t j = 0; j < K; j++) { al[j] = nw[j] * bk[j]; part[j] = al[j]; }                               \
+            _Pragma("GCC unroll 6")                                                                                    \
+            for (int64_t w = 1; w < K; w *= 2) {                                                                       \
+                _Pragma("GCC unroll 16")                                                                               \
+                for (int64_t i = 0; i + w < K; i += 2 * w) part[i] += part[i + w];                                     \
+            }                                                                                                          \
+            s = part[0];                                                                                               \
             smin = LSEL(s < smin, s, smin);                                                                            \
         }                                                                                                              \
         /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */     \
@@ -1130,7 +1138,10 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
         bad |= ~(s >= DBL_MIN) & lo;                                                                                   \
         LVI ex = lo & ((((LVI)s >> 52) & 0x7ff) - 1022);                                                               \
         const LV scale = (LV)((1023 - ex) << 52);                                                                      \
-        for (int64_t k = 0; k < K; k++) al[k] *= scale;                                                                \
+        long long any_lo = 0; /* most frames rescale no lane: the K products are skipped */                             \
+        for (int l = 0; l < LW; l++) any_lo |= lo[l];                                                                  \
+        if (any_lo)                                                                                                    \
+            for (int64_t k = 0; k < K; k++) al[k] *= scale;                                                            \
         E += ex;                                                                                                       \
         last_scale = scale;                                                                                            \
         while (next < LW && Lb[LW - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */                  \
