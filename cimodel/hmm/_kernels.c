@@ -1401,29 +1401,17 @@ typedef struct {
 
 static inline __attribute__((always_inline)) ev load_ev(const double *p) { ev v; memcpy(&v, p, sizeof v); return v; }
 
-/* The sum and the maximum of v[0..K) by pairs, a tree of depth ceil(log2 K) instead of a chain of K - 1 steps: the
- * forward pass's per-frame dependency chain runs through the sum of the new mass. The maximum ignores a NaN only
- * where a chain would not (a NaN density flags its pair either way). */
-static inline __attribute__((always_inline)) ev tree_sum_ev(const ev *v, const int64_t K) {
+/* The sum (MAX = 0) or the maximum (MAX = 1) of v[0..K) by pairs, a tree of depth ceil(log2 K) instead of a chain of
+ * K - 1 steps: the forward pass's per-frame dependency chain runs through the sum of the new mass. The maximum ignores
+ * a NaN only where a chain would not (a NaN density flags its pair either way). */
+static inline __attribute__((always_inline)) ev tree_ev(const ev *v, const int64_t K, const int MAX) {
     ev p[LANES_MAX_K] = {0};
     _Pragma("GCC unroll 32")
     for (int64_t k = 0; k < K; k++) p[k] = v[k];
     _Pragma("GCC unroll 6")
     for (int64_t w = 1; w < K; w *= 2) {
         _Pragma("GCC unroll 32")
-        for (int64_t i = 0; i + w < K; i += 2 * w) p[i] += p[i + w];
-    }
-    return p[0];
-}
-
-static inline __attribute__((always_inline)) ev tree_max_ev(const ev *v, const int64_t K) {
-    ev p[LANES_MAX_K] = {0};
-    _Pragma("GCC unroll 32")
-    for (int64_t k = 0; k < K; k++) p[k] = v[k];
-    _Pragma("GCC unroll 6")
-    for (int64_t w = 1; w < K; w *= 2) {
-        _Pragma("GCC unroll 32")
-        for (int64_t i = 0; i + w < K; i += 2 * w) p[i] = esel(p[i + w] > p[i], p[i + w], p[i]);
+        for (int64_t i = 0; i + w < K; i += 2 * w) p[i] = MAX ? esel(p[i + w] > p[i], p[i + w], p[i]) : p[i] + p[i + w];
     }
     return p[0];
 }
@@ -1467,7 +1455,7 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
     const ev ninf = (ev){0} - INFINITY;
     /* a NaN density (an expansion that overflowed) makes the pair's likelihood NaN: it is flagged and recomputed by
      * the one-pair path, which counts such densities as zero */
-    ev mx = tree_max_ev(lb, K);
+    ev mx = tree_ev(lb, K, 1);
     mx = esel(mx == ninf, (ev){0}, mx);
     *shift += MASKED ? esel(act, mx, (ev){0}) : mx;
     ev *bt = bst + t * K;
@@ -1493,7 +1481,7 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
         _Pragma("GCC unroll 16")
         for (int64_t j = 0; j < K; j++) nw[j] *= bt[j];
     }
-    s = tree_sum_ev(nw, K);
+    s = tree_ev(nw, K, 0);
     const evi lo = ((s < RESCALE_BELOW) | (t == 0 ? ((evi){0} - 1) : (evi){0})) & act;
     *bad |= ~(s >= DBL_MIN) & lo;
     const evi ex = lo & (evi)((((evu)s >> 52) & 0x7ff) - 1022);
