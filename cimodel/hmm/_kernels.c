@@ -37,6 +37,7 @@
 #define U_MIN 4.9406564584124654e-324
 #define LOG_2PI 1.8378770664093453
 #define EPS64 2.220446049250313e-16
+#define LOG2E 1.4426950408889634 /* log2 e: the four-lane scoring's unit of log densities */
 
 static inline double nan_to_ninf(double v) { return v != v ? -INFINITY : v; }
 
@@ -942,13 +943,12 @@ static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
  * n = round(y), |r| <= 1/2 exact (no Cody-Waite constants), p(r) = sum_i c_i ln2^i r^i (exp_nonpos's coefficients
  * times ln 2^i, rounded to double) by Estrin's scheme (the K exponentials of a frame are latency-bound in Horner's
  * 11-step chain on four-lane cores), and 2^n added to p's exponent bits (exact: every result that is not flushed
- * is a normal number, p(r) >= 1 where n = -1022). Below -1022 (log2 DBL_MIN) the result is flushed to zero by a
+ * is a normal number, p(r) >= 1 where n = -1022). n's bits are kd's shifted by 52: the shifter's own bits (1.5 2^52)
+ * leave the 64-bit word in the shift, so no subtraction is needed. Below -1022 (log2 DBL_MIN) the result is flushed to zero by a
  * mask, as in exp_nonpos; NaN stays NaN. On 1.7e7 random arguments in [-1022, 0] and [-2, 0] it is within 1.72 ulp
  * of exp2l (95.6 % within 1 ulp); 13 floating-point operations on the FMA pipes instead of 15. */
 static inline __attribute__((always_inline)) ev exp2_ev(ev y) {
     const double shifter = 6755399441055744.0;
-    int64_t sbits;
-    memcpy(&sbits, &shifter, sizeof sbits);
     const evi small = y < -1022.0;
     const ev kd = y + shifter;
     const ev n = kd - shifter;
@@ -961,7 +961,7 @@ static inline __attribute__((always_inline)) ev exp2_ev(ev y) {
              pab = r * 4.4558199665721414e-10 + 7.0741981587913455e-09;
     const ev q0 = p23 * r2 + p01, q1 = p67 * r2 + p45, q2 = pab * r2 + p89;
     const ev p = (q2 * r4 + q1) * r4 + q0;
-    return (ev)(~small & ((evi)p + (((evi)kd - sbits) << 52)));
+    return (ev)(~small & ((evi)p + ((evi)kd << 52)));
 }
 
 /* ------------------------------------------------------------------- fused Gaussian scoring, 8 or 4 lanes */
@@ -1015,10 +1015,24 @@ static inline __attribute__((always_inline)) v8 exp_v8(v8 x) {
 
 typedef struct {
     double g[LANES_MAX_K], gmax, start[LANES_MAX_K], fin[LANES_MAX_K], rho;
+    const double *sq, *nms; /* diagonal models: sq [D, K] = sqrt(unit / (2 var)) and nms [D, K] = -mu sq */
 } lane_model_t;
 
-static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, lane_model_t *lm) {
-    const int64_t K = ch->K;
+/* The lane form of model m; unit: that of the log densities (see DEFINE_LANES_IMPL); sq: scratch of 2 K D doubles
+ * (diagonal models). */
+static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, double unit, double *sq, lane_model_t *lm) {
+    const int64_t K = ch->K, D = gs->D;
+    if (!gs->full) {
+        const double *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;
+        double *nms = sq + K * D;
+        for (int64_t k = 0; k < K; k++)
+            for (int64_t d = 0; d < D; d++) {
+                sq[d * K + k] = sqrt(hp[k * D + d] * unit);
+                nms[d * K + k] = -(mean[k * D + d] * sq[d * K + k]);
+            }
+        lm->sq = sq;
+        lm->nms = nms;
+    }
     lm->gmax = -INFINITY;
     for (int64_t k = 0; k < K; k++) lm->gmax = gs->g[m * K + k] > lm->gmax ? gs->g[m * K + k] : lm->gmax;
     for (int64_t k = 0; k < K; k++) {
@@ -1029,8 +1043,9 @@ static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, lane_mod
     lm->rho = ch->rho;
 }
 
-/* One model on one block of LW sequences xb [Tb, D, LW] with lengths Lb[LW] (descending). Writes the complete
- * log-likelihoods ll[LW] and flag[LW] (1: neither bound vouches for the pair). K is a constant in the fixed-size
+/* One model on one block of LW sequences xb [Tb, D, LW] with lengths Lb[LW] (descending) and their decay limits
+ * lim[LW] (loss_limit). Writes the complete log-likelihoods ll[LW] and flag[LW] (1: neither bound vouches for the
+ * pair; the decay bound is only tried where the mixing bound fails). K is a constant in the fixed-size
  * instances (all loops over states unrolled); BAND2 = 1: every transition goes from state j - 1 or j to j (a
  * left-right chain with jumps of one state), so the transition step costs 2 K products instead of K^2.
  * LUNIT: the unit of the log densities handed to LEXP (1: natural logs and exp; log2 e: log2 units and exp2_ev, the
@@ -1040,29 +1055,26 @@ static void lane_model(const chain_t *ch, const gauss_t *gs, int64_t m, lane_mod
 #define DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL, LUNIT)                                                        \
 static inline __attribute__((always_inline)) void lanes_impl_##SFX(                                                    \
     int64_t Tb, int64_t D, const int64_t K, const int BAND2, const int BC, const double *xb, const int64_t *Lb,        \
-    const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {      \
+    const double *lim, const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol,            \
+    double *ll, int *flag) {                                                                                           \
     const int64_t KP = ch->KP;                                                                                         \
     const double *A = ch->A, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;                                   \
     const double *chol = gs->full ? gs->chol + m * K * D * D : NULL;                                                   \
     const double kk = underflow_unit(K);                                                                               \
     LV al[LANES_MAX_K], bk[LANES_MAX_K], nw[LANES_MAX_K], z[16];                                                       \
     LV smin = {0}, s0 = {0}, last_scale = {0};                                                                         \
-    LVI E = {0}, bad = {0};                                                                                            \
+    LVI E = {0};                                                                                                       \
     int64_t next = 0; /* the last `next` lanes have ended */                                                           \
-    /* diagonal densities as g_k - sum_d (x_d sq_dk - mu_kd sq_dk)^2 with sq = sqrt(0.5 / var): a product-sum and a    \
-     * product-difference per dimension, dimensions outermost (the states are independent chains) */                   \
-    double sq[LANES_MAX_K * 16], nms[LANES_MAX_K * 16], gu[LANES_MAX_K];                                               \
+    /* diagonal densities as g_k - sum_d (x_d sq_dk - mu_kd sq_dk)^2 with sq = sqrt(0.5 / var) (lane_model): a         \
+     * product-sum and a product-difference per dimension, dimensions outermost (the states are independent chains) */ \
+    const double *sq = lm->sq, *nms = lm->nms;                                                                         \
+    double gu[LANES_MAX_K];                                                                                            \
     LV sqv[LANES_MAX_K * 16], nmv[LANES_MAX_K * 16], Av[LANES_MAX_K * LANES_MAX_K]; /* BC = 1 only */                 \
     const double *gk = (LUNIT) == 1.0 ? lm->g : gu;                                                                    \
     if ((LUNIT) != 1.0)                                                                                                \
         for (int64_t k = 0; k < K; k++) gu[k] = lm->g[k] * (LUNIT);                                                    \
-    if (!chol)                                                                                                         \
-        for (int64_t k = 0; k < K; k++)                                                                                \
-            for (int64_t d = 0; d < D; d++) {                                                                          \
-                sq[d * K + k] = sqrt(hp[k * D + d] * (LUNIT));                                                         \
-                nms[d * K + k] = -(mean[k * D + d] * sq[d * K + k]);                                                   \
-                if (BC) { sqv[d * K + k] = (LV){0} + sq[d * K + k]; nmv[d * K + k] = (LV){0} + nms[d * K + k]; }       \
-            }                                                                                                          \
+    if (!chol && BC)                                                                                                   \
+        for (int64_t i = 0; i < K * D; i++) { sqv[i] = (LV){0} + sq[i]; nmv[i] = (LV){0} + nms[i]; }                   \
     if (BC)                                                                                                            \
         for (int64_t i = 0; i < K; i++)                                                                                \
             for (int64_t j = 0; j < K; j++) Av[i * K + j] = (LV){0} + A[i * KP + j];                                   \
@@ -1135,26 +1147,32 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
         }                                                                                                              \
         /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */     \
         LVI lo = (s < RESCALE_BELOW) | (t == 0 ? ~(LVI){0} : (LVI){0});                                                \
-        bad |= ~(s >= DBL_MIN) & lo;                                                                                   \
-        LVI ex = lo & ((((LVI)s >> 52) & 0x7ff) - 1022);                                                               \
-        const LV scale = (LV)((1023 - ex) << 52);                                                                      \
-        long long any_lo = 0; /* most frames rescale no lane: the K products are skipped */                             \
-        for (int l = 0; l < LW; l++) any_lo |= lo[l];                                                                  \
-        if (any_lo)                                                                                                    \
+        /* most frames rescale no lane: the exponents, scales and K products are skipped. The mask is read back        \
+         * through memory: extracting its lanes one by one costs more vector operations than the frame's test */       \
+        long long any_lo = 0;                                                                                          \
+        {                                                                                                              \
+            volatile LVI lov = lo;                                                                                     \
+            for (int l = 0; l < LW; l++) any_lo |= lov[l];                                                             \
+        }                                                                                                              \
+        if (any_lo) {                                                                                                  \
+            const LVI ex = lo & ((((LVI)s >> 52) & 0x7ff) - 1022);                                                     \
+            const LV scale = (LV)((1023 - ex) << 52);                                                                  \
             for (int64_t k = 0; k < K; k++) al[k] *= scale;                                                            \
-        E += ex;                                                                                                       \
-        last_scale = scale;                                                                                            \
+            E += ex;                                                                                                   \
+            last_scale = scale;                                                                                        \
+        } else {                                                                                                       \
+            last_scale = (LV){0} + 1.0;                                                                                \
+        }                                                                                                              \
         while (next < LW && Lb[LW - 1 - next] - 1 == t) { /* lanes ending here (the shortest last) */                  \
             const int l = (int)(LW - 1 - next);                                                                        \
             double c_end = 0.0;                                                                                        \
             for (int64_t k = 0; k < K; k++) c_end += al[k][l] * lm->fin[k];                                            \
             const double lr = (double)E[l] * 0.6931471805599453 + log(c_end);                                          \
             const double L = (double)Lb[l];                                                                            \
-            const int ok = !bad[l] && c_end > 0.0 && isfinite(lr);                                                     \
+            const int ok = smin[l] >= DBL_MIN && c_end > 0.0 && isfinite(lr); /* no frame's mass underflowed */        \
             const int mixing = kk * (lm->rho * L / smin[l] + last_scale[l] / c_end) <= tol;                            \
-            const int decay = log(s0[l]) - lr <= loss_limit(Lb[l], K);                                                 \
             ll[l] = lr + L * lm->gmax;                                                                                 \
-            flag[l] = !(ok && (mixing || decay));                                                                      \
+            flag[l] = !(ok && (mixing || log(s0[l]) - lr <= lim[l])); /* mixing, or else decay */                      \
             next++;                                                                                                    \
         }                                                                                                              \
         if (next == LW) break;                                                                                         \
@@ -1165,18 +1183,18 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
  * banded, and any K. */
 #define DEFINE_LANES_K(SFX, TARGET, BC, K_)                                                                         \
     TARGET static void lanes_##SFX##_d##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,            \
-                                           const chain_t *ch, const lane_model_t *lm, const gauss_t *gs,          \
-                                           int64_t m, double tol, double *ll, int *flag) {                        \
-        lanes_impl_##SFX(Tb, D, K_, 0, BC, xb, Lb, ch, lm, gs, m, tol, ll, flag);                            \
+                                           const double *lim, const chain_t *ch, const lane_model_t *lm,          \
+                                           const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {     \
+        lanes_impl_##SFX(Tb, D, K_, 0, BC, xb, Lb, lim, ch, lm, gs, m, tol, ll, flag);                            \
     }                                                                                                             \
     TARGET static void lanes_##SFX##_b##K_(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,            \
-                                           const chain_t *ch, const lane_model_t *lm, const gauss_t *gs,          \
-                                           int64_t m, double tol, double *ll, int *flag) {                        \
-        lanes_impl_##SFX(Tb, D, K_, 1, BC, xb, Lb, ch, lm, gs, m, tol, ll, flag);                            \
+                                           const double *lim, const chain_t *ch, const lane_model_t *lm,          \
+                                           const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {     \
+        lanes_impl_##SFX(Tb, D, K_, 1, BC, xb, Lb, lim, ch, lm, gs, m, tol, ll, flag);                            \
     }
 #define LANES_CASE(SFX, K_)                                                                                       \
-    case 2 * K_: lanes_##SFX##_d##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;                        \
-    case 2 * K_ + 1: lanes_##SFX##_b##K_(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag); break;
+    case 2 * K_: lanes_##SFX##_d##K_(Tb, D, xb, Lb, lim, ch, lm, gs, m, tol, ll, flag); break;                   \
+    case 2 * K_ + 1: lanes_##SFX##_b##K_(Tb, D, xb, Lb, lim, ch, lm, gs, m, tol, ll, flag); break;
 #define DEFINE_LANES(SFX, TARGET, LV, LVI, LW, LEXP, LSEL, LUNIT, BC)                                                   \
     DEFINE_LANES_IMPL(SFX, LV, LVI, LW, LEXP, LSEL, LUNIT)                                                        \
     DEFINE_LANES_K(SFX, TARGET, BC, 1) DEFINE_LANES_K(SFX, TARGET, BC, 2) DEFINE_LANES_K(SFX, TARGET, BC, 3)                  \
@@ -1186,19 +1204,19 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
     DEFINE_LANES_K(SFX, TARGET, BC, 13) DEFINE_LANES_K(SFX, TARGET, BC, 14) DEFINE_LANES_K(SFX, TARGET, BC, 15)               \
     DEFINE_LANES_K(SFX, TARGET, BC, 16)                                                                               \
     TARGET static void lanes_##SFX##_dn(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb,               \
-                                        const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,  \
-                                        double tol, double *ll, int *flag) {                                      \
-        lanes_impl_##SFX(Tb, D, ch->K, 0, 0, xb, Lb, ch, lm, gs, m, tol, ll, flag);                               \
+                                        const double *lim, const chain_t *ch, const lane_model_t *lm,             \
+                                        const gauss_t *gs, int64_t m, double tol, double *ll, int *flag) {        \
+        lanes_impl_##SFX(Tb, D, ch->K, 0, 0, xb, Lb, lim, ch, lm, gs, m, tol, ll, flag);                          \
     }                                                                                                             \
-    static void lanes_##SFX##_block(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const chain_t *ch,\
-                                    const lane_model_t *lm, const gauss_t *gs, int64_t m, double tol, double *ll,  \
-                                    int *flag, int banded) {                                                      \
+    static void lanes_##SFX##_block(int64_t Tb, int64_t D, const double *xb, const int64_t *Lb, const double *lim,\
+                                    const chain_t *ch, const lane_model_t *lm, const gauss_t *gs, int64_t m,      \
+                                    double tol, double *ll, int *flag, int banded) {                              \
         switch (ch->K * 2 + (banded != 0)) {                                                                      \
         LANES_CASE(SFX, 1) LANES_CASE(SFX, 2) LANES_CASE(SFX, 3) LANES_CASE(SFX, 4) LANES_CASE(SFX, 5)             \
         LANES_CASE(SFX, 6) LANES_CASE(SFX, 7) LANES_CASE(SFX, 8) LANES_CASE(SFX, 9) LANES_CASE(SFX, 10)            \
         LANES_CASE(SFX, 11) LANES_CASE(SFX, 12) LANES_CASE(SFX, 13) LANES_CASE(SFX, 14) LANES_CASE(SFX, 15)        \
         LANES_CASE(SFX, 16)                                                                                       \
-        default: lanes_##SFX##_dn(Tb, D, xb, Lb, ch, lm, gs, m, tol, ll, flag);                                   \
+        default: lanes_##SFX##_dn(Tb, D, xb, Lb, lim, ch, lm, gs, m, tol, ll, flag);                              \
         }                                                                                                         \
     }
 
@@ -1226,7 +1244,7 @@ static int lanes_wide(void) { return 0; }
 static int lanes_wide(void) { return 1; }
 #endif
 DEFINE_LANES(w8, LANES_WIDE_TARGET, v8, v8i, 8, exp_v8, vsel, 1.0, 0)
-DEFINE_LANES(w4, LANES_NARROW_TARGET, ev, evi, EL, exp2_ev, esel, 1.4426950408889634, 1)
+DEFINE_LANES(w4, LANES_NARROW_TARGET, ev, evi, EL, exp2_ev, esel, LOG2E, 1)
 
 /* Whether every transition of the chain goes from state j - 1 or j to j. */
 static int band2(const chain_t *ch) {
@@ -1255,9 +1273,10 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
     int64_t *order = (int64_t *)malloc(sizeof(int64_t) * (size_t)(NB * W));
     double *xb = (double *)malloc(sizeof(double) * (size_t)(NB * T * D * W));
     lane_model_t *lms = (lane_model_t *)malloc(sizeof(lane_model_t) * (size_t)M);
-    int *flags = (int *)malloc(sizeof(int) * (size_t)(M * N));
-    if (!order || !xb || !lms || !flags) {
-        free(order); free(xb); free(lms); free(flags); fused_free(&f);
+    double *sqs = (double *)malloc(sizeof(double) * (size_t)(2 * M * K * D + 1));
+    int *flags = (int *)malloc(sizeof(int) * (size_t)(M * N)), *banded = (int *)malloc(sizeof(int) * (size_t)(M + 1));
+    if (!order || !xb || !lms || !sqs || !flags || !banded) {
+        free(order); free(xb); free(lms); free(sqs); free(flags); free(banded); fused_free(&f);
         return PyErr_NoMemory();
     }
     int bad = 0;
@@ -1275,16 +1294,23 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
                     for (int64_t d = 0; d < D; d++) o[(t * D + d) * W + l] = t < L ? x[t * D + d] : 0.0;
             }
         }
-        for (int64_t m = 0; m < M; m++) lane_model(f.cs.c + m, &f.gs, m, lms + m);
         for (int64_t m = 0; m < M; m++) {
-            const int banded = band2(f.cs.c + m);
-            for (int64_t blk = 0; blk < NB; blk++) {
-                int64_t Lb[LANES];
+            lane_model(f.cs.c + m, &f.gs, m, W == 8 ? 1.0 : LOG2E, sqs + 2 * m * K * D, lms + m);
+            banded[m] = band2(f.cs.c + m);
+        }
+        /* blocks outermost: a block's frames stay in the L1 cache while every model scores them */
+        for (int64_t blk = 0; blk < NB; blk++) {
+            int64_t Lb[LANES];
+            double lim[LANES];
+            for (int l = 0; l < W; l++) {
+                Lb[l] = len[order[blk * W + l]];
+                lim[l] = loss_limit(Lb[l], K);
+            }
+            for (int64_t m = 0; m < M; m++) {
                 double lb[LANES];
                 int fl[LANES];
-                for (int l = 0; l < W; l++) Lb[l] = len[order[blk * W + l]];
-                (W == 8 ? lanes_w8_block : lanes_w4_block)(Lb[0], D, xb + blk * T * D * W, Lb, f.cs.c + m,
-                                                           lms + m, &f.gs, m, tol, lb, fl, banded);
+                (W == 8 ? lanes_w8_block : lanes_w4_block)(Lb[0], D, xb + blk * T * D * W, Lb, lim, f.cs.c + m,
+                                                           lms + m, &f.gs, m, tol, lb, fl, banded[m]);
                 for (int l = 0; l < W && blk * W + l < N; l++) {
                     const int64_t n = order[blk * W + l];
                     ll[m * N + n] = lb[l];
@@ -1297,7 +1323,7 @@ static PyObject *py_gauss_score_lanes(PyObject *self, PyObject *args) {
                 if (flags[m * N + n]) ll[m * N + n] = score_pair(len[n], X + n * T * D, m, &f.cs, &f.gs, &f.s, tol);
     }
     Py_END_ALLOW_THREADS
-    free(order); free(xb); free(lms); free(flags);
+    free(order); free(xb); free(lms); free(sqs); free(flags); free(banded);
     fused_free(&f);
     return PyBool_FromLong(!bad);
 }
@@ -1449,7 +1475,7 @@ static inline __attribute__((always_inline)) void estep_forward_frame(
                 z[i] = zi;
                 acc += zi * zi;
             }
-            lb[k] = ep->g[k] - (0.5 * 1.4426950408889634) * acc;
+            lb[k] = ep->g[k] - (0.5 * LOG2E) * acc;
         }
     }
     const ev ninf = (ev){0} - INFINITY;
@@ -1661,7 +1687,7 @@ static void estep_lanes_params(const int64_t *q, const int64_t *owner, const cha
         const chain_t *ch = cs->c + m;
         const double *c = center ? center + m * D : NULL, *mean = gs->mean + m * K * D, *hp = gs->hp + m * K * D;
         for (int64_t k = 0; k < K; k++) {
-            ep->g[k][l] = gs->g[m * K + k] * 1.4426950408889634; /* log2 units (exp2_ev) */
+            ep->g[k][l] = gs->g[m * K + k] * LOG2E; /* log2 units (exp2_ev) */
             ep->start[k][l] = ch->start[k];
             ep->fin[k][l] = ch->fin[k];
         }
@@ -1676,7 +1702,7 @@ static void estep_lanes_params(const int64_t *q, const int64_t *owner, const cha
         if (!gs->full)
             for (int64_t k = 0; k < K; k++)
                 for (int64_t d = 0; d < D; d++) {
-                    const double sq = sqrt(hp[k * D + d] * 1.4426950408889634);
+                    const double sq = sqrt(hp[k * D + d] * LOG2E);
                     ep->sq[d * K + k][l] = sq;
                     ep->nms[d * K + k][l] = -((mean[k * D + d] - (c ? c[d] : 0.0)) * sq);
                 }
