@@ -16,7 +16,8 @@ with 2 threads on 2-core machines). Prints seconds and ratios (peer time / cimod
     against hmmlearn-scaling's ``score``, and Baum-Welch from the same initial parameters to convergence
     (``n_iter=500``, ``tol=1e-2``, hmmlearn's rule and priors) per iteration, with both iteration counts;
 ``--device cuda``: bank scoring of N=1e4 sequences x M=1e3 models (T=100, K=10) and a batched fit of 1e3
-    models on the GPU, with peak GPU memory, against the same work on the CPU (a tenth of it, scaled).
+    models on the GPU, with peak GPU memory, against the same work on the CPU (a tenth of it, scaled), with the
+    CPU's peak resident memory above the start (Linux).
 Targets (issue 12): (a) >= 40x, (b) >= 1.5x, (c) >= 10x, (d) score >= 5x and fit >= 1x per iteration.
 """
 
@@ -227,6 +228,32 @@ def bench_long(repeat: int) -> None:
                       f"{hl_per / per:7.2f}{it:6d}{hl_it:6d}{'' if hl_ok else '  (hmmlearn: NaN)'}", flush=True)
 
 
+def _rss_kib(field: str) -> int:
+    for line in open("/proc/self/status"):
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    raise OSError(field)
+
+
+def cpu_peak_start() -> int | None:
+    """Resets this process's peak resident memory (Linux: ``/proc/self/clear_refs``); returns the resident KiB now."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return _rss_kib("VmRSS")
+    except OSError:
+        return None
+
+
+def cpu_peak_mib(start: int | None) -> float:
+    """Peak resident memory above ``start`` (cpu_peak_start) in MiB; NaN where the kernel cannot say. A lower bound
+    of what the work allocated: memory the allocator kept from earlier work is reused without growing."""
+    try:
+        return float("nan") if start is None else (_rss_kib("VmHWM") - start) / 1024
+    except OSError:
+        return float("nan")
+
+
 def bench_device(repeat: int, device: str) -> None:
     """Scoring N=1e4 x M=1e3 (T=100, K=10) and a batched fit of 1e3 models on ``device`` vs a tenth on the CPU."""
     rng = np.random.default_rng(7)
@@ -239,22 +266,30 @@ def bench_device(repeat: int, device: str) -> None:
     for dev, m_, n_ in ((device, M, N), ("cpu", M // 10, N // 10)):
         bank = HMMBank([m.clone().to(dev) for m in models[:m_]])
         xs = seqs[:n_].to(dev)
-        if dev.startswith("cuda"):
+        cuda = dev.startswith("cuda")
+        if cuda:
             torch.cuda.reset_peak_memory_stats()
             torch.cuda.synchronize()
+        start = None if cuda else cpu_peak_start()
         with torch.no_grad():
-            t = best_of(lambda: (bank.log_likelihood(xs), torch.cuda.synchronize() if dev.startswith("cuda") else None),
+            t = best_of(lambda: (bank.log_likelihood(xs), torch.cuda.synchronize() if cuda else None),
                         max(1, repeat // 2))
-        peak = torch.cuda.max_memory_allocated() / 2**20 if dev.startswith("cuda") else float("nan")
+        peak = torch.cuda.max_memory_allocated() / 2**20 if cuda else cpu_peak_mib(start)
         print(f"    ({dev}) score {n_} x {m_} (T={T}, K={K}): {t:8.2f} s  {n_ * m_ * T / t:.3g} pair-frames/s"
-              f"  peak GPU memory {peak:.0f} MiB")
+              f"  peak {'GPU memory' if cuda else 'resident memory above the start'} {peak:.0f} MiB")
         groups = [[s] for s in seqs[:m_].to(dev).unbind(0)]
         fresh = [GaussianHMM(K, D, device=dev) for _ in range(m_)]
+        if cuda:
+            torch.cuda.reset_peak_memory_stats()
+        start = None if cuda else cpu_peak_start()
         t0 = time.perf_counter()
         fit_models(fresh, groups, n_iter=10, tol=-np.inf)
-        if dev.startswith("cuda"):
+        if cuda:
             torch.cuda.synchronize()
-        print(f"    ({dev}) fit {m_} models (1 sequence of T={T} each, 10 iterations): {time.perf_counter() - t0:8.2f} s")
+        t = time.perf_counter() - t0
+        peak = torch.cuda.max_memory_allocated() / 2**20 if cuda else cpu_peak_mib(start)
+        print(f"    ({dev}) fit {m_} models (1 sequence of T={T} each, 10 iterations): {t:8.2f} s"
+              f"  peak {'GPU memory' if cuda else 'resident memory above the start'} {peak:.0f} MiB")
 
 
 def main() -> None:

@@ -213,6 +213,15 @@ static int chains_build(chains_t *s, int64_t M, int64_t K, const double *start, 
 /* Rescale the forward variables when their mass falls below 2^-64 (every factor is at most 1: nothing can
  * overflow in between, and the rescaling's division stays off the per-frame dependency chain). */
 #define RESCALE_BELOW 5.421010862427522e-20
+/* ANY = whether any of the W lanes of the mask M (vector type VT) is set. The mask is read back through memory:
+ * extracting its lanes one by one costs more vector operations than a frame's whole rescaling test. */
+#define ANY_LANE(ANY, M, VT, W)                                                                                        \
+    do {                                                                                                               \
+        volatile VT m_ = (M);                                                                                          \
+        long long a_ = 0;                                                                                              \
+        for (int l_ = 0; l_ < (W); l_++) a_ |= m_[l_];                                                                 \
+        (ANY) = a_ != 0;                                                                                               \
+    } while (0)
 
 /* The forward and backward passes of one pair on the padded chain, for a vector type VT of W lanes and NV
  * vectors per state vector (NA partial sums for the transition product). Scratch pointers al, acc (NV and
@@ -1147,13 +1156,8 @@ static inline __attribute__((always_inline)) void lanes_impl_##SFX(             
         }                                                                                                              \
         /* rescale lanes whose mass fell below 2^-64 (always at frame 0) into [1/2, 1) by an exact power of two */     \
         LVI lo = (s < RESCALE_BELOW) | (t == 0 ? ~(LVI){0} : (LVI){0});                                                \
-        /* most frames rescale no lane: the exponents, scales and K products are skipped. The mask is read back        \
-         * through memory: extracting its lanes one by one costs more vector operations than the frame's test */       \
-        long long any_lo = 0;                                                                                          \
-        {                                                                                                              \
-            volatile LVI lov = lo;                                                                                     \
-            for (int l = 0; l < LW; l++) any_lo |= lov[l];                                                             \
-        }                                                                                                              \
+        int any_lo; /* most frames rescale no lane: the exponents, scales and K products are skipped */                \
+        ANY_LANE(any_lo, lo, LVI, LW);                                                                                 \
         if (any_lo) {                                                                                                  \
             const LVI ex = lo & ((((LVI)s >> 52) & 0x7ff) - 1022);                                                     \
             const LV scale = (LV)((1023 - ex) << 52);                                                                  \
