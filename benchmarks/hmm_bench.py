@@ -50,6 +50,19 @@ logging.getLogger("cimodel.hmm").setLevel(logging.ERROR)
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models, kernels  # noqa: E402
 
 
+def best_of_alternating(fa, fb, repeat: int) -> tuple[float, float]:
+    """The best times of ``fa`` and ``fb`` run by turns (after one warm-up each): on a machine whose speed drifts,
+    both arms see the same conditions."""
+    fa(), fb()
+    ta, tb = [], []
+    for _ in range(repeat):
+        for fn, ts in ((fa, ta), (fb, tb)):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+    return min(ta), min(tb)
+
+
 def best_of(fn, repeat: int) -> float:
     fn()  # warm-up
     times = []
@@ -166,9 +179,10 @@ def bench_many(repeat: int) -> None:
         for g in groups:
             GaussianHMM(K, D).fit(g, n_iter=iters, tol=-np.inf)
 
-    a, b = best_of(batched, max(1, repeat // 2)), best_of(separate, max(1, repeat // 2))
+    a, b = best_of_alternating(batched, separate, repeat)
     print(f"(c) {M} left-right models ({K} states, {N} sequences of T={T} each, {iters} iterations)")
-    print(f"    fit_models (one batch) {a:7.2f} s   {M} separate fits {b:7.2f} s   ratio {b / a:5.2f} (target >= 10)")
+    print(f"    fit_models (one batch) {a * 1e3:7.1f} ms   {M} separate fits {b * 1e3:7.1f} ms   ratio {b / a:5.2f}"
+          " (target >= 10; best of the arms run by turns)")
 
 
 def _criterion_model(K: int, cov: str, seed: int = 10):
