@@ -14,7 +14,8 @@ with 2 threads on 2-core machines). Prints seconds and ratios (peer time / cimod
 (d) long sequences (hmmlearn's ``test_criterion`` setup: 3-D data from a well-separated model, one sequence of
     T = 2,000 and 10,000 frames, K = 2, 4, 10, diag and full, ergodic): ``score`` and a 10-model ``HMMBank``
     against hmmlearn-scaling's ``score``, and Baum-Welch from the same initial parameters to convergence
-    (``n_iter=500``, ``tol=1e-2``, hmmlearn's rule and priors) per iteration, with both iteration counts;
+    (``n_iter=500``, ``tol=1e-2``, hmmlearn's rule and priors) per iteration, with both iteration counts (each fit
+    the best of --repeat fresh starts, fewer once a second is spent);
 ``--device cuda``: bank scoring of N=1e4 sequences x M=1e3 models (T=100, K=10) and a batched fit of 1e3
     models on the GPU, with peak GPU memory, against the same work on the CPU (a tenth of it, scaled), with the
     CPU's peak resident memory above the start (Linux).
@@ -61,6 +62,21 @@ def best_of_alternating(fa, fb, repeat: int) -> tuple[float, float]:
             fn()
             ts.append(time.perf_counter() - t)
     return min(ta), min(tb)
+
+
+def best_fit(make, fit, repeat: int, budget: float = 1.0):
+    """The best time of ``fit(make())`` over up to ``repeat`` fresh starts, fewer once ``budget`` seconds are spent
+    (the long fits are timed once); returns (seconds, the last fitted model)."""
+    best, spent = float("inf"), 0.0
+    for _ in range(max(1, repeat)):
+        model = make()
+        t = time.perf_counter()
+        fit(model)
+        dt = time.perf_counter() - t
+        best, spent = min(best, dt), spent + dt
+        if spent > budget:
+            break
+    return best, model
 
 
 def best_of(fn, repeat: int) -> float:
@@ -224,17 +240,22 @@ def bench_long(repeat: int) -> None:
                 init = hl.GaussianHMM(K, cov, random_state=np.random.RandomState(1))
                 init._init(fit_data, [T])
                 init._check()
-                ref = hl.GaussianHMM(K, cov, init_params="", n_iter=500, tol=1e-2, implementation="scaling")
-                ref.startprob_, ref.transmat_, ref.means_, ref.covars_ = init.startprob_, init.transmat_, init.means_, init._covars_
-                mine = GaussianHMM.from_hmmlearn(ref, topology="ergodic", min_covar=1e-9)
-                t0 = time.perf_counter()
-                with np.errstate(all="ignore"):
-                    ref.fit(fit_data)
-                t_hl_fit = time.perf_counter() - t0
+
+                def peer_start(init=init, K=K, cov=cov):
+                    ref = hl.GaussianHMM(K, cov, init_params="", n_iter=500, tol=1e-2, implementation="scaling")
+                    ref.startprob_, ref.transmat_, ref.means_, ref.covars_ = (init.startprob_, init.transmat_,
+                                                                              init.means_, init._covars_)
+                    return ref
+
+                def peer_fit(ref, fit_data=fit_data):
+                    with np.errstate(all="ignore"):
+                        ref.fit(fit_data)
+
+                x_fit = torch.tensor(fit_data)
+                t_hl_fit, ref = best_fit(peer_start, peer_fit, repeat)
                 hl_ok = np.isfinite(ref.monitor_.history[-1])
-                t0 = time.perf_counter()
-                mine.fit(torch.tensor(fit_data), init=False)
-                t_fit = time.perf_counter() - t0
+                t_fit, mine = best_fit(lambda: GaussianHMM.from_hmmlearn(peer_start(), topology="ergodic", min_covar=1e-9),
+                                       lambda m: m.fit(x_fit, init=False), repeat)
                 it, hl_it = mine.monitor_.iter, ref.monitor_.iter
                 per, hl_per = t_fit / max(1, it), t_hl_fit / max(1, hl_it)
                 print(f"    {cov:<5}{T:>6}{K:>4} | {t_ours * 1e3:9.2f}{t_hl * 1e3:8.2f}{t_hl / t_ours:7.1f} | "
