@@ -952,10 +952,11 @@ static PyObject *py_gauss_score(PyObject *self, PyObject *args) {
  * n = round(y), |r| <= 1/2 exact (no Cody-Waite constants), p(r) = sum_i c_i ln2^i r^i (exp_nonpos's coefficients
  * times ln 2^i, rounded to double) by Estrin's scheme (the K exponentials of a frame are latency-bound in Horner's
  * 11-step chain on four-lane cores), and 2^n added to p's exponent bits (exact: every result that is not flushed
- * is a normal number, p(r) >= 1 where n = -1022). n's bits are kd's shifted by 52: the shifter's own bits (1.5 2^52)
- * leave the 64-bit word in the shift, so no subtraction is needed. Below -1022 (log2 DBL_MIN) the result is flushed to zero by a
- * mask, as in exp_nonpos; NaN stays NaN. On 1.7e7 random arguments in [-1022, 0] and [-2, 0] it is within 1.72 ulp
- * of exp2l (95.6 % within 1 ulp); 13 floating-point operations on the FMA pipes instead of 15. */
+ * is a normal number, p(r) >= 1 where n = -1022). n's bits are kd's shifted by 52: the shifter's own bits
+ * (1.5 2^52) leave the 64-bit word in the shift, so no subtraction is needed. Below -1022 (log2 DBL_MIN) the result
+ * is flushed to zero by a mask, as in exp_nonpos; NaN stays NaN. On 1.7e7 random arguments in [-1022, 0] and
+ * [-2, 0] it is within 1.72 ulp of exp2l (95.6 % within 1 ulp); 13 floating-point operations on the FMA pipes
+ * instead of 15. */
 static inline __attribute__((always_inline)) ev exp2_ev(ev y) {
     const double shifter = 6755399441055744.0;
     const evi small = y < -1022.0;
