@@ -51,19 +51,6 @@ logging.getLogger("cimodel.hmm").setLevel(logging.ERROR)
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models, kernels  # noqa: E402
 
 
-def best_of_alternating(fa, fb, repeat: int) -> tuple[float, float]:
-    """The best times of ``fa`` and ``fb`` run by turns (after one warm-up each): on a machine whose speed drifts,
-    both arms see the same conditions."""
-    fa(), fb()
-    ta, tb = [], []
-    for _ in range(repeat):
-        for fn, ts in ((fa, ta), (fb, tb)):
-            t = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t)
-    return min(ta), min(tb)
-
-
 def best_fit(make, fit, repeat: int, budget: float = 1.0):
     """The best time of ``fit(make())`` over up to ``repeat`` fresh starts, fewer once ``budget`` seconds are spent
     (the long fits are timed once); returns (seconds, the last fitted model)."""
@@ -79,14 +66,22 @@ def best_fit(make, fit, repeat: int, budget: float = 1.0):
     return best, model
 
 
-def best_of(fn, repeat: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
+def best_times(fns, repeat: int) -> list[float]:
+    """The best time of each of ``fns`` over ``repeat`` runs (after one warm-up each), the functions run by turns: on
+    a machine whose speed drifts, every one of them sees the same conditions."""
+    for fn in fns:
         fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeat):
+        for fn, ts in zip(fns, times):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+    return [min(ts) for ts in times]
+
+
+def best_of(fn, repeat: int) -> float:
+    return best_times([fn], repeat)[0]
 
 
 def random_models(M: int, K: int, D: int, rng: np.random.Generator, dtype=torch.float64,
@@ -195,7 +190,7 @@ def bench_many(repeat: int) -> None:
         for g in groups:
             GaussianHMM(K, D).fit(g, n_iter=iters, tol=-np.inf)
 
-    a, b = best_of_alternating(batched, separate, repeat)
+    a, b = best_times([batched, separate], repeat)
     print(f"(c) {M} left-right models ({K} states, {N} sequences of T={T} each, {iters} iterations)")
     print(f"    fit_models (one batch) {a * 1e3:7.1f} ms   {M} separate fits {b * 1e3:7.1f} ms   ratio {b / a:5.2f}"
           " (target >= 10; best of the arms run by turns)")
