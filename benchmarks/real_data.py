@@ -24,7 +24,9 @@ prototypes, the paper's recall; ``rbcil_perceptual`` perceptual prototypes only;
 prototypes + exemplars) and of BatchConceptual / BatchPerceptual / BatchBoth; the memory over the stream
 (WM size; exemplars never abstracted = bare WM exemplars at the end, as a share of the training
 demonstrations); perceptual prototypes per concept against its number of variants, and each prototype's purity
-(largest share of one variant among the demonstrations it encodes); the learner's time per demonstration.
+(largest share of one variant among the demonstrations it encodes), and how well a concept's perceptual prototypes
+match its variants in one number (the adjusted Rand index of prototypes against variants, averaged over the concepts
+with two or more variants: 1 when each variant is exactly one prototype); the learner's time per demonstration.
 With ``--plots DIR`` it also draws the WM size over the stream and the eq. 19 distances between one-demonstration
 exemplars within a variant and between the variants of a concept, against that concept's D_cutoff (eq. 20).
 
@@ -52,6 +54,7 @@ import torch
 
 torch.set_num_threads(1)
 
+from cimodel.clustering import adjusted_rand_index  # noqa: E402
 from cimodel.experiments.data import Dataset, Fold  # noqa: E402
 from cimodel.experiments.dollar1 import default_dollar1_folder, load_dollar1  # noqa: E402
 from cimodel.experiments.fsdd import default_fsdd_folder, load_fsdd, select_paper_counts  # noqa: E402
@@ -187,6 +190,11 @@ def fold_metrics(split: Split, fr) -> dict[str, Any]:
     per_concept = {c: len(protos.get(c, [])) for c in variants_per_concept}
     off = {c: per_concept[c] - variants_per_concept[c] for c in variants_per_concept}
     purities = [q["purity"] for v in protos.values() for q in v]
+    aris = []  # per concept with >= 2 variants among its perceptual prototypes' demonstrations
+    for ps in protos.values():
+        names_v = sorted({v for q in ps for v in q["variants"]})
+        if len(names_v) > 1:
+            aris.append(adjusted_rand_index([[q["variants"].get(v, 0) for v in names_v] for q in ps]))
     return {
         "fold": fr.fold,
         "n_train": n_train,
@@ -205,6 +213,7 @@ def fold_metrics(split: Split, fr) -> dict[str, Any]:
         "prototypes": dict(protos),
         "min_purity": min(purities) if purities else float("nan"),
         "share_pure": float(np.mean([q >= 0.9 for q in purities])) if purities else float("nan"),
+        "variant_ari": float(np.mean(aris)) if aris else float("nan"),
         "seconds_per_demo": fr.learn_seconds / n_train,
     }
 
@@ -244,6 +253,7 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         "count_within_1": float(np.mean([r["count_within_1"] for r in rows])),
         "share_pure": float(np.nanmean([r["share_pure"] for r in rows])),
         "min_purity": float(np.nanmin([r["min_purity"] for r in rows])),
+        "variant_ari": float(np.nanmean([r["variant_ari"] for r in rows])),
         "ms_per_demo": float(np.mean([r["seconds_per_demo"] for r in rows]) * 1e3),
     }
 
@@ -251,8 +261,8 @@ def summarize(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
 def print_table(summaries: list[dict[str, Any]], log: Callable[[str], None] = print) -> None:
     log("| split | folds | RBCIL (recall) | all prototypes | perceptual only | +exemplars | batch conceptual "
         "| batch perceptual | batch both | RBCIL - batch perc. | bare WM | protos / variants "
-        "| concepts with variants +-1 | protos purity>=0.9 | ms/demo |")
-    log("|" + "---|" * 15)
+        "| concepts with variants +-1 | protos purity>=0.9 | prototypes vs variants (ARI) | ms/demo |")
+    log("|" + "---|" * 16)
     for s in summaries:
         a = s["accuracy"]
         f = lambda k: f"{a[k][0]:.3f} +- {a[k][1]:.3f}" if k in a else "-"
@@ -261,7 +271,8 @@ def print_table(summaries: list[dict[str, Any]], log: Callable[[str], None] = pr
             f"{f('rbcil_prototypes')} | {f('rbcil_perceptual')} | "
             f"{f('rbcil_with_exemplars')} | {f('batch_conceptual')} | {f('batch_perceptual')} | {f('batch_both')} | "
             f"{gap:+.3f} | {s['bare_fraction']:.2f} | {sum(s['perceptual_total'])}/{sum(s['variants_total'])} | "
-            f"{s['count_within_1']:.2f} | {s['share_pure']:.2f} (min {s['min_purity']:.2f}) | {s['ms_per_demo']:.0f} |")
+            f"{s['count_within_1']:.2f} | {s['share_pure']:.2f} (min {s['min_purity']:.2f}) | {s['variant_ari']:.2f} | "
+            f"{s['ms_per_demo']:.0f} |")
 
 
 # ------------------------------------------------------------------------------------------------ distances

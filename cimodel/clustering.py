@@ -8,12 +8,15 @@ Pure functions on a symmetric distance matrix (eq. 19), so they can be tested wi
   in the concept").
 * Agglomerative complete-link clustering (``scipy.cluster.hierarchy``) cut so that every cluster's diameter
   (largest pairwise distance) is strictly below ``D_cutoff``.
+* :func:`adjusted_rand_index` scores a clustering against known labels (studies: how well a concept's perceptual
+  prototypes match its variants).
 * A cluster makes / changes a perceptual prototype when it holds at least one perceptual prototype and one
   exemplar, or at least ``min_exemplars`` (3) exemplars (Sec. V-A). Its :attr:`Cluster.action` is then
   ``"new"`` (exemplars only), ``"update"`` (one prototype + exemplars) or ``"merge"`` (two or more prototypes).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -24,7 +27,7 @@ from scipy.spatial.distance import squareform
 
 ClusterAction = Literal["new", "update", "merge"]
 
-__all__ = ["Cluster", "ClusterPlan", "d_cutoff", "complete_link_clusters", "plan_clusters"]
+__all__ = ["Cluster", "ClusterPlan", "d_cutoff", "complete_link_clusters", "plan_clusters", "adjusted_rand_index"]
 
 
 def _as_matrix(d: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -128,3 +131,23 @@ def plan_clusters(
         if len(members) > 1 and diameter < cut and ((protos and exs) or len(exs) >= min_exemplars):
             qualifying.append(c)
     return ClusterPlan(cut, tuple(clusters), tuple(qualifying))
+
+
+def adjusted_rand_index(table: Sequence[Sequence[int]] | np.ndarray) -> float:
+    """Adjusted Rand index (Hubert & Arabie, 1985) of a contingency table, ``table[i][j]`` = items of cluster i with
+    label j: 1 when the clusters are exactly the labels, about 0 for a chance assignment; impure clusters and a
+    label spread over several clusters both lower it. NaN for fewer than 2 items.
+
+    Raises:
+        ValueError: not a 2-D table of counts >= 0.
+    """
+    t = np.asarray(table)
+    if t.ndim != 2 or not np.issubdtype(t.dtype, np.integer) or (t < 0).any():
+        raise ValueError(f"a contingency table must be a 2-D array of counts >= 0, got {t.dtype} of shape {t.shape}")
+    n = int(t.sum())
+    if n < 2:
+        return float("nan")
+    pairs = lambda v: float(sum(math.comb(int(x), 2) for x in np.ravel(v)))  # noqa: E731
+    both, rows, cols = pairs(t), pairs(t.sum(1)), pairs(t.sum(0))
+    expected, most = rows * cols / math.comb(n, 2), (rows + cols) / 2
+    return 1.0 if most == expected else (both - expected) / (most - expected)

@@ -53,6 +53,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
     "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"), "recall": RECALL_MODES,
+    "split_test": ("none", "bic"),
 }
 PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
@@ -64,7 +65,8 @@ and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``, the auditory `
 choice (benchmarks/README.md, "Real recordings"): ``LearnerConfig.paper(n_features)`` or
 ``config.replace(**PAPER_READING)``. The paper gives no EM stopping rule; ``tol`` is LearnerConfig's own 1e-4,
 kept here so that the paper's reading of speech is the one measured before the auditory change."""
-_POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump")
+_POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump",
+                  "split_min")
 MAX_DISTANCE_SAMPLES = 1_000
 """Most sequences sampled per model for eq. 18 (a tampered file must not make a clustering allocate gigabytes)."""
 MAX_DISTANCE_LENGTH = 100_000
@@ -123,6 +125,12 @@ class LearnerConfig:
             prototypes (lines 7-8 with the same test) before clustering what is left.
         reservoir: at most this many sequences kept per prototype for ll_min, refits and merges, a uniform
             reservoir sample of what it encodes (None: keep them all, the paper).
+        split_test: ``"none"`` (the paper: a prototype is never revisited) or ``"bic"``: a perceptual prototype is
+            tested at ``split_min`` demonstrations and each x1.5 after, one HMM against two by BIC, and replaced by
+            the two halves when they win; two prototypes of a concept merge when one HMM wins
+            (:mod:`cimodel.learners.splitting`).
+        split_min: the size at which a prototype is first tested (with ``split_test="bic"``: at least
+            2 * ``min_cluster_exemplars``, so that each half can keep that many).
         recall: the models recognition scores (Sec. IV-D, eqs. 2-3; :data:`RECALL_MODES`) when ``recognize`` /
             ``recognize_batch`` and the experiments get no explicit ``using``: ``"prototypes"`` (all LTM
             prototypes, the paper), ``"perceptual"`` (perceptual prototypes only) or ``"prototypes+exemplars"``
@@ -159,6 +167,8 @@ class LearnerConfig:
     reabsorb: bool = True
     reservoir: int | None = 30
     recall: RecallMode = "prototypes+exemplars"
+    split_test: Literal["none", "bic"] = "none"
+    split_min: int = 6
     seed: int = 0
     dtype: str = "float64"
 
@@ -252,6 +262,9 @@ class LearnerConfig:
             raise ValueError(f"refit_growth must be a finite number >= 1, got {self.refit_growth!r}")
         if self.reservoir is not None and (not _is_int(self.reservoir) or self.reservoir < 2):
             raise ValueError(f"reservoir must be None or an int >= 2, got {self.reservoir!r}")
+        if self.split_test != "none" and self.split_min < 2 * self.min_cluster_exemplars:
+            raise ValueError(f"split_min must be >= 2 * min_cluster_exemplars = {2 * self.min_cluster_exemplars} "
+                             f"(each half of a split keeps min_cluster_exemplars), got {self.split_min!r}")
         if not _is_int(self.seed):
             raise ValueError(f"seed must be an int, got {self.seed!r}")
 

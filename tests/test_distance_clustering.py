@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from cimodel.clustering import complete_link_clusters, d_cutoff, plan_clusters
+from cimodel.clustering import adjusted_rand_index, complete_link_clusters, d_cutoff, plan_clusters
 from cimodel.distance import pseudo_distance_matrix, symmetric_distance_matrix, symmetrize
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
@@ -135,3 +135,21 @@ def test_plan_rejects_bad_matrices():
         plan_clusters(np.array([[0, 1.0], [2.0, 0]]), [False, False])
     with pytest.raises(ValueError, match="is_prototype"):
         plan_clusters(np.zeros((2, 2)), [False])
+
+
+def test_adjusted_rand_index_matches_scikit_learn():
+    sklearn_metrics = pytest.importorskip("sklearn.metrics")
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        clusters, labels = rng.integers(0, 4, 30), rng.integers(0, 3, 30)
+        table = np.zeros((4, 3), dtype=np.int64)
+        np.add.at(table, (clusters, labels), 1)
+        assert adjusted_rand_index(table) == pytest.approx(sklearn_metrics.adjusted_rand_score(labels, clusters),
+                                                           abs=1e-12)
+    assert adjusted_rand_index([[5, 0], [0, 3]]) == 1.0  # each label exactly one cluster
+    assert adjusted_rand_index([[3, 0], [2, 0], [0, 3]]) < 1.0  # a label split over two clusters
+    assert adjusted_rand_index([[1]]) != adjusted_rand_index([[1]])  # NaN: one item
+    with pytest.raises(ValueError, match="contingency table"):
+        adjusted_rand_index([[1.5, 2.0]])
+    with pytest.raises(ValueError, match="contingency table"):
+        adjusted_rand_index([[-1, 2]])

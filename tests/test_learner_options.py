@@ -11,6 +11,7 @@ from cimodel import LearnerConfig
 from cimodel.config import PAPER_READING
 from cimodel.learners import RBCIL, SimulatedTeacher
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
+from cimodel.learners.splitting import bic_split, merge_delta_bic, two_means
 from cimodel.memory import Prototype
 
 N_STATES = 6
@@ -59,6 +60,8 @@ def _learn(stream, **kw) -> tuple[RBCIL, SimulatedTeacher]:
     ("reabsorb", 1), ("reabsorb", "yes"), ("reabsorb", None),
     ("reservoir", 1), ("reservoir", 0), ("reservoir", -5), ("reservoir", 2.5), ("reservoir", True), ("reservoir", "30"),
     ("recall", "exemplars"), ("recall", "Prototypes"), ("recall", None), ("recall", 1), ("recall", ("prototypes",)),
+    ("split_test", "split"), ("split_test", None), ("split_test", True),
+    ("split_min", 0), ("split_min", 2.5), ("split_min", "6"), ("split_min", True),
 ])
 def test_bad_option_values_are_rejected_naming_the_option(name, bad):
     with pytest.raises(ValueError, match=name):
@@ -249,3 +252,88 @@ def test_noise_prior_shrinks_one_demonstration_exemplars_and_is_saved(tmp_path):
     assert torch.equal(back.noise.sum_outer, learner.noise.sum_outer)
     assert [p.members for p in back.memory.ltm] == [p.members for p in learner.memory.ltm]
     assert [p.n_encoded for p in back.memory.ltm] == [p.n_encoded for p in learner.memory.ltm]
+
+
+# --------------------------------------------------------------------------------------------- split test
+def test_split_min_must_leave_each_half_a_cluster():
+    with pytest.raises(ValueError, match="split_min"):
+        LearnerConfig(2, split_test="bic", split_min=3, min_cluster_exemplars=2)
+    assert LearnerConfig(2, split_test="bic", split_min=4, min_cluster_exemplars=2).split_min == 4
+    assert LearnerConfig(2, split_min=3, min_cluster_exemplars=2).split_test == "none"  # only checked when used
+
+
+def _learner_that_perceived(seqs, **kw) -> RBCIL:
+    learner = RBCIL(2, n_states=N_STATES, split_test="bic", **kw)
+    for x in seqs:
+        learner._perceive(x)
+    return learner
+
+
+def test_bic_split_separates_two_variants_and_keeps_one_whole():
+    g = torch.Generator().manual_seed(5)
+    circles = [_demo("circle", 36, g) for _ in range(6)]
+    strokes = [_demo("stroke", 36, g) for _ in range(6)]
+    learner = _learner_that_perceived(circles + strokes)
+    mixed = [s for pair in zip(circles, strokes) for s in pair]
+    res = bic_split(mixed, learner._fit_groups, seed=0)
+    assert res is not None and res.delta_bic > 0
+    assert len(set(res.labels[0::2])) == 1 and len(set(res.labels[1::2])) == 1 and res.labels[0] != res.labels[1]
+    whole = bic_split(circles + [_demo("circle", 36, g) for _ in range(6)], learner._fit_groups, seed=0)
+    assert whole is None or whole.delta_bic < 0
+    assert bic_split(circles[:3], learner._fit_groups, seed=0) is None  # too few for two halves of 2
+    assert two_means(torch.zeros(4, 3).numpy(), seed=0) is None  # identical rows: no two clusters
+
+
+def test_split_replaces_an_impure_prototype_by_its_pure_halves_and_merge_undoes_duplicates():
+    g = torch.Generator().manual_seed(6)
+    circles = [_demo("circle", 36, g) for _ in range(6)]
+    strokes = [_demo("stroke", 36, g) for _ in range(6)]
+    mixed = [s for pair in zip(circles, strokes) for s in pair]
+    learner = _learner_that_perceived(mixed, split_min=6)
+    mem = learner.memory
+    y = learner._new_concept(mixed[0], torch.zeros(3, 4), 0)
+    impure = Prototype(mem.new_model_id(), y, "perceptual", learner._fit_groups([mixed])[0], step=12)
+    impure.sequences, impure.n_encoded, impure.members = list(mixed), 12, list(range(12))
+    mem.ltm.add(impure)
+    learner._refresh_ll_min([impure])
+    assert RBCIL(2, n_states=N_STATES)._split_prototypes(y, {}, 12) == 0  # split_test="none": nothing
+    assert learner._split_due(impure, 0) and not learner._split_due(impure, 12)
+    assert learner._split_prototypes(y, {}, 12) >= 1
+    halves = mem.ltm.perceptual(y)
+    assert impure.id not in {p.id for p in halves}
+    assert sorted(t for p in halves for t in p.members) == list(range(12))  # the members are partitioned
+    for p in halves:
+        assert len({t % 2 for t in p.members}) == 1, p.members  # even steps circles, odd steps strokes
+        assert p.ll_min is not None and len(p.sequences) == p.n_encoded == len(p.members)
+    # two prototypes of one variant are merged back into one; prototypes of different variants are not
+    circle_halves = [p for p in halves if p.members[0] % 2 == 0]
+    stroke_halves = [p for p in halves if p.members[0] % 2 == 1]
+    assert merge_delta_bic([circle_halves[0].sequences, stroke_halves[0].sequences],
+                           [circle_halves[0].model, stroke_halves[0].model],
+                           learner._fit_groups([circle_halves[0].sequences + stroke_halves[0].sequences])[0]) < 0
+    extra = Prototype(mem.new_model_id(), y, "perceptual", learner._fit_groups([circles[:3]])[0], step=13)
+    extra.sequences, extra.n_encoded, extra.members = [c.clone() for c in circles[:3]], 3, [20, 22, 24]
+    mem.ltm.add(extra)
+    learner._refresh_ll_min([extra])
+    n_before = len(mem.ltm.perceptual(y))
+    assert learner._merge_prototypes(y, {p.id: p.n_encoded for p in halves}) >= 1
+    after = mem.ltm.perceptual(y)
+    assert len(after) < n_before
+    assert all(len({t % 2 for t in p.members}) == 1 for p in after)  # still pure
+    assert {20, 22, 24} <= {t for p in after for t in p.members}
+
+
+def test_split_test_in_a_stream_keeps_variants_apart_and_survives_save_and_load(tmp_path):
+    stream = _stream({"arc": "A", "circle": "B", "stroke": "B"}, n=10, seed=3, noise=0.02)
+    learner, teacher = _learn(stream, seed=0, split_test="bic")
+    variant_at = [v for _, _, v in stream]
+    for p in learner.memory.ltm.perceptual():
+        assert len({variant_at[t] for t in p.members}) == 1
+    encoded = sum(p.n_encoded for p in learner.memory.ltm.perceptual()) + learner.memory.wm_size
+    assert encoded == len(stream)
+    assert all(r.prototypes_split >= 0 for r in learner.history)
+    path = str(tmp_path / "split.pt")
+    learner.save(path)
+    again = RBCIL.load(path)
+    assert again.config.split_test == "bic"
+    assert [r.prototypes_split for r in again.history] == [r.prototypes_split for r in learner.history]

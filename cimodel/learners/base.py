@@ -40,6 +40,14 @@ defaults are what measured best on real recordings (FSDD speech and $1 stylus ge
   never learn. ``"creation"`` (default): after the LTM-ranked concepts, the untried prototype-less concepts are
   tried in creation order (the LTM holds nothing to rank them by); ``"exemplars"``: they are ranked with the
   LTM ones by their best WM exemplar's likelihood.
+* ``split_test``: ``"none"`` (paper: a prototype, once made, is never revisited) or ``"bic"``: a perceptual
+  prototype that still stores every demonstration it encodes is tested when it reaches ``split_min`` of them and
+  at each x1.5 of growth after that, one HMM against two by BIC (:mod:`cimodel.learners.splitting`); when two
+  win, the two halves replace it (and are tested in turn). The reverse test follows: two of the concept's
+  perceptual prototypes become one when BIC favours one HMM for both. On the $1 gestures a prototype often holds
+  several variants of its concept (a triangle, a rectangle and a circle), which the eq. 19 distances cannot tell
+  apart; the test makes prototypes purer (share pure 0.60-0.69 -> 0.78-0.90) but more numerous, at about the
+  same accuracy (benchmarks/README.md, "A split test").
 * ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
   re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
 
@@ -63,6 +71,7 @@ from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.records import StepOutcome, StepRecord
+from cimodel.learners.splitting import SPLIT_GROWTH, bic_split, merge_delta_bic
 from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
                             element_problem)
 from cimodel.recall import RecallMode, Recognition, Regeneration, best_per_concept, recognize_batch, regenerate
@@ -394,6 +403,17 @@ class ConceptLearner:
         """
         mem = self.memory
         self._perceive(x)
+        sizes_before = {p.id: p.n_encoded for p in mem.ltm.perceptual(y)}
+        out = self._absorb_or_store(x, y, winner, scores, step)
+        out.split += self._split_prototypes(y, sizes_before, step)
+        if out.split or out.created or out.merged:
+            out.merged += self._merge_prototypes(y, sizes_before)
+        return out
+
+    def _absorb_or_store(self, x: torch.Tensor, y: int, winner: ModelRef | None, scores: Scores,
+                         step: int) -> StepOutcome:
+        """Lines 6-17 proper (see :meth:`_learn`)."""
+        mem = self.memory
         cand: Prototype | None = None
         if winner is not None and winner.kind == "perceptual":
             cand = mem.ltm[winner.id]
@@ -506,6 +526,84 @@ class ConceptLearner:
         mem.touch()
         return res
 
+    def _split_due(self, p: Prototype, n_before: int) -> bool:
+        """Whether ``split_test`` tests ``p`` after it grew from ``n_before`` to ``p.n_encoded`` demonstrations:
+        it still stores all of them (so each member's half is known) and crossed a point of the schedule
+        ``split_min``, x:data:`~cimodel.learners.splitting.SPLIT_GROWTH`, ..."""
+        c = self.config
+        if c.split_test == "none" or p.kind != "perceptual" or not len(p.sequences) == p.n_encoded == len(p.members):
+            return False
+        due = c.split_min
+        while due <= n_before:
+            due = max(due + 1, math.ceil(due * SPLIT_GROWTH))
+        return due <= p.n_encoded
+
+    def _split_prototypes(self, y: int, sizes_before: dict[int, int], step: int) -> int:
+        """``split_test``: concept y's perceptual prototypes that are due (:meth:`_split_due`) are tested, one HMM
+        against two (:func:`~cimodel.learners.splitting.bic_split`); a prototype that loses is replaced by its two
+        halves, new prototypes with the halves' HMMs, sequences and members, which are tested in turn. Returns
+        how many prototypes were split."""
+        mem = self.memory
+        queue = [p for p in sorted(mem.ltm.perceptual(y), key=lambda p: p.id)
+                 if self._split_due(p, sizes_before.get(p.id, 0))]
+        n_split = 0
+        while queue:
+            p = queue.pop(0)
+            res = bic_split(p.sequences, self._fit_groups, self._next_seed(), self.config.min_cluster_exemplars)
+            if res is None or not res.delta_bic > 0:
+                continue
+            mem.ltm.remove(p.id)
+            halves = []
+            for k, model in enumerate(res.models):
+                idx = [i for i, lab in enumerate(res.labels) if lab == k]
+                half = Prototype(mem.new_model_id(), y, "perceptual", model, step=step)
+                half.sequences = [p.sequences[i] for i in idx]
+                half.n_encoded = len(idx)
+                half.members = [p.members[i] for i in idx]
+                mem.ltm.add(half)
+                halves.append(half)
+            self._refresh_ll_min(halves)
+            queue.extend(h for h in halves if self._split_due(h, 0))
+            n_split += 1
+        if n_split:
+            mem.touch()
+        return n_split
+
+    def _merge_prototypes(self, y: int, sizes_before: dict[int, int]) -> int:
+        """``split_test``: merges two of concept y's perceptual prototypes while BIC favours one HMM over the two
+        (:func:`~cimodel.learners.splitting.merge_delta_bic`, the best pair first, the candidate pairs fitted in one
+        batched call), so that two prototypes of one variant become one: the reverse of the split test. A pair
+        needs one prototype made or changed in this step (not in ``sizes_before`` with its size), and both must
+        still store all they encode, within the reservoir. Returns how many merges."""
+        mem, c = self.memory, self.config
+        if c.split_test == "none":
+            return 0
+        fresh = {p.id for p in mem.ltm.perceptual(y) if sizes_before.get(p.id) != p.n_encoded}
+        merges = 0
+        while True:
+            percs = [p for p in sorted(mem.ltm.perceptual(y), key=lambda p: p.id)
+                     if len(p.sequences) == p.n_encoded == len(p.members)]
+            pairs = [(a, b) for i, a in enumerate(percs) for b in percs[i + 1:]
+                     if (a.id in fresh or b.id in fresh) and a.n_encoded + b.n_encoded <= (c.reservoir or 10 ** 9)]
+            if not pairs:
+                return merges
+            fitted = self._fit_groups([a.sequences + b.sequences for a, b in pairs])
+            gains = [(merge_delta_bic([a.sequences, b.sequences], [a.model, b.model], m), k)
+                     for k, ((a, b), m) in enumerate(zip(pairs, fitted))]
+            gain, k = max(gains)
+            if not gain > 0:
+                return merges
+            (a, b), m = pairs[k], fitted[k]
+            mem.ltm.remove(a.id)
+            mem.ltm.remove(b.id)
+            p = Prototype(mem.new_model_id(), y, "perceptual", m, step=max(a.step, b.step))
+            p.sequences, p.members = a.sequences + b.sequences, a.members + b.members
+            p.n_encoded = a.n_encoded + b.n_encoded
+            mem.ltm.add(p)
+            self._refresh_ll_min([p])
+            fresh.add(p.id)
+            merges += 1
+
     def _encode_all(self, p: Prototype, seqs: Sequence[torch.Tensor], n: int, steps: Sequence[int]) -> None:
         """A new prototype encoding ``n`` demonstrations, ``seqs`` those that stand for them (a merge's
         stored sequences may be fewer than it encodes): keeps them within the reservoir."""
@@ -526,7 +624,8 @@ class ConceptLearner:
             branch=out.branch, wm_size=mem.wm_size, ltm_size=mem.ltm_size,
             n_concepts=mem.n_concepts, n_perceptual=mem.n_perceptual,
             prototypes_created=out.created, prototypes_updated=out.updated,
-            prototypes_merged=out.merged, exemplars_consumed=out.consumed, clustered=out.clustered,
+            prototypes_merged=out.merged, prototypes_split=out.split, exemplars_consumed=out.consumed,
+            clustered=out.clustered,
             winning_model=None if winner is None else f"{winner.kind}:{winner.id}", tried=list(tried))
         self.history.append(rec)
         return rec

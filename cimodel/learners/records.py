@@ -15,7 +15,9 @@ class StepOutcome:
 
     Attributes:
         branch: ``"absorbed"``, ``"exemplar"`` or ``"new_concept"``.
-        created, updated, merged: perceptual prototypes made, updated, merged by Try_Clustering.
+        created, updated, merged: perceptual prototypes made, updated, merged by Try_Clustering (merged also
+            counts the merges of ``LearnerConfig.split_test``).
+        split: perceptual prototypes replaced by their two halves (``LearnerConfig.split_test``).
         consumed: exemplars that left WM into those prototypes.
         clustered: whether Try_Clustering ran (the concept had more than Num_th exemplars).
     """
@@ -24,6 +26,7 @@ class StepOutcome:
     created: int = 0
     updated: int = 0
     merged: int = 0
+    split: int = 0
     consumed: int = 0
     clustered: bool = False
 
@@ -53,6 +56,7 @@ class StepRecord:
     prototypes_created: int = 0
     prototypes_updated: int = 0
     prototypes_merged: int = 0
+    prototypes_split: int = 0
     exemplars_consumed: int = 0
     clustered: bool = False
     winning_model: str | None = None
