@@ -46,8 +46,9 @@ defaults are what measured best on real recordings (FSDD speech and $1 stylus ge
   win, the two halves replace it (and are tested in turn). The reverse test follows: two of the concept's
   perceptual prototypes become one when BIC favours one HMM for both. On the $1 gestures a prototype often holds
   several variants of its concept (a triangle, a rectangle and a circle), which the eq. 19 distances cannot tell
-  apart; the test makes prototypes purer (share pure 0.60-0.69 -> 0.78-0.90) but more numerous, at about the
-  same accuracy (benchmarks/README.md, "A split test").
+  apart. The test makes the $1 prototypes purer (share pure 0.60-0.69 -> 0.78-0.90) but more numerous, with
+  the same accuracy there on average. It costs FSDD with four speakers 0.021 and takes 1.7x the paper's time per
+  demonstration (benchmarks/README.md, "A split test").
 * ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
   re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
 
