@@ -316,7 +316,13 @@ def test_split_replaces_an_impure_prototype_by_its_pure_halves_and_merge_undoes_
     mem.ltm.add(extra)
     learner._refresh_ll_min([extra])
     n_before = len(mem.ltm.perceptual(y))
+    learner._score(circles[0])  # caches the line-1 bank of the current prototypes
     assert learner._merge_prototypes(y, {p.id: p.n_encoded for p in halves}) >= 1
+    scores = learner._score(circles[0])  # after a merge, line 1 scores the prototypes now in LTM
+    assert set(scores) == {p.ref for p in mem.ltm}
+    for p in mem.ltm:
+        with torch.no_grad():
+            assert scores[p.ref][1] == pytest.approx(float(p.model.log_likelihood([circles[0]])[0]), rel=1e-9)
     after = mem.ltm.perceptual(y)
     assert len(after) < n_before
     assert all(len({t % 2 for t in p.members}) == 1 for p in after)  # still pure

@@ -404,6 +404,8 @@ class ConceptLearner:
         """
         mem = self.memory
         self._perceive(x)
+        if self.config.split_test == "none":
+            return self._absorb_or_store(x, y, winner, scores, step)
         sizes_before = {p.id: p.n_encoded for p in mem.ltm.perceptual(y)}
         out = self._absorb_or_store(x, y, winner, scores, step)
         out.split += self._split_prototypes(y, sizes_before, step)
@@ -532,7 +534,7 @@ class ConceptLearner:
         it still stores all of them (so each member's half is known) and crossed a point of the schedule
         ``split_min``, x:data:`~cimodel.learners.splitting.SPLIT_GROWTH`, ..."""
         c = self.config
-        if c.split_test == "none" or p.kind != "perceptual" or not len(p.sequences) == p.n_encoded == len(p.members):
+        if c.split_test == "none" or p.kind != "perceptual" or not _stores_all(p):
             return False
         due = c.split_min
         while due <= n_before:
@@ -558,9 +560,7 @@ class ConceptLearner:
             for k, model in enumerate(res.models):
                 idx = [i for i, lab in enumerate(res.labels) if lab == k]
                 half = Prototype(mem.new_model_id(), y, "perceptual", model, step=step)
-                half.sequences = [p.sequences[i] for i in idx]
-                half.n_encoded = len(idx)
-                half.members = [p.members[i] for i in idx]
+                self._encode_all(half, [p.sequences[i] for i in idx], len(idx), [p.members[i] for i in idx])
                 mem.ltm.add(half)
                 halves.append(half)
             self._refresh_ll_min(halves)
@@ -582,10 +582,9 @@ class ConceptLearner:
         fresh = {p.id for p in mem.ltm.perceptual(y) if sizes_before.get(p.id) != p.n_encoded}
         merges = 0
         while True:
-            percs = [p for p in sorted(mem.ltm.perceptual(y), key=lambda p: p.id)
-                     if len(p.sequences) == p.n_encoded == len(p.members)]
-            pairs = [(a, b) for i, a in enumerate(percs) for b in percs[i + 1:]
-                     if (a.id in fresh or b.id in fresh) and a.n_encoded + b.n_encoded <= (c.reservoir or 10 ** 9)]
+            percs = [p for p in sorted(mem.ltm.perceptual(y), key=lambda p: p.id) if _stores_all(p)]
+            pairs = [(a, b) for i, a in enumerate(percs) for b in percs[i + 1:] if (a.id in fresh or b.id in fresh)
+                     and (c.reservoir is None or a.n_encoded + b.n_encoded <= c.reservoir)]
             if not pairs:
                 return merges
             fitted = self._fit_groups([a.sequences + b.sequences for a, b in pairs])
@@ -598,10 +597,10 @@ class ConceptLearner:
             mem.ltm.remove(a.id)
             mem.ltm.remove(b.id)
             p = Prototype(mem.new_model_id(), y, "perceptual", m, step=max(a.step, b.step))
-            p.sequences, p.members = a.sequences + b.sequences, a.members + b.members
-            p.n_encoded = a.n_encoded + b.n_encoded
+            self._encode_all(p, a.sequences + b.sequences, a.n_encoded + b.n_encoded, a.members + b.members)
             mem.ltm.add(p)
             self._refresh_ll_min([p])
+            mem.touch()  # every change bumps the version that keys the scoring banks
             fresh.add(p.id)
             merges += 1
 
@@ -729,6 +728,12 @@ class ConceptLearner:
         except (KeyError, TypeError, ValueError) as exc:
             raise MemoryFileError(f"{path!r}: malformed learner payload: {exc}") from exc
         return learner
+
+
+def _stores_all(p: Prototype) -> bool:
+    """Whether ``p`` still stores every demonstration it encodes (in step order), so that a split can say which
+    members each half holds (``split_test``)."""
+    return len(p.sequences) == p.n_encoded == len(p.members)
 
 
 def _check_history(history: list[StepRecord], memory: ConceptMemory) -> None:
