@@ -30,7 +30,7 @@ with two or more variants: 1 when each variant is exactly one prototype); the le
 With ``--plots DIR`` it also draws the WM size over the stream and the eq. 19 distances between one-demonstration
 exemplars within a variant and between the variants of a concept, against that concept's D_cutoff (eq. 20).
 
-``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others). ``--option KEY=VALUE`` sets a
+``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others; the distance plot uses the first). ``--option KEY=VALUE`` sets a
 :class:`~cimodel.config.LearnerConfig` setting over every modality's defaults (e.g. ``ll_min_mode=per_frame``); the
 batch baselines train with the same config (they use its HMM structure: states, covariances, topology, floor).
 ``--paper`` runs the paper's literal reading: speech perceived as MFCC c0..c3 only (:func:`modalities.paper_modality`)
@@ -414,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
     options = {**(PAPER_READING if args.paper else {}), **_parse_kv(args.option)}
     print(f"real-data study: splits {names}, folds {'all' if folds is None else [f + 1 for f in folds]}, "
           f"learner settings over the modality defaults {options}, 1 torch thread", flush=True)
+    dist_fold = folds[0] if folds else 0  # the fold of the eq. 19 distance plot: the first one chosen
     cache: dict[str, Any] = {}
     rows_by_split, summaries, dists = {}, [], {}
     t0 = time.perf_counter()
@@ -429,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.plots and name in ("fsdd-mixed", "fsdd-2spk-A", "dollar1-mixed", "dollar1-3wr-A"):
             for reading, sp in (("paper's reading", build_split(name, cache, args.seed, paper=True)),
                                 ("these settings", split)):
-                dists.setdefault(reading, {})[name] = exemplar_distances(sp, 0, options, seed=args.seed)
+                dists.setdefault(reading, {})[name] = exemplar_distances(sp, dist_fold, options, seed=args.seed)
     print(f"\nall splits in {time.perf_counter() - t0:.0f} s\n")
     print_table(summaries)
     if args.plots:
@@ -448,7 +449,7 @@ def main(argv: list[str] | None = None) -> int:
             plot_distances(dists, out / "real_data_distances.png")
             for reading, per_split in dists.items():
                 for k, r in per_split.items():
-                    print(f"distances {k}, {reading}: AUC within<between {r['auc']:.3f}; share below D_cutoff: "
+                    print(f"distances {k} fold {dist_fold + 1}, {reading}: AUC within<between {r['auc']:.3f}; share below D_cutoff: "
                           f"within {r['within_below_cutoff']:.2f}, between {r['between_below_cutoff']:.2f}")
         print(f"plots in {out}")
     if args.json:
