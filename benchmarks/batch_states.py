@@ -4,7 +4,8 @@ same HMMs with each variant's number of states chosen by BIC (:func:`cimodel.hmm
 features of ``real_data.py``. If labelled batch models gain nothing from it, prototypes learnt one demonstration at a
 time will not either.
 
-    .venv/bin/python benchmarks/batch_states.py [--splits NAME,...] [--states-visual 4,6,...] [--states-auditory 3,4,...]
+    .venv/bin/python benchmarks/batch_states.py [--splits NAME,...] [--states-visual 4,6,...]
+                                                [--states-auditory 3,4,...]
 
 One torch thread. Recognition scores every test sequence against every model (eqs. 2-3), one bank per number of
 states.

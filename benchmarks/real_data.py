@@ -30,9 +30,10 @@ with two or more variants: 1 when each variant is exactly one prototype); the le
 With ``--plots DIR`` it also draws the WM size over the stream and the eq. 19 distances between one-demonstration
 exemplars within a variant and between the variants of a concept, against that concept's D_cutoff (eq. 20).
 
-``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others; the distance plot uses the first). ``--option KEY=VALUE`` sets a
-:class:`~cimodel.config.LearnerConfig` setting over every modality's defaults (e.g. ``ll_min_mode=per_frame``); the
-batch baselines train with the same config (they use its HMM structure: states, covariances, topology, floor).
+``--quick`` runs two folds of each split (folds 1-2; ``--folds`` picks others; the distance plot uses the first).
+``--option KEY=VALUE`` sets a :class:`~cimodel.config.LearnerConfig` setting over every modality's defaults (e.g.
+``ll_min_mode=per_frame``); the batch baselines train with the same config (they use its HMM structure: states,
+covariances, topology, floor).
 ``--paper`` runs the paper's literal reading: speech perceived as MFCC c0..c3 only (:func:`modalities.paper_modality`)
 and Algorithm 1 read literally (:data:`cimodel.config.PAPER_READING`, the defaults before issue 10).
 One torch thread (``torch.set_num_threads(1)``).
@@ -449,8 +450,9 @@ def main(argv: list[str] | None = None) -> int:
             plot_distances(dists, out / "real_data_distances.png")
             for reading, per_split in dists.items():
                 for k, r in per_split.items():
-                    print(f"distances {k} fold {dist_fold + 1}, {reading}: AUC within<between {r['auc']:.3f}; share below D_cutoff: "
-                          f"within {r['within_below_cutoff']:.2f}, between {r['between_below_cutoff']:.2f}")
+                    print(f"distances {k} fold {dist_fold + 1}, {reading}: AUC within<between {r['auc']:.3f}; "
+                          f"share below D_cutoff: within {r['within_below_cutoff']:.2f}, "
+                          f"between {r['between_below_cutoff']:.2f}")
         print(f"plots in {out}")
     if args.json:
         Path(args.json).write_text(json.dumps({"options": options, "summaries": summaries,
