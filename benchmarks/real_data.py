@@ -65,7 +65,7 @@ from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
 
-__all__ = ["Split", "build_split", "SPLITS", "fold_metrics", "run_split", "main"]
+__all__ = ["Split", "build_split", "SPLITS", "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
 
 
 # ------------------------------------------------------------------------------------------------ the data
@@ -277,30 +277,50 @@ def print_table(summaries: list[dict[str, Any]], log: Callable[[str], None] = pr
 
 
 # ------------------------------------------------------------------------------------------------ distances
-def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_variant: int = 8,
-                       seed: int = 0) -> dict[str, Any]:
-    """Eq. 19 distances between one-demonstration exemplars (New_W) of each concept's training demonstrations,
-    within a variant and between its variants, and the concept's D_cutoff (eq. 20) over all those pairs."""
-    from cimodel.clustering import d_cutoff
-    from cimodel.distance import symmetric_distance_matrix
-    from cimodel.learners.rbcil import RBCIL
+def separation_auc(within: Any, between: Any) -> float:
+    """P(a between-variant distance > a within-variant one), ties counted half; NaN without both kinds."""
+    w, b = np.asarray(within, dtype=np.float64), np.asarray(between, dtype=np.float64)
+    if not len(w) or not len(b):
+        return float("nan")
+    return float(np.mean(b[:, None] > w[None, :]) + 0.5 * np.mean(b[:, None] == w[None, :]))
 
-    learner = RBCIL(split.config(**options).replace(seed=seed))
+
+def pick_exemplars(split: Split, fold: int, per_variant: int = 8,
+                   seed: int = 0) -> list[tuple[str, list[int], list[str]]]:
+    """Up to ``per_variant`` training demonstrations of each variant of each concept of ``fold`` (seeded):
+    ``(concept, dataset indices, their variants)`` per concept, the sample every exemplar-distance measurement
+    uses."""
     rng = np.random.default_rng(seed)
     ds, fo = split.dataset, split.folds[fold]
-    for i in fo.train:  # the noise statistics of covariance_prior, as after the training stream
-        learner.noise.perceive(split.features[i])
     by_concept: dict[str, dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     for i in fo.train:
         by_concept[ds[i].concept][ds[i].variant].append(int(i))
-    within, between, cutoffs = [], [], {}
-    c = learner.config
+    out = []
     for concept, variants in sorted(by_concept.items()):
         idx, lab = [], []
         for v, members in sorted(variants.items()):
             pick = rng.choice(members, size=min(per_variant, len(members)), replace=False)
             idx.extend(int(i) for i in pick)
             lab.extend([v] * len(pick))
+        out.append((concept, idx, lab))
+    return out
+
+
+def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_variant: int = 8,
+                       seed: int = 0) -> dict[str, Any]:
+    """Eq. 19 distances between one-demonstration exemplars (New_W) of each concept's training demonstrations,
+    within a variant and between its variants, and the concept's D_cutoff (eq. 20) over all those pairs
+    (``matrices``: each concept's distance matrix, in :func:`pick_exemplars`' order)."""
+    from cimodel.clustering import d_cutoff
+    from cimodel.distance import symmetric_distance_matrix
+    from cimodel.learners.rbcil import RBCIL
+
+    learner = RBCIL(split.config(**options).replace(seed=seed))
+    for i in split.folds[fold].train:  # the noise statistics of covariance_prior, as after the training stream
+        learner.noise.perceive(split.features[i])
+    within, between, cutoffs, matrices = [], [], {}, {}
+    c = learner.config
+    for concept, idx, lab in pick_exemplars(split, fold, per_variant, seed):
         seqs = [split.features[i] for i in idx]
         models = learner._fit_groups([[s] for s in seqs])
         length = c.distance_length or max(2, int(round(np.mean([s.shape[0] for s in seqs]))))
@@ -308,15 +328,16 @@ def exemplar_distances(split: Split, fold: int, options: dict[str, Any], per_var
         d = symmetric_distance_matrix(models, source=c.distance_source, n_samples=c.n_distance_samples,
                                       length=length, generator=gen, sequences=[[s] for s in seqs]).numpy()
         cutoffs[concept] = d_cutoff(d, c.k_cutoff)
+        matrices[concept] = d
         iu = np.triu_indices(len(idx), 1)
         for a, b in zip(*iu):
             (within if lab[a] == lab[b] else between).append((concept, float(d[a, b])))
     w = np.array([v for _, v in within])
     b = np.array([v for _, v in between])
-    auc = float(np.mean(b[:, None] > w[None, :]) + 0.5 * np.mean(b[:, None] == w[None, :])) if len(b) else float("nan")
+    auc = separation_auc(w, b)
     below_w = float(np.mean([v < cutoffs[cn] for cn, v in within]))
     below_b = float(np.mean([v < cutoffs[cn] for cn, v in between])) if between else float("nan")
-    return {"within": within, "between": between, "cutoffs": cutoffs, "auc": auc,
+    return {"within": within, "between": between, "cutoffs": cutoffs, "matrices": matrices, "auc": auc,
             "within_below_cutoff": below_w, "between_below_cutoff": below_b}
 
 
