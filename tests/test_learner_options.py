@@ -2,16 +2,18 @@
 clustering keeping clearly different variants apart and merging near-duplicates, the bounded memory."""
 import math
 
+import numpy as np
 import pytest
 import torch
 
 import modalities
 
 from cimodel import LearnerConfig
+from cimodel.clustering import adjusted_rand_index
 from cimodel.config import PAPER_READING
 from cimodel.learners import RBCIL, SimulatedTeacher
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
-from cimodel.learners.splitting import bic_split, merge_delta_bic, two_means
+from cimodel.learners.splitting import bic_split, k_means, merge_delta_bic, two_means
 from cimodel.memory import Prototype
 
 N_STATES = 6
@@ -282,6 +284,17 @@ def test_bic_split_separates_two_variants_and_keeps_one_whole():
     assert whole is None or whole.delta_bic < 0
     assert bic_split(circles[:3], learner._fit_groups, seed=0) is None  # too few for two halves of 2
     assert two_means(torch.zeros(4, 3).numpy(), seed=0) is None  # identical rows: no two clusters
+
+
+def test_k_means_finds_three_separated_groups_and_refuses_more_clusters_than_distinct_rows():
+    rng = np.random.default_rng(0)
+    truth = np.repeat([0, 1, 2], 5)
+    x = np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 6.0]])[truth] + rng.normal(scale=0.3, size=(15, 2))
+    labels = k_means(x, 3, seed=0)
+    assert labels is not None and adjusted_rand_index(
+        [[int(((labels == j) & (truth == v)).sum()) for v in range(3)] for j in range(3)]) == 1.0
+    assert k_means(np.repeat([[0.0, 1.0], [2.0, 3.0]], 3, axis=0), 3, seed=0) is None  # two distinct rows
+    assert (two_means(x[:10], seed=0) == k_means(x[:10], 2, seed=0)).all()
 
 
 def test_split_replaces_an_impure_prototype_by_its_pure_halves_and_merge_undoes_duplicates():

@@ -29,7 +29,7 @@ import torch
 
 from cimodel.hmm import HMMBank
 
-__all__ = ["SplitResult", "bic_split", "merge_delta_bic", "sequence_summary", "two_means", "SUMMARY_POINTS",
+__all__ = ["SplitResult", "bic_split", "merge_delta_bic", "sequence_summary", "k_means", "two_means", "SUMMARY_POINTS",
            "KMEANS_RESTARTS", "HARD_EM_ROUNDS", "SPLIT_GROWTH"]
 
 SUMMARY_POINTS = 16
@@ -63,30 +63,35 @@ def sequence_summary(seq: torch.Tensor, points: int = SUMMARY_POINTS) -> np.ndar
     return seq[idx].detach().to(torch.float64).flatten().numpy()
 
 
-def two_means(x: np.ndarray, seed: int, restarts: int = KMEANS_RESTARTS, iters: int = 50) -> np.ndarray | None:
-    """2-means labels of the rows of ``x`` (standardised per column), or None when no start gives two
-    non-empty clusters."""
+def k_means(x: np.ndarray, k: int, seed: int, restarts: int = KMEANS_RESTARTS, iters: int = 50) -> np.ndarray | None:
+    """k-means labels of the rows of ``x`` (standardised per column), the best of ``restarts`` seeded starts by the
+    within-cluster sum of squares, or None when no start gives ``k`` non-empty clusters."""
     z = (x - x.mean(0)) / (x.std(0) + 1e-12)
     rng = np.random.default_rng(seed)
     best: tuple[float, np.ndarray] | None = None
     for _ in range(restarts):
-        centres = z[rng.choice(len(z), 2, replace=False)]
+        centres = z[rng.choice(len(z), k, replace=False)]
         labels = np.zeros(len(z), dtype=np.int64)
         for _ in range(iters):
             new = np.argmin(((z[:, None, :] - centres[None]) ** 2).sum(-1), axis=1)
-            if np.bincount(new, minlength=2).min() == 0:
+            if np.bincount(new, minlength=k).min() == 0:
                 break
             converged = bool((new == labels).all())
             labels = new
-            centres = np.stack([z[labels == k].mean(0) for k in range(2)])
+            centres = np.stack([z[labels == j].mean(0) for j in range(k)])
             if converged:
                 break
-        if np.bincount(labels, minlength=2).min() == 0:
+        if np.bincount(labels, minlength=k).min() == 0:
             continue
         sse = float(((z - centres[labels]) ** 2).sum())
         if best is None or sse < best[0]:
             best = (sse, labels.copy())
     return None if best is None else best[1]
+
+
+def two_means(x: np.ndarray, seed: int, restarts: int = KMEANS_RESTARTS, iters: int = 50) -> np.ndarray | None:
+    """2-means labels of the rows of ``x`` (:func:`k_means` with k = 2), the split test's start."""
+    return k_means(x, 2, seed, restarts, iters)
 
 
 def _halves(seqs: Sequence[torch.Tensor], labels: np.ndarray) -> list[list[torch.Tensor]]:
