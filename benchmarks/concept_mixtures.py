@@ -41,30 +41,23 @@ from scipy.cluster.hierarchy import fcluster, linkage  # noqa: E402
 from scipy.spatial.distance import squareform  # noqa: E402
 
 from cimodel.clustering import adjusted_rand_index  # noqa: E402
-from cimodel.hmm import HMMBank  # noqa: E402
 from cimodel.learners.rbcil import RBCIL  # noqa: E402
-from cimodel.learners.splitting import k_means, sequence_summary  # noqa: E402
+from cimodel.learners.splitting import (  # noqa: E402
+    classification_ll, groups_of, hard_em, k_means, sequence_summary)
 
 HARD_EM_ROUNDS = 8
 KMEANS_SEEDS = 3
 
 
-def hard_em(learner: RBCIL, seqs: list[torch.Tensor], labels: np.ndarray, k: int) -> tuple[np.ndarray, float, int]:
-    """Hard EM of a k-HMM mixture from ``labels``: (final labels, classification log-likelihood with the mixing
-    proportions, free parameters per HMM)."""
-    labels = np.asarray(labels)
-    for _ in range(HARD_EM_ROUNDS):
-        models = learner._fit_groups([[s for s, lab in zip(seqs, labels) if lab == j] for j in range(k)])
-        with torch.no_grad():
-            ll = HMMBank(models).log_likelihood(seqs).to(torch.float64)
-        moved = ll.argmax(1).numpy()
-        if (moved == labels).all() or np.bincount(moved, minlength=k).min() < 2:
-            break
-        labels = moved
-    counts = np.bincount(labels, minlength=k)
-    cll = float(ll[torch.arange(len(seqs)), torch.as_tensor(labels)].sum())
-    cll += sum(c * math.log(c / len(seqs)) for c in counts if c)
-    return labels, cll, models[0].n_free_parameters(models[0].params)
+def fit_mixture(learner: RBCIL, seqs: list[torch.Tensor], starts: list[np.ndarray],
+                k: int) -> tuple[np.ndarray, float, int]:
+    """Hard EM of a k-HMM mixture from each start (``splitting.hard_em``, up to :data:`HARD_EM_ROUNDS` rounds,
+    the learner's fits): the best start's (labels, classification log-likelihood, free parameters per HMM)."""
+    first = iter(learner._fit_groups([g for s in starts for g in groups_of(seqs, s, k)]))
+    runs = hard_em(seqs, starts, [[next(first) for _ in range(k)] for _ in starts], learner._fit_groups, 2,
+                   rounds=HARD_EM_ROUNDS)
+    labels, models, ll = max(runs, key=lambda r: classification_ll(r[2], r[0]))
+    return labels, classification_ll(ll, labels), models[0].n_free_parameters(models[0].params)
 
 
 def starts(seqs: list[torch.Tensor], k: int, dist: np.ndarray) -> list[np.ndarray]:
@@ -108,12 +101,11 @@ def concept_mixtures(split: rd.Split, fold: int, penalties: list[float]) -> list
             for b in range(a + 1, len(seqs)):
                 dist[a, b] = dist[b, a] = dtw(raw[a], raw[b])
         n_frames = sum(int(s.shape[0]) for s in seqs)
-        fits = {}
-        for k in range(1, max(1, min(2 * nv + 2, len(seqs) // 3)) + 1):
-            fits[k] = max((hard_em(learner, seqs, lab, k) for lab in starts(seqs, k, dist)), key=lambda r: r[1])
+        fits = {k: fit_mixture(learner, seqs, starts(seqs, k, dist), k)
+                for k in range(1, max(1, min(2 * nv + 2, len(seqs) // 3)) + 1)}
         row: dict[str, Any] = {"concept": concept, "variants": nv, "n": len(seqs)}
         if nv > 1 and nv in fits:
-            t_labels, t_cll, _ = hard_em(learner, seqs, truth, nv)
+            t_labels, t_cll, _ = fit_mixture(learner, seqs, [truth], nv)
             row["truth"] = {"cll": t_cll, "found_cll": fits[nv][1], "is_ml": t_cll >= fits[nv][1] - 1e-6,
                             **structure(t_labels, truth, nv, nv)}
             row["oracle_k"] = structure(fits[nv][0], truth, nv, nv)

@@ -275,9 +275,11 @@ def _real_streams():
 
 def before_after(seed: int, repeats: int) -> None:
     """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
-    issue 10, and for speech its four MFCCs) and of today's defaults on the same streams, best of ``repeats``,
-    one thread; ratio after/before."""
+    issue 10, and for speech its four MFCCs), of today's defaults, and of the defaults with
+    ``consolidation="end"`` (its one consolidation counted in), on the same streams, best of ``repeats``, one
+    thread; ratio after/before."""
     from cimodel.config import LearnerConfig
+    from cimodel.experiments.protocol import learn_stream
     from cimodel.learners import RBCIL, SimulatedTeacher
 
     syn = make_stream(seed)
@@ -287,19 +289,22 @@ def before_after(seed: int, repeats: int) -> None:
                 [c for _, c, _ in syn])]
     streams += _real_streams()
     for name, readings, ys in streams:
+        c, xs = readings["defaults"]
+        readings["consolidation"] = (c.replace(consolidation="end"), xs)  # learn_stream consolidates at the end
         best = {}
         for label, (c, xs) in readings.items():
             times = []
             for _ in range(repeats):
-                learner, teacher = RBCIL(c), SimulatedTeacher()
+                learner = RBCIL(c)
                 c0 = time.process_time()
-                for x, y in zip(xs, ys):
-                    learner.observe(x, teacher.judging(y))
+                learn_stream(learner, xs, ys, teacher=SimulatedTeacher())
                 times.append((time.process_time() - c0) / len(xs))
             best[label] = min(times)
-        print(f"{name:24s} paper reading {1e3 * best['paper reading']:6.1f} ms/demo, defaults "
-              f"{1e3 * best['defaults']:6.1f} ms/demo (CPU, best of {repeats}): ratio "
-              f"{best['defaults'] / best['paper reading']:.2f} (target <= 1.5)", flush=True)
+        ref = best["paper reading"]
+        print(f"{name:24s} paper reading {1e3 * ref:6.1f} ms/demo, defaults {1e3 * best['defaults']:6.1f} ms/demo "
+              f"(CPU, best of {repeats}): ratio {best['defaults'] / ref:.2f} (target <= 1.5); with "
+              f"consolidation=\"end\" {1e3 * best['consolidation']:6.1f} ms/demo, ratio {best['consolidation'] / ref:.2f}",
+              flush=True)
 
 
 def main() -> None:

@@ -53,7 +53,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
     "conceptual_update": ("new_exemplars", "all"), "untried_order": ("creation", "exemplars"),
     "distance_source": ("generated", "training"), "dtype": tuple(DTYPES),
     "absorb_test": ("ll_min", "competitive"), "conceptual_fit": ("absorb", "refit"), "recall": RECALL_MODES,
-    "split_test": ("none", "bic"),
+    "split_test": ("none", "bic"), "consolidation": ("none", "end"),
 }
 PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
@@ -131,6 +131,12 @@ class LearnerConfig:
             (:mod:`cimodel.learners.splitting`).
         split_min: the size at which a prototype is first tested (with ``split_test="bic"``: at least
             2 * ``min_cluster_exemplars``, so that each half can keep that many).
+        consolidation: ``"none"`` (the paper) or ``"end"``: when a training stream ends, the fold runners
+            (:func:`cimodel.experiments.protocol.learn_stream`, the Lightning module's ``on_train_end``) call
+            ``learner.consolidate()``, which re-clusters each concept's perceptual prototypes at once into the
+            mixture of HMMs that BIC prefers (:mod:`cimodel.learners.consolidation`).
+        consolidation_penalty: the scale of that BIC's Schwarz penalty (> 0; 2 measured best on real recordings:
+            1 splits a concept by speaker or writer, 3 merges its variants).
         recall: the models recognition scores (Sec. IV-D, eqs. 2-3; :data:`RECALL_MODES`) when ``recognize`` /
             ``recognize_batch`` and the experiments get no explicit ``using``: ``"prototypes"`` (all LTM
             prototypes, the paper), ``"perceptual"`` (perceptual prototypes only) or ``"prototypes+exemplars"``
@@ -169,6 +175,8 @@ class LearnerConfig:
     recall: RecallMode = "prototypes+exemplars"
     split_test: Literal["none", "bic"] = "none"
     split_min: int = 6
+    consolidation: Literal["none", "end"] = "none"
+    consolidation_penalty: float = 2.0
     seed: int = 0
     dtype: str = "float64"
 
@@ -265,6 +273,8 @@ class LearnerConfig:
         if self.split_test != "none" and self.split_min < 2 * self.min_cluster_exemplars:
             raise ValueError(f"split_min must be >= 2 * min_cluster_exemplars = {2 * self.min_cluster_exemplars} "
                              f"(each half of a split keeps min_cluster_exemplars), got {self.split_min!r}")
+        if not _is_real(self.consolidation_penalty) or not self.consolidation_penalty > 0:
+            raise ValueError(f"consolidation_penalty must be a finite number > 0, got {self.consolidation_penalty!r}")
         if not _is_int(self.seed):
             raise ValueError(f"seed must be an int, got {self.seed!r}")
 

@@ -64,6 +64,9 @@ def _learn(stream, **kw) -> tuple[RBCIL, SimulatedTeacher]:
     ("recall", "exemplars"), ("recall", "Prototypes"), ("recall", None), ("recall", 1), ("recall", ("prototypes",)),
     ("split_test", "split"), ("split_test", None), ("split_test", True),
     ("split_min", 0), ("split_min", 2.5), ("split_min", "6"), ("split_min", True),
+    ("consolidation", "bic"), ("consolidation", None), ("consolidation", True),
+    ("consolidation_penalty", 0.0), ("consolidation_penalty", -2.0), ("consolidation_penalty", float("nan")),
+    ("consolidation_penalty", float("inf")), ("consolidation_penalty", "2"), ("consolidation_penalty", True),
 ])
 def test_bad_option_values_are_rejected_naming_the_option(name, bad):
     with pytest.raises(ValueError, match=name):
@@ -340,6 +343,112 @@ def test_split_replaces_an_impure_prototype_by_its_pure_halves_and_merge_undoes_
     assert len(after) < n_before
     assert all(len({t % 2 for t in p.members}) == 1 for p in after)  # still pure
     assert {20, 22, 24} <= {t for p in after for t in p.members}
+
+
+def _concept_with(learner: RBCIL, groups: list[list[torch.Tensor]], steps: list[list[int]]) -> tuple[int, list]:
+    """A concept whose perceptual prototypes encode ``groups`` (learning steps ``steps``)."""
+    mem = learner.memory
+    y = learner._new_concept(groups[0][0], torch.zeros(3, 4), 0)
+    protos = []
+    for seqs, members in zip(groups, steps):
+        p = Prototype(mem.new_model_id(), y, "perceptual", learner._fit_groups([seqs])[0], step=max(members))
+        p.sequences, p.n_encoded, p.members = list(seqs), len(seqs), list(members)
+        mem.ltm.add(p)
+        protos.append(p)
+    learner._refresh_ll_min(protos)
+    return y, protos
+
+
+def test_consolidation_regroups_mixed_and_duplicate_prototypes_into_one_pure_prototype_per_variant():
+    g = torch.Generator().manual_seed(7)
+    circles = [_demo("circle", 36, g) for _ in range(8)]
+    strokes = [_demo("stroke", 36, g) for _ in range(8)]
+    learner = _learner_that_perceived(circles + strokes)
+    # an impure prototype (circles at even steps, strokes at odd), and a circle and a stroke prototype of 3 each
+    mixed = [s for pair in zip(circles[:5], strokes[:5]) for s in pair]
+    y, protos = _concept_with(learner, [mixed, circles[5:], strokes[5:]],
+                              [list(range(10)), [10, 12, 14], [11, 13, 15]])
+    version = learner.memory.version
+    learner._score(circles[0])  # caches the line-1 bank of the prototypes before
+    assert learner.consolidate() == {y: (3, 2)}
+    after = learner.memory.ltm.perceptual(y)
+    assert len(after) == 2 and not {p.id for p in protos} & {p.id for p in after}
+    assert sorted(t for p in after for t in p.members) == list(range(16))  # the members are partitioned
+    for p in after:
+        assert len({t % 2 for t in p.members}) == 1, p.members  # pure: all circles or all strokes
+        assert p.members == sorted(p.members) and len(p.sequences) == p.n_encoded == len(p.members)
+        assert p.ll_min is not None
+    assert learner.memory.version > version
+    scores = learner._score(circles[0])  # line 1 now scores the consolidated prototypes
+    assert set(scores) == {p.ref for p in learner.memory.ltm}
+    assert learner.consolidate() == {}  # a consolidated concept is left as it is
+
+
+def test_consolidation_leaves_pure_prototypes_and_those_over_the_reservoir_alone_and_undoes_a_failure():
+    g = torch.Generator().manual_seed(8)
+    circles = [_demo("circle", 36, g) for _ in range(6)]
+    strokes = [_demo("stroke", 36, g) for _ in range(6)]
+    learner = _learner_that_perceived(circles + strokes)
+    y, protos = _concept_with(learner, [circles, strokes], [[0, 2, 4, 6, 8, 10], [1, 3, 5, 7, 9, 11]])
+    assert learner.consolidate() == {}
+    assert [p.id for p in learner.memory.ltm.perceptual(y)] == [p.id for p in protos]
+    # a prototype that encodes more than it stores (over the reservoir) cannot be re-partitioned: left out
+    mixed = [s for pair in zip(circles, strokes) for s in pair]
+    z, (sampled,) = _concept_with(learner, [mixed], [list(range(20, 32))])
+    sampled.n_encoded, sampled.members = 40, list(range(20, 60))
+    assert learner.consolidate() == {}
+    assert learner.memory.ltm.perceptual(z) == [sampled]
+    # a failure half-way leaves the memory as it was
+    sampled.n_encoded, sampled.members = 12, list(range(20, 32))
+    before = {p.id: (list(p.members), p.model) for p in learner.memory.ltm.perceptual()}
+    calls = []
+
+    def failing(groups, *args, **kw):
+        calls.append(len(groups))
+        if len(calls) > 2:
+            raise RuntimeError("interrupted")
+        return RBCIL._fit_groups(learner, groups, *args, **kw)
+
+    learner._fit_groups = failing
+    with pytest.raises(RuntimeError, match="interrupted"):
+        learner.consolidate()
+    assert {p.id: (list(p.members), p.model) for p in learner.memory.ltm.perceptual()} == before
+    del learner._fit_groups
+    assert learner.consolidate() == {z: (1, 2)}
+
+
+def test_consolidation_at_the_end_of_a_stream_by_the_fold_runners_and_after_save_and_load(tmp_path):
+    from cimodel.experiments.lightning import ConceptLearningModule
+    from cimodel.experiments.protocol import learn_stream
+
+    stream = _stream({"arc": "A", "circle": "B", "stroke": "B"}, n=10, seed=1, noise=0.05)
+    xs, ys, variant_at = [x for x, _, _ in stream], [c for _, c, _ in stream], [v for _, _, v in stream]
+    kw = dict(n_states=N_STATES, seed=0, num_th=2, min_cluster_exemplars=2)  # the real-data modalities' sizes
+    plain = RBCIL(2, **kw)
+    learn_stream(plain, xs, ys, teacher=SimulatedTeacher())
+    learner = RBCIL(2, **kw, consolidation="end")
+    learn_stream(learner, xs, ys, teacher=SimulatedTeacher())
+    by_concept = {}
+    for p in learner.memory.ltm.perceptual():
+        assert len({variant_at[t] for t in p.members}) == 1  # every prototype pure
+        by_concept.setdefault(p.concept, []).append(p)
+    assert sorted(len(v) for v in by_concept.values()) == [1, 2]  # one per variant: arc; circle and stroke
+    assert plain.memory.n_perceptual > learner.memory.n_perceptual == 3  # the stream alone made more
+    path = str(tmp_path / "consolidated.pt")
+    learner.save(path)
+    again = RBCIL.load(path)
+    assert again.config.consolidation == "end" and again.memory.n_perceptual == learner.memory.n_perceptual
+    # the Lightning loop's end of training consolidates when the config says so, and only then
+    stepwise = RBCIL(2, **kw, consolidation="end")
+    teacher = SimulatedTeacher()
+    for x, c in zip(xs, ys):
+        stepwise.observe(x, teacher.judging(c))
+    n_plain, n_stepwise = plain.memory.n_perceptual, stepwise.memory.n_perceptual
+    ConceptLearningModule(plain).on_train_end()
+    assert plain.memory.n_perceptual == n_plain
+    ConceptLearningModule(stepwise, teacher=teacher).on_train_end()
+    assert stepwise.memory.n_perceptual < n_stepwise
+    assert all(len({variant_at[t] for t in p.members}) == 1 for p in stepwise.memory.ltm.perceptual())
 
 
 def test_split_test_in_a_stream_keeps_variants_apart_and_survives_save_and_load(tmp_path):

@@ -277,6 +277,12 @@ class ConceptLearningModule(L.LightningModule):
         self.log("train/mean_first_reward", float(rec.first_reward), on_step=False, on_epoch=True, batch_size=1)
         return None
 
+    def on_train_end(self) -> None:
+        """``LearnerConfig.consolidation="end"``: the stream is learnt, so the learner consolidates
+        (:meth:`~cimodel.learners.base.ConceptLearner.consolidate`)."""
+        if self.learner.config.consolidation == "end":
+            self.learner.consolidate()
+
     def on_test_epoch_start(self) -> None:
         self.test_true, self.test_predicted, self.test_index = [], [], []
 

@@ -153,7 +153,9 @@ def learn_stream(learner: ConceptLearner, sequences: Sequence[torch.Tensor], lab
                  teacher: SimulatedTeacher | None = None, effects: Sequence[Any] | None = None,
                  actions: Sequence[torch.Tensor] | None = None,
                  on_step: Callable[[int, int], None] | None = None) -> list[StepRecord]:
-    """:func:`teach` every demonstration in order; returns the records of the steps that were learnt."""
+    """:func:`teach` every demonstration in order, then, with ``LearnerConfig.consolidation="end"``, let the learner
+    consolidate (:meth:`~cimodel.learners.base.ConceptLearner.consolidate`); returns the records of the steps that
+    were learnt."""
     n = len(sequences)
     records = []
     for step, (x, y) in enumerate(zip(sequences, labels)):
@@ -163,6 +165,8 @@ def learn_stream(learner: ConceptLearner, sequences: Sequence[torch.Tensor], lab
             records.append(rec)
         if on_step is not None:
             on_step(step, n)
+    if learner.config.consolidation == "end":
+        learner.consolidate()
     return records
 
 

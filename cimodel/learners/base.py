@@ -49,6 +49,12 @@ defaults are what measured best on real recordings (FSDD speech and $1 stylus ge
   apart. The test makes the $1 prototypes purer (share pure 0.60-0.69 -> 0.78-0.90) but more numerous, with
   the same accuracy there on average. It costs FSDD with four speakers 0.021 and takes 1.7x the paper's time per
   demonstration (benchmarks/README.md, "A split test").
+* ``consolidation``: ``"none"`` (paper: the prototypes stay as the stream left them) or ``"end"``: when a stream
+  ends, the fold runners call :meth:`ConceptLearner.consolidate`. It re-clusters the stored sequences of each
+  concept's perceptual prototypes at once into the BIC-chosen mixture of HMMs (penalty x
+  ``consolidation_penalty``; :mod:`cimodel.learners.consolidation`). Every FSDD concept then ends within one
+  prototype of its variants, and the ARI against the variants doubles. FSDD accuracy moves -0.020 to +0.027, and
+  its time is 1.96x the paper's (benchmarks/README.md, "Consolidation when the stream ends").
 * ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
   re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
 
@@ -72,6 +78,7 @@ from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.records import StepOutcome, StepRecord
+from cimodel.learners.consolidation import EXTRA_CLUSTERS, mixture_partition, same_partition
 from cimodel.learners.splitting import SPLIT_GROWTH, bic_split, merge_delta_bic
 from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
                             element_problem)
@@ -222,13 +229,19 @@ class ConceptLearner:
         return GaussianHMM(**self.config.hmm_kwargs(), seed=self._next_seed())
 
     def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]],
-                    weights: Sequence[Sequence[float] | None] | None = None) -> list[GaussianHMM]:
+                    weights: Sequence[Sequence[float] | None] | None = None, *,
+                    start: Sequence[GaussianHMM] | None = None, n_iter: int | None = None) -> list[GaussianHMM]:
         """Train one fresh HMM per group of sequences in ONE batched ``fit_models`` call (Baum-Welch), each
-        sequence with its weight (default 1), covariances then shrunk toward the noise prior."""
+        sequence with its weight (default 1), covariances then shrunk toward the noise prior. ``start``: begin each
+        fit from a copy of that model's parameters instead (a warm start; the models given are not changed).
+        ``n_iter``: at most this many Baum-Welch iterations (default: the config's)."""
         if not groups:
             return []
-        models = [self._new_hmm() for _ in groups]
-        fitted = list(fit_models(models, [list(g) for g in groups], None if weights is None else list(weights)))
+        if start is not None and len(start) != len(groups):
+            raise ValueError(f"{len(start)} start models for {len(groups)} groups")
+        models = [self._new_hmm() for _ in groups] if start is None else [m.clone() for m in start]
+        fitted = list(fit_models(models, [list(g) for g in groups], None if weights is None else list(weights),
+                                 n_iter=n_iter, init=start is None))
         return [self._shrink(m) for m in fitted]
 
     def _perceive(self, x: torch.Tensor) -> None:
@@ -603,6 +616,48 @@ class ConceptLearner:
             mem.touch()  # every change bumps the version that keys the scoring banks
             fresh.add(p.id)
             merges += 1
+
+    def consolidate(self) -> dict[int, tuple[int, int]]:
+        """Consolidation (:mod:`cimodel.learners.consolidation`; ``LearnerConfig.consolidation="end"`` has the fold
+        runners call it when a stream ends): the sequences stored by each concept's perceptual prototypes are
+        re-clustered at once into the mixture of HMMs that BIC prefers (penalty ``consolidation_penalty``, k up to
+        the concept's prototypes + 2, clusters of ``min_cluster_exemplars`` or more), and the prototypes are
+        replaced by its clusters when the partition changes. Prototypes that no longer store every demonstration
+        they encode (over ``reservoir``) are left as they are. One transaction: if anything fails, the memory is
+        unchanged.
+
+        Returns:
+            ``{concept id: (perceptual prototypes re-clustered, prototypes made)}`` for each concept it changed.
+        """
+        changed: dict[int, tuple[int, int]] = {}
+        mem, c = self.memory, self.config
+        with self._step():
+            for y in sorted({p.concept for p in mem.ltm.perceptual()}):
+                protos = [p for p in sorted(mem.ltm.perceptual(y), key=lambda p: p.id) if _stores_all(p)]
+                seqs = [s for p in protos for s in p.sequences]
+                members = [t for p in protos for t in p.members]
+                current = [j for j, p in enumerate(protos) for _ in p.sequences]
+                if len(seqs) < 2 * c.min_cluster_exemplars:
+                    continue
+                res = mixture_partition(seqs, self._fit_groups, self._next_seed(), k_max=len(protos) + EXTRA_CLUSTERS,
+                                        penalty=c.consolidation_penalty, min_size=c.min_cluster_exemplars,
+                                        current=current)
+                if res is None or same_partition(res.labels, current):
+                    continue
+                for p in protos:
+                    mem.ltm.remove(p.id)
+                made = []
+                for k, model in enumerate(res.models):
+                    idx = sorted((i for i, lab in enumerate(res.labels) if lab == k), key=lambda i: members[i])
+                    q = Prototype(mem.new_model_id(), y, "perceptual", model, step=max(members[i] for i in idx))
+                    self._encode_all(q, [seqs[i] for i in idx], len(idx), [members[i] for i in idx])
+                    mem.ltm.add(q)
+                    made.append(q)
+                self._refresh_ll_min(made)
+                changed[y] = (len(protos), len(made))
+            if changed:
+                mem.touch()  # the version that keys the scoring banks
+        return changed
 
     def _encode_all(self, p: Prototype, seqs: Sequence[torch.Tensor], n: int, steps: Sequence[int]) -> None:
         """A new prototype encoding ``n`` demonstrations, ``seqs`` those that stand for them (a merge's

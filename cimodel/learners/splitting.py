@@ -29,7 +29,8 @@ import torch
 
 from cimodel.hmm import HMMBank
 
-__all__ = ["SplitResult", "bic_split", "merge_delta_bic", "sequence_summary", "k_means", "two_means", "SUMMARY_POINTS",
+__all__ = ["SplitResult", "bic_split", "merge_delta_bic", "sequence_summary", "k_means", "two_means", "hard_em",
+           "classification_ll", "groups_of", "SUMMARY_POINTS",
            "KMEANS_RESTARTS", "HARD_EM_ROUNDS", "SPLIT_GROWTH"]
 
 SUMMARY_POINTS = 16
@@ -43,8 +44,10 @@ SPLIT_GROWTH = 1.5
 factor since the last test point (``split_min``, x1.5, x1.5^2, ...): a few tests per prototype, not one per
 absorption."""
 
-Fit = Callable[[Sequence[Sequence[torch.Tensor]]], list[Any]]
-"""Fits one fresh HMM per group of sequences, in one batched call (the learner's ``_fit_groups``)."""
+Fit = Callable[..., list[Any]]
+"""Fits one fresh HMM per group of sequences, in one batched call (the learner's ``_fit_groups``); with
+``start=models`` it begins each fit from a copy of those models instead (:func:`hard_em`'s ``warm``), with
+``n_iter=N`` it runs at most N Baum-Welch iterations."""
 
 
 @dataclass
@@ -94,8 +97,58 @@ def two_means(x: np.ndarray, seed: int, restarts: int = KMEANS_RESTARTS, iters: 
     return k_means(x, 2, seed, restarts, iters)
 
 
-def _halves(seqs: Sequence[torch.Tensor], labels: np.ndarray) -> list[list[torch.Tensor]]:
-    return [[s for s, lab in zip(seqs, labels) if lab == k] for k in range(2)]
+def groups_of(seqs: Sequence[torch.Tensor], labels: Sequence[int] | np.ndarray, k: int) -> list[list[torch.Tensor]]:
+    """The sequences of each of the ``k`` clusters that ``labels`` assigns."""
+    return [[s for s, lab in zip(seqs, labels) if lab == j] for j in range(k)]
+
+
+def hard_em(seqs: Sequence[torch.Tensor], starts: Sequence[np.ndarray], models: Sequence[list[Any]], fit: Fit,
+            min_size: int, rounds: int = HARD_EM_ROUNDS, warm: bool = False,
+            n_iter: int | None = None) -> list[tuple[np.ndarray, list[Any], torch.Tensor]]:
+    """Hard EM of mixtures of HMMs, one per start, run in lockstep so that each round scores every start's HMMs in
+    one bank call and refits them in one batched ``fit`` call. Start i is the partition ``starts[i]`` with
+    ``models[i]`` (one HMM per cluster) fitted on it. Each round every sequence moves to the HMM of its mixture that
+    explains it best and the HMMs are refitted, up to ``rounds`` times. A start stops when nothing moves, or when a
+    move would leave a cluster with fewer than ``min_size`` sequences; it then keeps its last partition. ``warm``:
+    each refit starts from the cluster's HMM of the round before (``fit(groups, start=models)``), not afresh;
+    ``n_iter``: at most this many Baum-Welch iterations per refit (``fit(groups, n_iter=...)``). Returns, per
+    start, the labels, the HMMs and their log-likelihoods ``[len(seqs), k]`` (float64)."""
+    labels = [np.asarray(s) for s in starts]
+    models = [list(m) for m in models]
+    lls: list[torch.Tensor] = [torch.empty(0)] * len(labels)
+    active = list(range(len(labels)))
+    with torch.no_grad():
+        for r in range(rounds + 1):
+            ll_all = HMMBank([m for i in active for m in models[i]]).log_likelihood(seqs).to(torch.float64)
+            refit, col = [], 0
+            for i in active:
+                k = len(models[i])
+                lls[i], col = ll_all[:, col:col + k], col + k
+                moved = lls[i].argmax(1).numpy()
+                if r == rounds or (moved == labels[i]).all() or np.bincount(moved, minlength=k).min() < min_size:
+                    continue  # done; a too-small cluster keeps the last partition whose clusters are large enough
+                labels[i] = moved
+                refit.append(i)
+            if not refit:
+                break
+            groups = [g for i in refit for g in groups_of(seqs, labels[i], len(models[i]))]
+            kw: dict[str, Any] = {} if n_iter is None else {"n_iter": n_iter}
+            if warm:
+                kw["start"] = [m for i in refit for m in models[i]]
+            fitted = iter(fit(groups, **kw))
+            for i in refit:
+                models[i] = [next(fitted) for _ in models[i]]
+            active = refit
+    return [(labels[i], models[i], lls[i]) for i in range(len(labels))]
+
+
+def classification_ll(ll: torch.Tensor, labels: np.ndarray) -> float:
+    """The classification log-likelihood of a hard partition: each sequence's log-likelihood under its cluster's
+    HMM (``ll`` ``[n, k]``) plus the log mixing proportions, sum over clusters of n_j log(n_j / n)."""
+    counts = np.bincount(labels, minlength=ll.shape[1])
+    idx = torch.as_tensor(labels)
+    return float(ll[torch.arange(len(labels)), idx].sum()) + float(sum(c * math.log(c / len(labels))
+                                                                        for c in counts if c))
 
 
 def bic_split(seqs: Sequence[torch.Tensor], fit: Fit, seed: int, min_size: int = 2) -> SplitResult | None:
@@ -108,24 +161,14 @@ def bic_split(seqs: Sequence[torch.Tensor], fit: Fit, seed: int, min_size: int =
     labels = two_means(np.stack([sequence_summary(s) for s in seqs]), seed)
     if labels is None or np.bincount(labels, minlength=2).min() < min_size:
         return None
-    one, *two = fit([seqs, *_halves(seqs, labels)])
+    one, *two = fit([seqs, *groups_of(seqs, labels, 2)])
+    ((labels, two, ll_two),) = hard_em(seqs, [labels], [two], fit, min_size)
     with torch.no_grad():
-        for _ in range(HARD_EM_ROUNDS):
-            moved = HMMBank(two).log_likelihood(seqs).argmax(1).numpy()
-            if (moved == labels).all():
-                break
-            if np.bincount(moved, minlength=2).min() < min_size:
-                break  # keep the last split whose halves are both large enough
-            labels = moved
-            two = fit(_halves(seqs, labels))
-        ll_two = HMMBank(two).log_likelihood(seqs).to(torch.float64)
         ll_one = one.log_likelihood(seqs).to(torch.float64)
-    counts = np.bincount(labels, minlength=2)
-    idx = torch.as_tensor(labels)
-    mix = float(ll_two[torch.arange(len(seqs)), idx].sum()) + float(sum(c * math.log(c / len(seqs)) for c in counts))
     n_frames = sum(int(s.shape[0]) for s in seqs)
     k = one.n_free_parameters(one.params)
-    return SplitResult([int(v) for v in labels], list(two), _delta_bic(float(ll_one.sum()), mix, k, n_frames))
+    return SplitResult([int(v) for v in labels], list(two),
+                       _delta_bic(float(ll_one.sum()), classification_ll(ll_two, labels), k, n_frames))
 
 
 def _delta_bic(ll_one: float, ll_two: float, k: int, n_frames: int) -> float:
