@@ -135,8 +135,8 @@ class LearnerConfig:
             (:func:`cimodel.experiments.protocol.learn_stream`, the Lightning module's ``on_train_end``) call
             ``learner.consolidate()``, which re-clusters each concept's perceptual prototypes at once into the
             mixture of HMMs that BIC prefers (:mod:`cimodel.learners.consolidation`).
-        consolidation_penalty: the scale of that BIC's Schwarz penalty (> 0; 2 measured best on real recordings:
-            1 splits a concept by speaker or writer, 3 merges its variants).
+        consolidation_penalty: the scale of that BIC's Schwarz penalty (> 0). 2 measured best on the $1 gestures,
+            where 1.5 splits a concept by writer and 3 merges its variants; the auditory modality uses 1.5.
         recall: the models recognition scores (Sec. IV-D, eqs. 2-3; :data:`RECALL_MODES`) when ``recognize`` /
             ``recognize_batch`` and the experiments get no explicit ``using``: ``"prototypes"`` (all LTM
             prototypes, the paper), ``"perceptual"`` (perceptual prototypes only) or ``"prototypes+exemplars"``

@@ -433,6 +433,9 @@ def test_consolidation_at_the_end_of_a_stream_by_the_fold_runners_and_after_save
         assert len({variant_at[t] for t in p.members}) == 1  # every prototype pure
         by_concept.setdefault(p.concept, []).append(p)
     assert sorted(len(v) for v in by_concept.values()) == [1, 2]  # one per variant: arc; circle and stroke
+    # speech re-clusters at 1.5x the Schwarz penalty, the gestures at LearnerConfig's 2x (benchmarks/README.md)
+    assert modalities.get("auditory").config().consolidation_penalty == 1.5
+    assert modalities.get("visual").config().consolidation_penalty == LearnerConfig(2).consolidation_penalty == 2.0
     assert plain.memory.n_perceptual > learner.memory.n_perceptual == 3  # the stream alone made more
     path = str(tmp_path / "consolidated.pt")
     learner.save(path)

@@ -52,9 +52,10 @@ defaults are what measured best on real recordings (FSDD speech and $1 stylus ge
 * ``consolidation``: ``"none"`` (paper: the prototypes stay as the stream left them) or ``"end"``: when a stream
   ends, the fold runners call :meth:`ConceptLearner.consolidate`. It re-clusters the stored sequences of each
   concept's perceptual prototypes at once into the BIC-chosen mixture of HMMs (penalty x
-  ``consolidation_penalty``; :mod:`cimodel.learners.consolidation`). Every FSDD concept then ends within one
-  prototype of its variants, and the ARI against the variants doubles. FSDD accuracy moves -0.020 to +0.027, and
-  its time is 1.96x the paper's (benchmarks/README.md, "Consolidation when the stream ends").
+  ``consolidation_penalty``, 1.5 for speech; :mod:`cimodel.learners.consolidation`). 87-100 % of the FSDD
+  concepts then end within one prototype of their variants, and the ARI against the variants doubles. FSDD
+  accuracy moves -0.012 to +0.031, and its time is 1.96x the paper's (benchmarks/README.md, "Consolidation when
+  the stream ends").
 * ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
   re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
 
@@ -76,9 +77,9 @@ from cimodel.config import LearnerConfig, check_recall_mode
 from cimodel.distance import symmetric_distance_matrix
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models, validate_sequences
 from cimodel.hmm.serialization import atomic_save, load_checked
+from cimodel.learners.consolidation import EXTRA_CLUSTERS, mixture_partition, same_partition
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.records import StepOutcome, StepRecord
-from cimodel.learners.consolidation import EXTRA_CLUSTERS, mixture_partition, same_partition
 from cimodel.learners.splitting import SPLIT_GROWTH, bic_split, merge_delta_bic
 from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
                             element_problem)
