@@ -22,7 +22,6 @@ The number of variants bounds the search only. One torch thread.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -41,6 +40,7 @@ from scipy.cluster.hierarchy import fcluster, linkage  # noqa: E402
 from scipy.spatial.distance import squareform  # noqa: E402
 
 from cimodel.clustering import adjusted_rand_index  # noqa: E402
+from cimodel.learners.consolidation import mixture_bic  # noqa: E402
 from cimodel.learners.rbcil import RBCIL  # noqa: E402
 from cimodel.learners.splitting import (  # noqa: E402
     classification_ll, groups_of, hard_em, k_means, sequence_summary)
@@ -110,7 +110,7 @@ def concept_mixtures(split: rd.Split, fold: int, penalties: list[float]) -> list
                             **structure(t_labels, truth, nv, nv)}
             row["oracle_k"] = structure(fits[nv][0], truth, nv, nv)
         for pen in penalties:
-            bic = {k: -2 * cll + pen * (k * p + k - 1) * math.log(n_frames) for k, (_lab, cll, p) in fits.items()}
+            bic = {k: mixture_bic(cll, k, p, n_frames, pen) for k, (_lab, cll, p) in fits.items()}
             k = min(bic, key=bic.get)
             row[f"bic x{pen:g}"] = structure(fits[k][0], truth, k, nv)
         rows.append(row)

@@ -36,7 +36,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 
 from cimodel.learners.splitting import Fit, classification_ll, groups_of, hard_em, k_means, sequence_summary
 
-__all__ = ["MixturePartition", "mixture_partition", "same_partition", "EXTRA_CLUSTERS"]
+__all__ = ["MixturePartition", "mixture_partition", "mixture_bic", "same_partition", "EXTRA_CLUSTERS"]
 
 KMEANS_STARTS = 3
 """Seeds of the k-means start (each the best of ``splitting.KMEANS_RESTARTS`` restarts)."""
@@ -99,8 +99,7 @@ def mixture_partition(seqs: Sequence[torch.Tensor], fit: Fit, seed: int, *, k_ma
         runs = hard_em(seqs, starts, [[next(first) for _ in range(k)] for _ in starts], fit, min_size, warm=True,
                        n_iter=SEARCH_ITER)
         cll, labels, models = max(((classification_ll(ll, lab), lab, m) for lab, m, ll in runs), key=lambda r: r[0])
-        p = models[0].n_free_parameters(models[0].params)
-        bic = -2.0 * cll + float(penalty) * (k * p + k - 1) * math.log(n_frames)
+        bic = mixture_bic(cll, k, models[0].n_free_parameters(models[0].params), n_frames, penalty)
         if best is None or bic < best.bic:
             best, worse = MixturePartition([int(v) for v in labels], list(models), bic), 0
         else:
@@ -110,6 +109,12 @@ def mixture_partition(seqs: Sequence[torch.Tensor], fit: Fit, seed: int, *, k_ma
     if best is not None:  # the chosen partition's HMMs, trained to the config's n_iter / tol from the search's
         best.models = fit(groups_of(seqs, best.labels, len(best.models)), start=best.models)
     return best
+
+
+def mixture_bic(cll: float, k: int, n_params: int, n_frames: int, penalty: float = 1.0) -> float:
+    """BIC of a k-HMM mixture with classification log-likelihood ``cll``, ``n_params`` free parameters per HMM
+    (k - 1 more for the mixing proportions), the Schwarz penalty over ``n_frames`` frames scaled by ``penalty``."""
+    return -2.0 * cll + float(penalty) * (k * n_params + k - 1) * math.log(n_frames)
 
 
 def same_partition(a: Sequence[int], b: Sequence[int]) -> bool:
