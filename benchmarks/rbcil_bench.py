@@ -276,8 +276,8 @@ def _real_streams():
 def before_after(seed: int, repeats: int) -> None:
     """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
     issue 10, and for speech its four MFCCs), of today's defaults, and of the defaults with
-    ``consolidation="end"`` (its one consolidation counted in), on the same streams, best of ``repeats``, one
-    thread; ratio after/before."""
+    ``consolidation="end"`` (its one consolidation counted in), on the same streams, best of ``repeats`` (the arms
+    interleaved), one thread; ratio after/before."""
     from cimodel.config import LearnerConfig
     from cimodel.experiments.protocol import learn_stream
     from cimodel.learners import RBCIL, SimulatedTeacher
@@ -291,15 +291,14 @@ def before_after(seed: int, repeats: int) -> None:
     for name, readings, ys in streams:
         c, xs = readings["defaults"]
         readings["consolidation"] = (c.replace(consolidation="end"), xs)  # learn_stream consolidates at the end
-        best = {}
-        for label, (c, xs) in readings.items():
-            times = []
-            for _ in range(repeats):
+        times: dict[str, list[float]] = defaultdict(list)
+        for _ in range(repeats):  # the arms interleaved, so that a drift of the machine's speed hits them alike
+            for label, (c, xs) in readings.items():
                 learner = RBCIL(c)
                 c0 = time.process_time()
                 learn_stream(learner, xs, ys, teacher=SimulatedTeacher())
-                times.append((time.process_time() - c0) / len(xs))
-            best[label] = min(times)
+                times[label].append((time.process_time() - c0) / len(xs))
+        best = {label: min(t) for label, t in times.items()}
         ref = best["paper reading"]
         print(f"{name:24s} paper reading {1e3 * ref:6.1f} ms/demo, defaults {1e3 * best['defaults']:6.1f} ms/demo "
               f"(CPU, best of {repeats}): ratio {best['defaults'] / ref:.2f} (target <= 1.5); with "

@@ -181,3 +181,30 @@ def test_a_model_fitted_in_a_batch_keeps_and_saves_only_its_own_statistics(tmp_p
     assert (tmp_path / "batch.pt").stat().st_size < 1.2 * (tmp_path / "alone.pt").stat().st_size
     a, b = batch[0].statistics_.to_dict(), batch[1].statistics_.to_dict()
     assert all(a[k].untyped_storage().data_ptr() != b[k].untyped_storage().data_ptr() for k in a)
+
+
+# ------------------------------------------------------------------ clone: a deep copy without nn.Module's generic one
+@pytest.mark.parametrize("cov", ["diag", "full"])
+def test_clone_is_an_independent_copy_like_deepcopy(cov):
+    import copy
+
+    m = _fitted(cov)
+    m.means.grad = torch.ones_like(m.means)
+    x = torch.randn(20, 2, dtype=torch.float64)
+    c, d = m.clone(), copy.deepcopy(m)
+    assert type(c) is type(m) and set(c.__dict__) == set(d.__dict__)
+    for (name, a), b, e in zip(m.state_dict().items(), c.state_dict().values(), d.state_dict().values()):
+        assert torch.equal(a, b) and torch.equal(b, e) and a.data_ptr() != b.data_ptr(), name
+    assert isinstance(c.means, torch.nn.Parameter) and c.means.requires_grad == m.means.requires_grad
+    assert torch.equal(c.means.grad, m.means.grad) and c.means.grad.data_ptr() != m.means.grad.data_ptr()
+    for k, v in m.statistics_.to_dict().items():
+        w = c.statistics_.to_dict()[k]
+        assert torch.equal(v, w) and v.data_ptr() != w.data_ptr(), k
+    assert c.monitor_ is not m.monitor_ and c._set == m._set and c._set is not m._set
+    assert torch.equal(c.log_likelihood(x), m.log_likelihood(x))
+    before = _params(m)
+    c.absorb(x + 3.0)  # changing the copy leaves the original as it was
+    c.means.data.add_(1.0)
+    for a, b in zip(before, _params(m)):
+        np.testing.assert_array_equal(a, b)
+    assert torch.equal(m.log_likelihood(x), d.log_likelihood(x))

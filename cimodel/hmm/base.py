@@ -16,6 +16,7 @@ import functools
 import math
 import numbers
 import os
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any, BinaryIO, ClassVar
 
@@ -550,7 +551,27 @@ class BaseHMM(nn.Module):
         """An independent deep copy (the stacked-parameter cache is not copied: the copy rebuilds it)."""
         cache, self._stacked_cache = getattr(self, "_stacked_cache", None), None
         try:
-            return copy.deepcopy(self)
+            # the tensors copied directly, seeded into deepcopy's memo (aliases stay aliases): a generic deepcopy
+            # of an nn.Module is 2-3x slower, and the learner's transactional steps clone every model they update
+            memo: dict[int, Any] = {}
+            for t in self._parameters.values():
+                if t is not None:
+                    p = memo[id(t)] = nn.Parameter(t.detach().clone(), requires_grad=t.requires_grad)
+                    if t.grad is not None:
+                        p.grad = t.grad.detach().clone()
+            for t in self._buffers.values():
+                if t is not None:
+                    memo[id(t)] = t.detach().clone()
+            stats = self.__dict__.get("_stats")
+            if stats is not None:
+                for t in vars(stats).values():
+                    if isinstance(t, Tensor) and id(t) not in memo:
+                        memo[id(t)] = t.detach().clone()
+            out = object.__new__(type(self))  # what deepcopy does for an nn.Module, without its generic dispatch
+            memo[id(self)] = out
+            out.__dict__.update({k: v if type(v) in _IMMUTABLE else OrderedDict() if type(v) is OrderedDict and not v
+                                 else copy.deepcopy(v, memo) for k, v in self.__dict__.items()})
+            return out
         finally:
             self._stacked_cache = cache
 
@@ -639,6 +660,7 @@ class BaseHMM(nn.Module):
                 f"n_sequences={self.n_sequences_:g}")
 
 
+_IMMUTABLE = frozenset({int, float, bool, str, type(None)})
 _PLAIN_TYPES = frozenset({int, float, bool, str, type(None), set, ConvergenceMonitor, SufficientStatistics})
 _NO_NAMES: dict = {}
 
