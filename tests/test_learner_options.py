@@ -12,6 +12,7 @@ from cimodel import LearnerConfig
 from cimodel.clustering import adjusted_rand_index
 from cimodel.config import PAPER_READING
 from cimodel.learners import RBCIL, SimulatedTeacher
+from cimodel.learners import consolidation
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.splitting import bic_split, k_means, merge_delta_bic, two_means
 from cimodel.memory import Prototype
@@ -382,6 +383,27 @@ def test_consolidation_regroups_mixed_and_duplicate_prototypes_into_one_pure_pro
     scores = learner._score(circles[0])  # line 1 now scores the consolidated prototypes
     assert set(scores) == {p.ref for p in learner.memory.ltm}
     assert learner.consolidate() == {}  # a consolidated concept is left as it is
+
+
+def test_consolidation_search_merges_down_out_of_a_partition_hard_em_cannot_leave():
+    g = torch.Generator().manual_seed(1)
+    small = [_demo("circle", 36, g) for _ in range(6)]
+    large = [_demo("circle", 36, g) * 1.3 for _ in range(6)]  # the same variant, another "speaker"
+    strokes = [_demo("stroke", 36, g) for _ in range(6)]
+    seqs = small + large + strokes
+    learner = _learner_that_perceived(seqs)
+    stuck = np.array([0] * 6 + [1] * 12)  # the large circles kept with the strokes
+    truth = np.array([0] * 12 + [1] * 6)
+    fits = {2: consolidation._search(seqs, [stuck], 2, learner._fit_groups, 2),
+            3: consolidation._search(seqs, [np.repeat([0, 1, 2], 6)], 3, learner._fit_groups, 2)}
+    assert consolidation.same_partition(fits[2][1].tolist(), stuck.tolist())  # hard EM does not leave it
+    cll_stuck = fits[2][0]
+    consolidation.merge_down(seqs, fits, learner._fit_groups, 2)
+    assert consolidation.same_partition(fits[2][1].tolist(), truth.tolist())  # both circles merged from k = 3
+    assert fits[2][0] > cll_stuck + 100
+    kept = fits[2][1].copy()
+    consolidation.merge_down(seqs, fits, learner._fit_groups, 2)  # nothing better left: unchanged
+    assert np.array_equal(fits[2][1], kept)
 
 
 def test_consolidation_leaves_pure_prototypes_and_those_over_the_reservoir_alone_and_undoes_a_failure():

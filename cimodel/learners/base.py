@@ -54,8 +54,8 @@ defaults are what measured best on real recordings (FSDD speech and $1 stylus ge
   concept's perceptual prototypes at once into the BIC-chosen mixture of HMMs (penalty x
   ``consolidation_penalty``, 1.5 for speech; :mod:`cimodel.learners.consolidation`). 87-100 % of the FSDD
   concepts then end within one prototype of their variants, and the ARI against the variants doubles. FSDD
-  accuracy moves -0.012 to +0.031, and its time is 1.96x the paper's (benchmarks/README.md, "Consolidation when
-  the stream ends").
+  accuracy moves -0.013 to +0.041, and its time is 2.1-2.3x the paper's (benchmarks/README.md, "Consolidation when
+  the stream ends", "The search's downward pass").
 * ``update_mode``: ``"overweight"`` (absorb x into the stored sufficient statistics, the paper's over-weighting
   re-estimation) or ``"retrain"`` (Baum-Welch on all the prototype's sequences).
 
