@@ -45,7 +45,7 @@ __all__ = ["MixturePartition", "mixture_partition", "merge_down", "mixture_bic",
 
 KMEANS_STARTS = 1
 """Seeds of the k-means start (each the best of ``splitting.KMEANS_RESTARTS`` restarts). One since the downward
-pass: three cost a third more time for no better structure (``benchmarks/README.md``, "The search's downward
+pass: three cost about a fifth more time for no better structure (``benchmarks/README.md``, "The search's downward
 pass")."""
 SEARCH_ITER = 5
 """Baum-Welch iterations of each fit during the search (starts and hard-EM refits, warm-started); the chosen
