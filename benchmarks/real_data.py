@@ -41,7 +41,6 @@ One torch thread (``torch.set_num_threads(1)``).
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import sys
 import time
@@ -60,7 +59,7 @@ from cimodel.experiments.data import Dataset, Fold  # noqa: E402
 from cimodel.experiments.dollar1 import default_dollar1_folder, load_dollar1  # noqa: E402
 from cimodel.experiments.fsdd import default_fsdd_folder, load_fsdd, select_paper_counts  # noqa: E402
 import modalities  # noqa: E402
-from cimodel.config import PAPER_READING, LearnerConfig  # noqa: E402
+from cimodel.config import PAPER_READING, LearnerConfig, parse_settings  # noqa: E402
 from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E402
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
@@ -399,17 +398,6 @@ def plot_wm(curves: dict[str, dict[str, list[dict[str, Any]]]], path: Path) -> N
 
 
 # ------------------------------------------------------------------------------------------------ CLI
-def _parse_kv(items: list[str]) -> dict[str, Any]:
-    out = {}
-    for it in items:
-        k, _, v = it.partition("=")
-        try:
-            out[k] = ast.literal_eval(v)
-        except (ValueError, SyntaxError):
-            out[k] = v
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--splits", default=",".join(SPLITS), help=f"comma-separated, from {SPLITS}")
@@ -433,7 +421,10 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown splits {unknown}; known: {SPLITS}")
     folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else ([0, 1] if args.quick else None)
-    options = {**(PAPER_READING if args.paper else {}), **_parse_kv(args.option)}
+    try:
+        options = {**(PAPER_READING if args.paper else {}), **parse_settings(args.option)}
+    except ValueError as exc:
+        ap.error(f"--option: {exc}")
     print(f"real-data study: splits {names}, folds {'all' if folds is None else [f + 1 for f in folds]}, "
           f"learner settings over the modality defaults {options}, 1 torch thread", flush=True)
     dist_fold = folds[0] if folds else 0  # the fold of the eq. 19 distance plot: the first one chosen

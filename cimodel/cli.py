@@ -12,6 +12,7 @@ from typing import Callable, NoReturn
 import torch
 
 import modalities
+from cimodel.config import parse_settings
 from cimodel.experiments.data import DataError
 from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
@@ -54,12 +55,17 @@ def _data_folder(value: str | None, what: str) -> Path | str | None:
 
 
 def _config(args: argparse.Namespace, **parts) -> ReproduceConfig:
+    try:
+        overrides = parse_settings(args.settings)
+    except ValueError as exc:
+        raise ReproduceConfigError(f"--set: {exc}") from exc
     torch.set_num_threads(args.threads)
     jobs = default_jobs(args.threads) if args.jobs is None else args.jobs
     return ReproduceConfig(out=Path(args.out), fsdd=_data_folder(args.fsdd, "FSDD"),
                            dollar1=_data_folder(getattr(args, "dollar1", "none"), "$1 unistroke"), k=args.folds,
                            seed=args.seed, compare_without_cp=not args.no_compare, baselines=not args.no_baselines,
-                           finetune=not args.no_finetune, faces_dir=_folder(args.faces, "faces"), jobs=jobs, **parts)
+                           finetune=not args.no_finetune, faces_dir=_folder(args.faces, "faces"), jobs=jobs,
+                           overrides=overrides, **parts)
 
 
 def _run_and_report(cfg: ReproduceConfig, quiet: bool) -> int:
@@ -251,6 +257,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    "one per CPU available; the results do not depend on it)")
     p.add_argument("--plugin", action="append", default=[], metavar="FILE.py|MODULE",
                    help="import this first (e.g. a file that calls modalities.register); repeatable")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
+                   help="a LearnerConfig setting over every modality's defaults, e.g. --set consolidation=end or "
+                        "--set k_cutoff=0.7 (repeatable; the run's metrics.json records them)")
     p.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
     p.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
     p.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")

@@ -13,17 +13,18 @@ choices where it does not (left-right topology with jumps of one state, diagonal
 """
 from __future__ import annotations
 
+import ast
 import dataclasses
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, Sequence
 
 import torch
 
 from cimodel.hmm.records import MAX_FEATURES, MAX_ITER, MAX_STATES
 
-__all__ = ["LearnerConfig", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING", "RecallMode",
+__all__ = ["LearnerConfig", "parse_settings", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING", "RecallMode",
            "RECALL_MODES", "check_recall_mode"]
 
 DTYPES: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
@@ -292,3 +293,33 @@ class LearnerConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain values of every setting (what a learner file stores)."""
         return dataclasses.asdict(self)
+
+
+def parse_settings(items: Sequence[str]) -> dict[str, Any]:
+    """``NAME=VALUE`` strings (``--set`` on the command line, ``--option`` of the benchmarks) as
+    :class:`LearnerConfig` overrides: each value read as a Python literal (``0.7``, ``True``, ``None``), else kept as
+    text (``consolidation=end``). The values are checked where the overrides meet a modality's defaults
+    (``modalities.get(name).config(**overrides)``).
+
+    Raises:
+        ValueError: an item that is not ``NAME=VALUE``, a name that is no setting (or ``n_features``, which the
+            modality's features fix), or a name given twice.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(f"learner setting {item!r} is not NAME=VALUE (e.g. consolidation=end)")
+        if name == "n_features":
+            raise ValueError("n_features cannot be set: each modality's features fix it")
+        if name not in LearnerConfig.field_names():
+            raise ValueError(f"unknown learner setting {name!r}; LearnerConfig has "
+                             f"{[n for n in LearnerConfig.field_names() if n != 'n_features']}")
+        if name in out:
+            raise ValueError(f"learner setting {name!r} given twice")
+        try:
+            out[name] = ast.literal_eval(text.strip())
+        except (ValueError, SyntaxError):
+            out[name] = text.strip()
+    return out

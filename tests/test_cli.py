@@ -56,6 +56,13 @@ MISTAKES = {
     "fsdd folder without recordings": lambda f, o: ["reproduce", "--out", str(o), "--fsdd", str(o.parent)],
     "unknown option": lambda f, o: ["reproduce", "--out", str(o), "--bogus", "3"],
     "demo states 0": lambda f, o: ["demo", "--states", "0"],
+    "learner setting without a value": lambda f, o: ["reproduce", "--out", str(o), "--set", "k_cutoff"],
+    "unknown learner setting": lambda f, o: ["run", "scenario2", "--out", str(o), "--set", "kcutoff=0.7"],
+    "learner setting out of range": lambda f, o: ["reproduce", "--out", str(o), "--set", "n_states=0"],
+    "learner setting of a wrong kind": lambda f, o: ["reproduce", "--out", str(o), "--set", "consolidation=maybe"],
+    "learner setting the features fix": lambda f, o: ["reproduce", "--out", str(o), "--set", "n_features=3"],
+    "learner setting given twice": lambda f, o: ["reproduce", "--out", str(o), "--set", "num_th=2", "--set",
+                                                 "num_th=3"],
 }
 
 
@@ -129,3 +136,18 @@ def test_new_run_replaces_the_old_one_entirely(tmp_path):
     assert files["notes.txt"] == b"the user's own file"  # files that are not the run's are left alone
     assert all(Path(f).exists() and Path(f).parent.parent == out for f in rep.figures)
     assert [p.name for p in out.iterdir() if p.name.startswith(".")] == []
+
+
+def test_learner_settings_on_the_command_line_reach_the_run(monkeypatch, tmp_path):
+    seen = {}
+
+    def capture(cfg, progress):
+        seen["cfg"] = cfg
+        raise KeyboardInterrupt  # stop before computing anything
+
+    monkeypatch.setattr(cli, "reproduce", capture)
+    assert run_cli(["run", "scenario1", "--modality", "visual", "--out", str(tmp_path / "o"), "--set",
+                    "consolidation=end", "--set", "k_cutoff=0.7", "--set", "reservoir=None"]) == 130
+    assert seen["cfg"].overrides == {"consolidation": "end", "k_cutoff": 0.7, "reservoir": None}
+    assert reproduce_module._settings(seen["cfg"], "visual").consolidation == "end"
+    assert reproduce_module._settings(seen["cfg"], "auditory").k_cutoff == 0.7

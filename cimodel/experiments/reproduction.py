@@ -87,6 +87,11 @@ class ReproduceConfig:
         if wanted == ("auditory",) and fsdd is None:
             raise ReproduceConfigError("the auditory modality needs an FSDD folder (--fsdd FOLDER)"
                                        + ("; none at ../shared/data/fsdd" if self.fsdd == AUTO else ""))
+        for name in perception:  # every learner setting over every modality's defaults, before anything runs
+            try:
+                modalities.get(name).config(**self.overrides)
+            except (TypeError, ValueError) as exc:
+                raise ReproduceConfigError(f"learner settings {self.overrides} over the {name} modality's: {exc}") from exc
         if (self.folder is None) != (self.folder_modality is None):
             raise ReproduceConfigError("a folder run needs both the folder (--data DIR) and its modality (--modality)")
         if self.folder_modality is not None and self.folder_modality not in perception:
