@@ -66,12 +66,23 @@ MISTAKES = {
 }
 
 
+SAYS = {  # what the error line must name, where argparse's own "unrecognized arguments" would not do
+    "learner setting without a value": "'k_cutoff' is not NAME=VALUE",
+    "unknown learner setting": "unknown learner setting 'kcutoff'",
+    "learner setting out of range": "n_states must be a positive int",
+    "learner setting of a wrong kind": "consolidation='maybe'",
+    "learner setting the features fix": "n_features cannot be set",
+    "learner setting given twice": "'num_th' given twice",
+}
+
+
 @pytest.mark.parametrize("case", list(MISTAKES))
 def test_user_mistakes_end_in_one_error_line_and_status_2(tmp_path, capsys, no_compute, case):
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
     assert run_cli(MISTAKES[case](a_file, tmp_path / "out")) == 2
-    one_error_line(capsys)
+    line = one_error_line(capsys)
+    assert SAYS.get(case, "") in line
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
