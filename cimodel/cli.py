@@ -259,7 +259,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="import this first (e.g. a file that calls modalities.register); repeatable")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", dest="settings",
                    help="a LearnerConfig setting over every modality's defaults, e.g. --set consolidation=end or "
-                        "--set k_cutoff=0.7 (repeatable; the run's metrics.json records them)")
+                        "--set k_cutoff=0.7 (repeatable; report.md and metrics.json record them)")
     p.add_argument("--no-compare", action="store_true", help="skip the run without conceptual prototypes")
     p.add_argument("--no-baselines", action="store_true", help="skip the batch baselines")
     p.add_argument("--no-finetune", action="store_true", help="skip the discriminative fine-tuning run")

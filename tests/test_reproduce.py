@@ -43,6 +43,8 @@ def test_small_reproduction_writes_report_figures_and_metrics(small_run):
     s2 = metrics["scenario2"]["scenario2"]
     assert s2["test_accuracy_mean"] > 0.5  # four concepts
     assert "| visual | " in report and "0.9235" in report  # the paper's number beside ours
+    assert metrics["config"]["overrides"] == SMALL  # the run's own learner settings, in both
+    assert "(`--set`): `n_states=4`, `covariance_type=diag`." in report
     for f in rep.figures:
         assert Path(f).exists() and Path(f).stat().st_size > 1000
     names = {Path(f).name for f in rep.figures}

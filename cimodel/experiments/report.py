@@ -327,6 +327,9 @@ def write_report(rep: Reproduction, out: Path, cfg: ReproduceConfig) -> None:
     lines = ["# cimodel reproduction report", "",
              "Conceptual imitation learning (Hajimirsadeghi, Ahmadabadi & Araabi): our runs beside the paper's numbers.",
              ""]
+    if cfg.overrides:  # the run's own learner settings (--set), so that its numbers are read as such
+        lines += ["Learner settings over every modality's defaults (`--set`): "
+                  + ", ".join(f"`{k}={v}`" for k, v in cfg.overrides.items()) + ".", ""]
     real = _real_rows(rep)
     real_exps = [e for e in (rep.experiments.get("auditory"), *rep.dollar1.values(), *rep.folder.values())
                  if e is not None]
