@@ -249,6 +249,15 @@ def test_noise_prior_shrinks_one_demonstration_exemplars_and_is_saved(tmp_path):
     n = plain.statistics_.post.reshape(-1)
     expected = (n[:, None, None] * plain.covariance_matrices() + 10.0 * sigma0) / (n[:, None, None] + 10.0)
     assert torch.allclose(shrunk.covariance_matrices(), expected, atol=1e-8)
+    # diagonal models are shrunk in their raw form: bit for bit what the covars_ setter makes of the same formula
+    plain = RBCIL(2, n_states=N_STATES, covariance_prior=0.0)._fit_groups([[xs[0]]])[0]
+    fast, ref = plain.clone(), plain.clone()
+    shrink_covariances_(fast, 10.0, sigma0)
+    n = plain.statistics_.post.reshape(-1)
+    ref.covars_ = ((n[:, None] * plain.variances() + 10.0 * torch.diagonal(sigma0)) / (n[:, None] + 10.0)
+                   ).clamp_min(plain.min_covar)
+    assert plain.covariance_type == "diag" and not torch.equal(fast.cov_raw, plain.cov_raw)
+    assert torch.equal(fast.cov_raw, ref.cov_raw)
     learner, _ = _learn(_stream({"arc": "A", "stroke": "B"}, n=5), seed=0)
     assert learner.noise.frames > 0
     path = tmp_path / "m.pt"

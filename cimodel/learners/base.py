@@ -80,6 +80,7 @@ from cimodel.hmm.serialization import atomic_save, load_checked
 from cimodel.learners.consolidation import EXTRA_CLUSTERS, mixture_partition, same_partition
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.records import StepOutcome, StepRecord
+from cimodel.learners.scores import ExemplarScores
 from cimodel.learners.splitting import SPLIT_GROWTH, bic_split, merge_delta_bic
 from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
                             element_problem)
@@ -138,6 +139,7 @@ class ConceptLearner:
         self.noise = NoiseStatistics(self.n_features)
         self._seed_counter = 0
         self._bank_cache: tuple[int, str, HMMBank] | None = None
+        self._exemplar_scores = ExemplarScores()  # reabsorb's pairs (exemplar, perceptual prototype) scored before
         self._in_step = False  # a learning step is running (steps cannot nest)
 
     # ------------------------------------------------------------------ small helpers
@@ -359,8 +361,10 @@ class ConceptLearner:
             bank = HMMBank([r[2] for r in refs])
             self._bank_cache = (*key, bank)
         with torch.no_grad():
-            ll = bank.log_likelihood([x]).to(torch.float64)[0]
-        return {r[0]: (r[1], float(v)) for r, v in zip(refs, ll.tolist())}
+            ll = bank.log_likelihood([x]).to(torch.float64)[0].tolist()
+        if self.config.reabsorb:
+            self._exemplar_scores.line1(x, ((r[0].id, r[2], v) for r, v in zip(refs, ll) if r[0].kind == "perceptual"))
+        return {r[0]: (r[1], v) for r, v in zip(refs, ll)}
 
     def _ranking(self, scores: Scores) -> list[RankedConcept]:
         """Concepts in the order Alg. 1 line 1 (repeated via line 19) tries them: by their best model's
@@ -463,22 +467,28 @@ class ConceptLearner:
 
     def _reabsorb(self, y: int) -> int:
         """``reabsorb``: lines 7-8 again for concept y's WM exemplars against its current perceptual prototypes
-        (each to its best one, the same test as line 7), in one bank call; returns how many left WM."""
+        (each to its best one, the same test as line 7); returns how many left WM. The pairs scored before are
+        not scored again (:class:`~cimodel.learners.scores.ExemplarScores`), and the conceptual prototype (the
+        competitive test) only for the exemplars that clear ll_min."""
         mem = self.memory
         percs = sorted(mem.ltm.perceptual(y), key=lambda p: p.id)
         exemplars = sorted(mem.wm.of_concept(y), key=lambda e: e.id)
         if not percs or not exemplars:
             return 0
+        self._exemplar_scores.forget(e.id for e in mem.wm)
+        ll = self._exemplar_scores.matrix(exemplars, percs)
+        best = [(e, percs[k], float(ll[i, k])) for i, (e, k) in enumerate(zip(exemplars, torch.argmax(ll, 1).tolist()))]
+        passing = [(e, p, v) for e, p, v in best if self._absorbs(p, v, None, int(e.sequence.shape[0]))]
         conceptual = mem.ltm.conceptual(y) if self.config.conceptual_prototypes else None
-        models = [p.model for p in percs] + ([conceptual.model] if conceptual is not None else [])
-        with torch.no_grad():
-            ll = HMMBank(models).log_likelihood([e.sequence for e in exemplars]).to(torch.float64)
+        ll_conc: list[float | None] = [None] * len(passing)
+        if conceptual is not None and passing:
+            with torch.no_grad():
+                ll_conc = HMMBank([conceptual.model]).log_likelihood(
+                    [e.sequence for e, _, _ in passing]).to(torch.float64)[:, 0].tolist()
         moves: dict[int, tuple[Prototype, list[Exemplar]]] = {}
-        for e, row in zip(exemplars, ll):
-            k = int(torch.argmax(row[:len(percs)]))
-            ll_conc = float(row[-1]) if conceptual is not None else None
-            if self._absorbs(percs[k], float(row[k]), ll_conc, int(e.sequence.shape[0])):
-                moves.setdefault(percs[k].id, (percs[k], []))[1].append(e)
+        for (e, p, v), lc in zip(passing, ll_conc):
+            if self._absorbs(p, v, lc, int(e.sequence.shape[0])):
+                moves.setdefault(p.id, (p, []))[1].append(e)
         for p, es in moves.values():
             for e in es:
                 mem.wm.remove(e.id)

@@ -94,11 +94,13 @@ def shrink_covariances_(model: GaussianHMM, tau: float, sigma0: torch.Tensor | N
         return model
     n = stats.post.reshape(-1).to(torch.float64)  # [K]
     s0 = sigma0.to(torch.float64)
-    if model.covariance_type == "diag":
-        cov = model.variances().to(torch.float64)
+    if model.covariance_type == "diag":  # in the raw form (log variances) directly: what covars_ would set
+        cov = torch.exp(model.cov_raw).to(torch.float64)
         new = (n[:, None] * cov + tau * torch.diagonal(s0)) / (n[:, None] + tau)
-    else:
-        cov = model.covariance_matrices().to(torch.float64)
-        new = (n[:, None, None] * cov + tau * s0) / (n[:, None, None] + tau)
+        model.cov_raw.copy_(torch.log(floor_covariances(new, "diag", model.min_covar).to(model.dtype)))
+        model._set.add("c")
+        return model
+    cov = model.covariance_matrices().to(torch.float64)
+    new = (n[:, None, None] * cov + tau * s0) / (n[:, None, None] + tau)
     model.covars_ = floor_covariances(new, model.covariance_type, model.min_covar).to(model.dtype)
     return model
