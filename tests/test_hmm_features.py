@@ -80,6 +80,41 @@ def test_one_em_step_equals_hmmlearn_with_and_without_map_priors(cov, prior):
 
 
 @pytest.mark.parametrize("cov", COV_TYPES)
+def test_neutral_priors_leave_out_the_prior_terms_with_the_same_numbers(monkeypatch, cov):
+    """hmmlearn's priors that change nothing (Dirichlet 1, no mean prior, covars_prior 0): the M-steps skip their
+    terms; every fitted parameter is equal bit for bit to what the full MAP formulas give."""
+    from dataclasses import replace
+
+    import cimodel.hmm.params as params
+
+    g = torch.Generator().manual_seed(4)
+    groups = [[torch.randn(int(torch.randint(25, 60, (1,), generator=g)), 3, dtype=torch.float64, generator=g) * (1 + i)
+               + i for _ in range(1 + i)] for i in range(3)]
+
+    def fitted() -> list[GaussianHMM]:
+        models = [GaussianHMM(4, 3, cov, "left-right" if i % 2 else "ergodic", n_iter=8, tol=-np.inf, seed=i)
+                  for i in range(3)]
+        return fit_models(models, groups)
+
+    fast = fitted()
+    scalar = params._scalar_priors
+    seen = []
+
+    def general(*a, **k):
+        p = scalar(*a, **k)
+        seen.append(p.neutral)
+        return replace(p, neutral=False)
+
+    monkeypatch.setattr(params, "_scalar_priors", general)
+    slow = fitted()
+    assert seen == [True]
+    for a, b in zip(fast, slow):
+        for name, t in a.named_parameters():
+            assert torch.equal(t, dict(b.named_parameters())[name]), name
+        assert a.monitor_.history == b.monitor_.history
+
+
+@pytest.mark.parametrize("cov", COV_TYPES)
 def test_covariance_types_fit_sample_save_load(tmp_path, cov):
     h = hmmlearn_model(cov)
     xs = [torch.tensor(x) for x in data(h, n=4)]

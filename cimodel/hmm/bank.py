@@ -74,6 +74,8 @@ class HMMBank(nn.Module):
         models = list(self.models)
         if differentiable and torch.is_grad_enabled():
             return type(models[0]).stack(models, differentiable=True)
+        if len(models) == 1:  # the model's own stacked form, kept by the model across banks
+            return models[0].stacked()
         key = version_key(models)
         if key is None or self._cache is None or self._cache[0] != key:
             self._cache = (key, type(models[0]).stack(models))
