@@ -51,6 +51,11 @@ def test_covariance_types_score_like_hmmlearn_single_and_bank(cov):
     with torch.no_grad():
         bank = HMMBank([m, other]).log_likelihood([torch.tensor(x) for x in xs])
     np.testing.assert_allclose(bank[:, 0].numpy(), want, atol=1e-8)
+    # a bank of one model scores with the model's own cached stacked form (not stacked again)
+    one = HMMBank([m])
+    assert one.stacked() is m.stacked()
+    with torch.no_grad():
+        np.testing.assert_allclose(one.log_likelihood([torch.tensor(x) for x in xs])[:, 0].numpy(), want, atol=1e-8)
 
 
 @pytest.mark.parametrize("cov", COV_TYPES)
@@ -77,41 +82,6 @@ def test_one_em_step_equals_hmmlearn_with_and_without_map_priors(cov, prior):
         np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), atol=1e-9, err_msg=name)
     np.testing.assert_allclose(ours.covars_, hl_covars(ref), atol=1e-9)
     np.testing.assert_allclose(ours.monitor_.history, list(ref.monitor_.history), atol=1e-8)
-
-
-@pytest.mark.parametrize("cov", COV_TYPES)
-def test_neutral_priors_leave_out_the_prior_terms_with_the_same_numbers(monkeypatch, cov):
-    """hmmlearn's priors that change nothing (Dirichlet 1, no mean prior, covars_prior 0): the M-steps skip their
-    terms; every fitted parameter is equal bit for bit to what the full MAP formulas give."""
-    from dataclasses import replace
-
-    import cimodel.hmm.params as params
-
-    g = torch.Generator().manual_seed(4)
-    groups = [[torch.randn(int(torch.randint(25, 60, (1,), generator=g)), 3, dtype=torch.float64, generator=g) * (1 + i)
-               + i for _ in range(1 + i)] for i in range(3)]
-
-    def fitted() -> list[GaussianHMM]:
-        models = [GaussianHMM(4, 3, cov, "left-right" if i % 2 else "ergodic", n_iter=8, tol=-np.inf, seed=i)
-                  for i in range(3)]
-        return fit_models(models, groups)
-
-    fast = fitted()
-    scalar = params._scalar_priors
-    seen = []
-
-    def general(*a, **k):
-        p = scalar(*a, **k)
-        seen.append(p.neutral)
-        return replace(p, neutral=False)
-
-    monkeypatch.setattr(params, "_scalar_priors", general)
-    slow = fitted()
-    assert seen == [True]
-    for a, b in zip(fast, slow):
-        for name, t in a.named_parameters():
-            assert torch.equal(t, dict(b.named_parameters())[name]), name
-        assert a.monitor_.history == b.monitor_.history
 
 
 @pytest.mark.parametrize("cov", COV_TYPES)

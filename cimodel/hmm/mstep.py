@@ -32,10 +32,6 @@ class Priors:
         covars: prior scale: ``[M, K, D]`` (spherical/diag), ``[M, K, D, D]`` (full), ``[M, D, D]`` (tied);
             covars_weight ``[M, K]``. Mixture emissions use hmmlearn's GMMHMM shapes instead.
         weights: ``[M, K, C]`` Dirichlet concentration of mixture weights (mixture emissions only).
-        neutral: every prior is one that changes nothing (Dirichlet 1, ``means_weight`` 0, ``covars_prior`` 0,
-            ``covars_weight`` at most 1, or ``D`` for matrices: the engine's defaults): the MAP formulas are then
-            the maximum-likelihood ones, and the M-steps leave out their prior terms, which are exact zeros (the
-            same numbers; a diagonal Gaussian M-step takes 26 tensor operations instead of 38).
     """
 
     startprob: Tensor
@@ -45,7 +41,6 @@ class Priors:
     covars: Tensor
     covars_weight: Tensor
     weights: Tensor | None = None
-    neutral: bool = False
 
 
 class ModelMask:
@@ -96,11 +91,11 @@ def keep(mask: ModelMask, new: Tensor, old: Tensor) -> Tensor:
     return torch.where(mask.tensor.reshape(-1, *([1] * (new.dim() - 1))), new, old)
 
 
-def _dirichlet_map(counts: Tensor, prior: Tensor, mask: Tensor, previous_log: Tensor, flat: bool = False) -> Tensor:
+def _dirichlet_map(counts: Tensor, prior: Tensor, mask: Tensor, previous_log: Tensor) -> Tensor:
     """log of ``max(prior - 1 + counts, 0)`` normalised over the last axis (hmmlearn), zero off ``mask``; rows
-    without mass keep ``previous_log``. ``flat``: the prior is 1 everywhere (its term is left out)."""
+    without mass keep ``previous_log``."""
     eps = 1e-300 if counts.dtype == torch.float64 else 1e-30
-    num = torch.clamp(counts if flat else prior - 1.0 + counts, min=0.0) * mask
+    num = torch.clamp(prior - 1.0 + counts, min=0.0) * mask
     total = num.sum(-1, keepdim=True)
     # the log of the allowed entries only: log(0) of the structural zeros is a slow path of torch.log (4x)
     log_p = torch.where(mask, torch.log(torch.where(mask, num / total.clamp_min(eps), 1.0)), float("-inf"))
@@ -110,8 +105,8 @@ def _dirichlet_map(counts: Tensor, prior: Tensor, mask: Tensor, previous_log: Te
 def transition_m_step(stats: SufficientStatistics, log_startprob: Tensor, log_transmat: Tensor, start_mask: Tensor,
                       trans_mask: Tensor, priors: Priors, update: Update) -> tuple[Tensor, Tensor]:
     """Re-estimated ``log pi [M, K]`` and ``log A [M, K, K]`` (Dirichlet MAP, structural zeros kept)."""
-    log_start = _dirichlet_map(stats.start, priors.startprob, start_mask, log_startprob, priors.neutral)
-    log_trans = _dirichlet_map(stats.trans, priors.transmat, trans_mask, log_transmat, priors.neutral)
+    log_start = _dirichlet_map(stats.start, priors.startprob, start_mask, log_startprob)
+    log_trans = _dirichlet_map(stats.trans, priors.transmat, trans_mask, log_transmat)
     return keep(update.s, log_start, log_startprob), keep(update.t, log_trans, log_transmat)
 
 
@@ -134,23 +129,16 @@ def gaussian_m_step(stats: SufficientStatistics, means_old: Tensor, covars_old: 
     seen = post > 1e-10
     mw = priors.means_weight  # [M, K]
     mu0_c = priors.means - c  # prior means about the centre
-    if priors.neutral:  # maximum likelihood: the prior terms below are exact zeros
-        mu_c = stats.obs / post.clamp_min(1e-300).unsqueeze(-1)
-    else:
-        mu_c = (mw.unsqueeze(-1) * mu0_c + stats.obs) / (mw + post).clamp_min(1e-300).unsqueeze(-1)
+    mu_c = (mw.unsqueeze(-1) * mu0_c + stats.obs) / (mw + post).clamp_min(1e-300).unsqueeze(-1)
     means = keep(update.m, torch.where(seen.unsqueeze(-1), mu_c + c, means_old), means_old)
     mu_c = means - c  # the means the covariances are taken about (new, or frozen)
     diff = mu_c - mu0_c  # mu - mu0
     cw = priors.covars_weight  # [M, K]
     if not cov.is_full(covariance_type):
-        c_n = stats.obs2 if priors.neutral else mw.unsqueeze(-1) * diff * diff + stats.obs2
-        c_n = c_n - 2 * mu_c * stats.obs + mu_c * mu_c * post.unsqueeze(-1)
-        if priors.neutral:
-            new = c_n / torch.clamp(post.unsqueeze(-1), min=1e-5)
-        else:
-            c_d = torch.clamp(cw - 1.0, min=0.0).unsqueeze(-1) + post.unsqueeze(-1)
-            new = (priors.covars + c_n) / torch.clamp(c_d, min=1e-5)
-        new = torch.where(seen.unsqueeze(-1), cov.tie(new, None, None, covariance_type), covars_old)
+        c_n = mw.unsqueeze(-1) * diff * diff + stats.obs2 - 2 * mu_c * stats.obs + mu_c * mu_c * post.unsqueeze(-1)
+        c_d = torch.clamp(cw - 1.0, min=0.0).unsqueeze(-1) + post.unsqueeze(-1)
+        new = cov.tie((priors.covars + c_n) / torch.clamp(c_d, min=1e-5), None, None, covariance_type)
+        new = torch.where(seen.unsqueeze(-1), new, covars_old)
     else:
         outer = stats.obs.unsqueeze(-1) * mu_c.unsqueeze(-2)
         c_n = (mw[..., None, None] * diff.unsqueeze(-1) * diff.unsqueeze(-2) + stats.obs2 - outer

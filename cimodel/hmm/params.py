@@ -457,10 +457,7 @@ def _scalar_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: An
         t = torch.tensor([float(v) for v in vals], dtype=dtype, device=device)
         return t.reshape(M, *([1] * len(shape))).expand(M, *shape)
 
-    start, trans, _means, mw, covars, cw = values
-    neutral = (all(v == 1 for v in start + trans) and all(v == 0 for v in mw + covars)
-               and all(v <= (D if cov.is_full(ct) else 1) for v in cw))
-    return Priors(**{n: stacked(v, sh) for n, v, sh in zip(names, values, shapes)}, neutral=neutral)
+    return Priors(**{n: stacked(v, sh) for n, v, sh in zip(names, values, shapes)})
 
 
 def version_key(models: Sequence[Any]) -> tuple | None:
