@@ -3,6 +3,7 @@ the paper's settings (10 states, K_cutoff 0.5, Num_th 3), on one CPU thread.
 
     .venv/bin/python benchmarks/rbcil_bench.py [--variants] [--profile] [--seed 0]
     .venv/bin/python benchmarks/rbcil_bench.py --before-after [--repeats 3]   # time per demo, paper vs defaults
+    .venv/bin/python benchmarks/rbcil_bench.py --before-after --splits fsdd-mixed,dollar1-mixed  # every fold
     .venv/bin/python benchmarks/rbcil_bench.py --long 10000 [--long-paper 2000]  # flat cost (issue 11 item 11)
 
 Prints the wall time, where it went (scoring / exemplar & prototype fitting / distance matrix / clustering),
@@ -253,44 +254,54 @@ def compare(n_seeds: int) -> None:
               f"(of which holding two variants {mixed})")
 
 
-def _real_streams():
-    """One training stream of each held-out-size real split (fold 1 of fsdd-2spk-A and dollar1-3wr-A of
-    benchmarks/real_data.py), when ../shared/data is present, read both ways: (name, {"paper reading": (config,
-    sequences), "defaults": (config, sequences)}, labels). The paper's reading perceives speech as MFCC c0..c3
-    (``modalities.paper_modality``), the defaults as c0..c9 with deltas."""
+def _real_streams(names=("fsdd-2spk-A", "dollar1-3wr-A"), every_fold: bool = False):
+    """Training streams of real splits of benchmarks/real_data.py (by default fold 1 of fsdd-2spk-A and
+    dollar1-3wr-A; ``every_fold``: each fold), when ../shared/data is present, read both ways: (name, {"paper
+    reading": (config, sequences), "defaults": (config, sequences)}, labels). The paper's reading perceives speech as
+    MFCC c0..c3 (``modalities.paper_modality``), the defaults as c0..c9 with deltas."""
     from real_data import build_split
 
     out, cache = [], {}
-    for name in ("fsdd-2spk-A", "dollar1-3wr-A"):
+    for name in names:
         try:
             readings = {label: build_split(name, cache, paper=paper)
                         for label, paper in (("paper reading", True), ("defaults", False))}
         except SystemExit:
             continue
-        train = readings["defaults"].folds[0].train
-        out.append((name, {label: (sp.config(), [sp.features[i] for i in train]) for label, sp in readings.items()},
-                    [readings["defaults"].dataset[i].concept for i in train]))
+        folds = readings["defaults"].folds
+        for k, fold in enumerate(folds if every_fold else folds[:1]):
+            out.append((f"{name} fold {k + 1}" if every_fold else name,
+                        {label: (sp.config(), [sp.features[i] for i in fold.train]) for label, sp in readings.items()},
+                        [readings["defaults"].dataset[i].concept for i in fold.train]))
     return out
 
 
-def before_after(seed: int, repeats: int) -> None:
+def before_after(seed: int, repeats: int, splits: list[str] | None = None) -> None:
     """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
     issue 10, and for speech its four MFCCs), of today's defaults, and of the defaults with
     ``consolidation="end"`` (its one consolidation counted in), on the same streams, best of ``repeats`` (the arms
-    interleaved), one thread; ratio after/before."""
+    interleaved), one thread; ratio after/before. ``splits``: instead, every fold of these real_data.py splits,
+    the paper's reading and the defaults only, with each split's ratio of the summed times."""
     from cimodel.config import LearnerConfig
     from cimodel.experiments.protocol import learn_stream
     from cimodel.learners import RBCIL, SimulatedTeacher
 
-    syn = make_stream(seed)
-    xs = [x for x, _, _ in syn]
-    cfg = LearnerConfig(2, seed=seed)
-    streams = [("synthetic signs (210)", {"paper reading": (LearnerConfig.paper(cfg), xs), "defaults": (cfg, xs)},
-                [c for _, c, _ in syn])]
-    streams += _real_streams()
+    if splits:
+        streams = _real_streams(splits, every_fold=True)
+        if not streams:
+            raise SystemExit(f"none of {splits} could be read (is ../shared/data there?)")
+    else:
+        syn = make_stream(seed)
+        xs = [x for x, _, _ in syn]
+        cfg = LearnerConfig(2, seed=seed)
+        streams = [("synthetic signs (210)", {"paper reading": (LearnerConfig.paper(cfg), xs),
+                                              "defaults": (cfg, xs)}, [c for _, c, _ in syn])]
+        streams += _real_streams()
+    per_split: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     for name, readings, ys in streams:
         c, xs = readings["defaults"]
-        readings["consolidation"] = (c.replace(consolidation="end"), xs)  # learn_stream consolidates at the end
+        if not splits:
+            readings["consolidation"] = (c.replace(consolidation="end"), xs)  # learn_stream consolidates at the end
         times: dict[str, list[float]] = defaultdict(list)
         for _ in range(repeats):  # the arms interleaved, so that a drift of the machine's speed hits them alike
             for label, (c, xs) in readings.items():
@@ -300,10 +311,17 @@ def before_after(seed: int, repeats: int) -> None:
                 times[label].append((time.process_time() - c0) / len(xs))
         best = {label: min(t) for label, t in times.items()}
         ref = best["paper reading"]
-        print(f"{name:24s} paper reading {1e3 * ref:6.1f} ms/demo, defaults {1e3 * best['defaults']:6.1f} ms/demo "
-              f"(CPU, best of {repeats}): ratio {best['defaults'] / ref:.2f} (target <= 1.5); with "
-              f"consolidation=\"end\" {1e3 * best['consolidation']:6.1f} ms/demo, ratio {best['consolidation'] / ref:.2f}",
-              flush=True)
+        line = (f"{name:24s} paper reading {1e3 * ref:6.1f} ms/demo, defaults {1e3 * best['defaults']:6.1f} ms/demo "
+                f"(CPU, best of {repeats}): ratio {best['defaults'] / ref:.2f} (target <= 1.5)")
+        if "consolidation" in best:
+            line += (f"; with consolidation=\"end\" {1e3 * best['consolidation']:6.1f} ms/demo, ratio "
+                     f"{best['consolidation'] / ref:.2f}")
+        print(line, flush=True)
+        for label in ("paper reading", "defaults"):
+            per_split[name.rsplit(" fold ", 1)[0]][label] += best[label] * len(xs)
+    if splits:
+        for name, t in per_split.items():
+            print(f"{name:24s} all folds: ratio {t['defaults'] / t['paper reading']:.2f} (target <= 1.5)")
 
 
 def main() -> None:
@@ -318,6 +336,9 @@ def main() -> None:
                     help="time per demonstration, the paper's literal reading against today's defaults, on the "
                          "synthetic stream and (with ../shared/data) one real FSDD and one $1 stream")
     ap.add_argument("--repeats", type=int, default=3, help="--before-after: best of this many passes")
+    ap.add_argument("--splits", default="",
+                    help="--before-after on every fold of these comma-separated real_data.py splits instead "
+                         "(e.g. fsdd-mixed,fsdd-speaker-out,fsdd-2spk-A,fsdd-2spk-B)")
     ap.add_argument("--long", type=int, default=0, metavar="N",
                     help="a stream of N demonstrations over 20 concepts: time per demonstration and resident "
                          "memory at 10^2, 10^3, 10^4 (issue 11 item 11); --long-paper also runs the paper reading")
@@ -326,7 +347,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.before_after:
-        before_after(args.seed, args.repeats)
+        before_after(args.seed, args.repeats, [n for n in args.splits.split(",") if n] or None)
         return
     if args.long:
         from cimodel.config import PAPER_READING
