@@ -58,6 +58,13 @@ def test_kept_scores_equal_fresh_ones_and_only_new_pairs_are_scored(monkeypatch)
     assert _CountingBank.pairs == before + 2 and torch.equal(got, _fresh([exemplars[0], again], protos))
     assert set(cache._rows) == {10, 14}
 
+    # a model changed in place (by hand: a learning step never does it) is scored again
+    with torch.no_grad():
+        protos[0].model.means.add_(0.25)
+    before = _CountingBank.pairs
+    got = cache.matrix([exemplars[0], again], protos)
+    assert _CountingBank.pairs == before + 2 and torch.equal(got, _fresh([exemplars[0], again], protos))
+
 
 def test_in_a_stream_every_kept_score_is_the_fresh_one_and_most_are_kept(monkeypatch):
     monkeypatch.setattr(scores_module, "HMMBank", _CountingBank)
