@@ -317,8 +317,9 @@ def before_after(seed: int, repeats: int, splits: list[str] | None = None) -> No
             line += (f"; with consolidation=\"end\" {1e3 * best['consolidation']:6.1f} ms/demo, ratio "
                      f"{best['consolidation'] / ref:.2f}")
         print(line, flush=True)
-        for label in ("paper reading", "defaults"):
-            per_split[name.rsplit(" fold ", 1)[0]][label] += best[label] * len(xs)
+        if splits:
+            for label in ("paper reading", "defaults"):
+                per_split[name.rsplit(" fold ", 1)[0]][label] += best[label] * len(xs)
     if splits:
         for name, t in per_split.items():
             print(f"{name:24s} all folds: ratio {t['defaults'] / t['paper reading']:.2f} (target <= 1.5)")

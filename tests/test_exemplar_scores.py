@@ -44,7 +44,7 @@ def test_kept_scores_equal_fresh_ones_and_only_new_pairs_are_scored(monkeypatch)
 
     protos[1].model = _model(3, 0.5)  # an updated prototype is a new model object: its column is scored again
     new = Exemplar(14, 0, None, torch.randn(25, D, dtype=torch.float64, generator=g))
-    cache.line1(new.sequence, [(1, protos[0].model, 123.0)])  # line 1 scored the new exemplar's sequence already
+    cache.line1(new.sequence, [1], [protos[0].model], [123.0])  # line 1 scored the new exemplar's sequence already
     got = cache.matrix(exemplars + [new], protos)
     assert _CountingBank.pairs == 8 + 5 * 1 + 1 * 0  # the new column, for all five; the new row's other pair known
     assert float(got[4, 0]) == 123.0

@@ -363,7 +363,7 @@ class ConceptLearner:
         with torch.no_grad():
             ll = bank.log_likelihood([x]).to(torch.float64)[0].tolist()
         if self.config.reabsorb:
-            self._exemplar_scores.line1(x, ((r[0].id, r[2], v) for r, v in zip(refs, ll) if r[0].kind == "perceptual"))
+            self._exemplar_scores.line1(x, [r[0].id for r in refs], [r[2] for r in refs], ll)
         return {r[0]: (r[1], v) for r, v in zip(refs, ll)}
 
     def _ranking(self, scores: Scores) -> list[RankedConcept]:

@@ -33,12 +33,12 @@ class ExemplarScores:
 
     def __init__(self) -> None:
         self._rows: dict[int, tuple[torch.Tensor, Row]] = {}  # exemplar id -> (its sequence, row)
-        self._line1: tuple[torch.Tensor, Row] | None = None
+        self._line1: tuple[torch.Tensor, Sequence[int], Sequence[Any], Sequence[float]] | None = None
 
-    def line1(self, x: torch.Tensor, scored: Iterable[tuple[int, Any, float]]) -> None:
-        """Line 1's scores of demonstration ``x``: ``(model id, model, log-likelihood)``; they become the row
-        of the exemplar that stores ``x`` (the same tensor), if one does."""
-        self._line1 = (x, {i: (m, None, ll) for i, m, ll in scored})
+    def line1(self, x: torch.Tensor, ids: Sequence[int], models: Sequence[Any], lls: Sequence[float]) -> None:
+        """Line 1's scores of demonstration ``x`` (model ids, models, log-likelihoods, kept as given: most steps
+        store no exemplar); they become the row of the exemplar that stores ``x`` (the same tensor), if one does."""
+        self._line1 = (x, ids, models, lls)
 
     def matrix(self, exemplars: Sequence[Exemplar], prototypes: Sequence[Prototype]) -> torch.Tensor:
         """``[E, P]`` float64 log-likelihoods of the exemplars' sequences under the prototypes' models; the pairs
@@ -65,8 +65,9 @@ class ExemplarScores:
             for pid in [pid for pid in row if pid not in ids]:
                 del row[pid]
             for p, v in zip(prototypes, versions):  # line 1's entries, now stamped with the version they had
-                m, _, value = row[p.id]
-                row[p.id] = (m, v, value)
+                m, was, value = row[p.id]
+                if was is None:
+                    row[p.id] = (m, v, value)
         return torch.tensor([[row[p.id][2] for p in prototypes] for row in rows], dtype=torch.float64)
 
     def forget(self, keep: Iterable[int]) -> None:
@@ -78,7 +79,9 @@ class ExemplarScores:
     def _row(self, e: Exemplar) -> Row:
         entry = self._rows.get(e.id)
         if entry is None or entry[0] is not e.sequence:  # a new exemplar (or an id reused after an undone step)
-            fresh = self._line1[1] if self._line1 is not None and self._line1[0] is e.sequence else {}
-            entry = (e.sequence, dict(fresh))
+            fresh: Row = {}
+            if self._line1 is not None and self._line1[0] is e.sequence:
+                fresh = {i: (m, None, ll) for i, m, ll in zip(*self._line1[1:])}
+            entry = (e.sequence, fresh)
             self._rows[e.id] = entry
         return entry[1]
