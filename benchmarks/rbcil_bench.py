@@ -4,6 +4,7 @@ the paper's settings (10 states, K_cutoff 0.5, Num_th 3), on one CPU thread.
     .venv/bin/python benchmarks/rbcil_bench.py [--variants] [--profile] [--seed 0]
     .venv/bin/python benchmarks/rbcil_bench.py --before-after [--repeats 3]   # time per demo, paper vs defaults
     .venv/bin/python benchmarks/rbcil_bench.py --before-after --splits fsdd-mixed,dollar1-mixed  # every fold
+    .venv/bin/python benchmarks/rbcil_bench.py --before-after --splits fsdd-mixed --option n_distance_samples=2
     .venv/bin/python benchmarks/rbcil_bench.py --long 10000 [--long-paper 2000]  # flat cost (issue 11 item 11)
 
 Prints the wall time, where it went (scoring / exemplar & prototype fitting / distance matrix / clustering),
@@ -18,11 +19,13 @@ import math
 import pstats
 import time
 from collections import Counter, defaultdict
+from typing import Any
 
 import torch
 
 import cimodel.learners.base as base
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
+from cimodel.config import LearnerConfig, parse_settings
 from cimodel.learners import RBCIL, SimulatedTeacher
 
 # (concept, variant, count) as in Sec. V-A: 43 Heart (22+21), 23 Rectangle, 20 Infinity, 42 Tick, 42 Arc, 40 Eight
@@ -276,13 +279,15 @@ def _real_streams(names=("fsdd-2spk-A", "dollar1-3wr-A"), every_fold: bool = Fal
     return out
 
 
-def before_after(seed: int, repeats: int, splits: list[str] | None = None) -> None:
+def before_after(seed: int, repeats: int, splits: list[str] | None = None,
+                 options: dict[str, Any] | None = None) -> None:
     """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
     issue 10, and for speech its four MFCCs), of today's defaults, and of the defaults with
     ``consolidation="end"`` (its one consolidation counted in), on the same streams, best of ``repeats`` (the arms
     interleaved), one thread; ratio after/before. ``splits``: instead, every fold of these real_data.py splits,
-    the paper's reading and the defaults only, with each split's ratio of the summed times."""
-    from cimodel.config import LearnerConfig
+    the paper's reading and the defaults only, with each split's ratio of the summed times. ``options``
+    (``--option NAME=VALUE``, :func:`cimodel.config.parse_settings`): one more arm, the defaults with these
+    settings over them, timed in the same interleaved passes."""
     from cimodel.experiments.protocol import learn_stream
     from cimodel.learners import RBCIL, SimulatedTeacher
 
@@ -302,6 +307,8 @@ def before_after(seed: int, repeats: int, splits: list[str] | None = None) -> No
         c, xs = readings["defaults"]
         if not splits:
             readings["consolidation"] = (c.replace(consolidation="end"), xs)  # learn_stream consolidates at the end
+        if options:
+            readings["options"] = (c.replace(**options), xs)
         times: dict[str, list[float]] = defaultdict(list)
         for _ in range(repeats):  # the arms interleaved, so that a drift of the machine's speed hits them alike
             for label, (c, xs) in readings.items():
@@ -316,13 +323,23 @@ def before_after(seed: int, repeats: int, splits: list[str] | None = None) -> No
         if "consolidation" in best:
             line += (f"; with consolidation=\"end\" {1e3 * best['consolidation']:6.1f} ms/demo, ratio "
                      f"{best['consolidation'] / ref:.2f}")
+        if "options" in best:
+            line += (f"; with {_settings_text(options)} {1e3 * best['options']:6.1f} ms/demo, "
+                     f"ratio {best['options'] / ref:.2f}")
         print(line, flush=True)
         if splits:
-            for label in ("paper reading", "defaults"):
+            for label in best:
                 per_split[name.rsplit(" fold ", 1)[0]][label] += best[label] * len(xs)
     if splits:
         for name, t in per_split.items():
-            print(f"{name:24s} all folds: ratio {t['defaults'] / t['paper reading']:.2f} (target <= 1.5)")
+            line = f"{name:24s} all folds: ratio {t['defaults'] / t['paper reading']:.2f} (target <= 1.5)"
+            if "options" in t:
+                line += f"; with {_settings_text(options)} {t['options'] / t['paper reading']:.2f}"
+            print(line)
+
+
+def _settings_text(options: dict[str, Any]) -> str:
+    return " ".join(f"{k}={v!r}" for k, v in options.items())
 
 
 def main() -> None:
@@ -340,6 +357,9 @@ def main() -> None:
     ap.add_argument("--splits", default="",
                     help="--before-after on every fold of these comma-separated real_data.py splits instead "
                          "(e.g. fsdd-mixed,fsdd-speaker-out,fsdd-2spk-A,fsdd-2spk-B)")
+    ap.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                    help="--before-after: also time the defaults with this learner setting over them (repeatable; "
+                         "as real_data.py --option)")
     ap.add_argument("--long", type=int, default=0, metavar="N",
                     help="a stream of N demonstrations over 20 concepts: time per demonstration and resident "
                          "memory at 10^2, 10^3, 10^4 (issue 11 item 11); --long-paper also runs the paper reading")
@@ -348,8 +368,15 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.before_after:
-        before_after(args.seed, args.repeats, [n for n in args.splits.split(",") if n] or None)
+        try:
+            options = parse_settings(args.option)
+            LearnerConfig(2).replace(**options)  # a bad value fails here, before any data is read
+        except (TypeError, ValueError) as exc:
+            ap.error(str(exc))
+        before_after(args.seed, args.repeats, [n for n in args.splits.split(",") if n] or None, options or None)
         return
+    if args.option:
+        ap.error("--option needs --before-after")
     if args.long:
         from cimodel.config import PAPER_READING
 

@@ -59,13 +59,14 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
 PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
     "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None, "recall": "prototypes",
-    "num_th": 3, "min_cluster_exemplars": 3, "tol": 1e-4,
+    "num_th": 3, "min_cluster_exemplars": 3, "tol": 1e-4, "n_distance_samples": 5,
 }
 """The paper's literal reading of every point where the defaults (LearnerConfig's or a modality's: the auditory
-and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``, the auditory ``tol=1e-2``) are our measured
-choice (benchmarks/README.md, "Real recordings"): ``LearnerConfig.paper(n_features)`` or
-``config.replace(**PAPER_READING)``. The paper gives no EM stopping rule; ``tol`` is LearnerConfig's own 1e-4,
-kept here so that the paper's reading of speech is the one measured before the auditory change."""
+and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``, the auditory ``tol=1e-2`` and
+``n_distance_samples=2``) are our measured choice (benchmarks/README.md, "Real recordings"):
+``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``. The paper gives no EM stopping rule
+and no number of eq. 18 samples; ``tol`` and ``n_distance_samples`` are LearnerConfig's own 1e-4 and 5, kept here
+so that the paper's reading of speech is the one measured before the auditory changes."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump",
                   "split_min")
 MAX_DISTANCE_SAMPLES = 1_000

@@ -52,18 +52,21 @@ __all__ = [
 # had made the refits the largest cost on FSDD (time per demonstration 1.76x the paper's reading, over issue 10's
 # 1.5x budget); with both, the same accuracy (4 FSDD splits, seeds 0-2: mean 0.910 -> 0.907, speakers mixed
 # 0.932 -> 0.935, batch perceptual 0.927) at 1.47-1.51x. On the $1 gestures refit_growth 2 would cost 0.003
-# (benchmarks/README.md, "Speed: time per demonstration"). With the option consolidation="end", speech re-clusters
-# at 1.5x the Schwarz penalty, not LearnerConfig's 2: on FSDD (all folds, seeds 0-2) the prototype target is then
-# met in 12 of 15 two-speaker-A folds instead of 6, at the same or better accuracy; on the $1 gestures 1.5 splits
-# by writer (concepts within +-1 of their variants 0.27-0.67 instead of 0.67-0.87: "Consolidation when the stream
-# ends").
+# (benchmarks/README.md, "Speed: time per demonstration"). Since then speech refits when what they encode has
+# tripled (refit_growth 3: at 1, 3, 9, 27 demonstrations) and samples 2 sequences per model for eq. 18 instead of
+# 5: the same accuracy (4 FSDD splits, seeds 0-4: mean 0.902 -> 0.903; speakers mixed 0.922 -> 0.928) in about 5 %
+# less time ("Cheaper speech settings"; the four-speaker streams stay over issue 10's 1.5x). With the option
+# consolidation="end", speech re-clusters at 1.5x the Schwarz penalty, not LearnerConfig's 2: on FSDD (all
+# folds, seeds 0-2) the prototype target is then met in 12 of 15 two-speaker-A folds instead of 6, at the same or
+# better accuracy; on the $1 gestures 1.5 splits by writer (concepts within +-1 of their variants 0.27-0.67
+# instead of 0.67-0.87: "Consolidation when the stream ends").
 _GESTURE = {"covariance_type": "full"}
 _SMALL_CLUSTERS = {"num_th": 2, "min_cluster_exemplars": 2}
 _DEFAULTS = {
     "visual": {**_GESTURE, "min_covar": 1e-2, **_SMALL_CLUSTERS},
     "motor": {**_GESTURE, "min_covar": 1e-5},
-    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS, "refit_growth": 2.0,
-                 "tol": 1e-2, "consolidation_penalty": 1.5},
+    "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS, "refit_growth": 3.0,
+                 "tol": 1e-2, "n_distance_samples": 2, "consolidation_penalty": 1.5},
     "emotion": _GESTURE,
     "tactile": _GESTURE,
 }

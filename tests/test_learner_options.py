@@ -86,14 +86,15 @@ def test_paper_reading_is_one_call_away():
     # every listed point is one where the defaults (LearnerConfig's or a built-in modality's) depart from the paper
     default = LearnerConfig(2)
     same = [k for k, v in PAPER_READING.items() if getattr(default, k) == v]
-    assert same == ["num_th", "min_cluster_exemplars", "tol"]
-    assert modalities.get("auditory").config().tol == 1e-2  # tol: a point where the auditory defaults depart
+    assert same == ["num_th", "min_cluster_exemplars", "tol", "n_distance_samples"]
+    auditory = modalities.get("auditory").config()  # points where the auditory defaults depart
+    assert (auditory.tol, auditory.n_distance_samples) == (1e-2, 2)
     for name in ("auditory", "visual"):
         modality = modalities.get(name)
         assert (modality.config().num_th, modality.config().min_cluster_exemplars) == (2, 2)
     literal = modalities.get("auditory").config(**PAPER_READING)
     assert (literal.num_th, literal.min_cluster_exemplars, literal.k_cutoff, literal.n_states) == (3, 3, 0.9, 5)
-    assert literal.tol == 1e-4
+    assert (literal.tol, literal.n_distance_samples) == (1e-4, 5)
     literal = modalities.get("visual").config(**PAPER_READING)
     assert (literal.num_th, literal.min_cluster_exemplars, literal.covariance_type) == (3, 3, "full")
 

@@ -54,7 +54,8 @@ def test_default_modalities_and_paper_defaults():
     c = modalities.get("auditory").config()
     assert (c.n_states, c.k_cutoff, c.covariance_type, c.min_covar) == (5, 0.9, "diag", 1e-2)
     assert (c.num_th, c.min_cluster_exemplars) == (2, 2)
-    assert (c.refit_growth, c.tol) == (2.0, 1e-2)  # measured choices for the 20-D speech (time per demonstration)
+    # measured choices for the 20-D speech (time per demonstration at the same accuracy)
+    assert (c.refit_growth, c.tol, c.n_distance_samples) == (3.0, 1e-2, 2)
     assert c.hmm_kwargs()["n_states"] == 5 and c.hmm_kwargs()["tol"] == 1e-2
     # a modality's defaults are overrides of the one LearnerConfig: everything else is LearnerConfig's default
     base = LearnerConfig(n_features=20)
