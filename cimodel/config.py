@@ -59,7 +59,7 @@ _CHOICES: dict[str, tuple[Any, ...]] = {
 PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
     "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None, "recall": "prototypes",
-    "num_th": 3, "min_cluster_exemplars": 3, "tol": 1e-4, "n_distance_samples": 5,
+    "num_th": 3, "min_cluster_exemplars": 3, "tol": 1e-4, "n_distance_samples": 5, "exemplar_n_iter": None,
 }
 """The paper's literal reading of every point where the defaults (LearnerConfig's or a modality's: the auditory
 and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``, the auditory ``tol=1e-2`` and
@@ -73,7 +73,7 @@ MAX_DISTANCE_SAMPLES = 1_000
 """Most sequences sampled per model for eq. 18 (a tampered file must not make a clustering allocate gigabytes)."""
 MAX_DISTANCE_LENGTH = 100_000
 """Longest sampled sequence for eq. 18 (frames)."""
-_UPPER_BOUNDS = {"n_states": MAX_STATES, "n_features": MAX_FEATURES, "n_iter": MAX_ITER,
+_UPPER_BOUNDS = {"n_states": MAX_STATES, "n_features": MAX_FEATURES, "n_iter": MAX_ITER, "exemplar_n_iter": MAX_ITER,
                  "n_distance_samples": MAX_DISTANCE_SAMPLES, "distance_length": MAX_DISTANCE_LENGTH}
 
 
@@ -100,6 +100,9 @@ class LearnerConfig:
         max_jump: largest forward jump of a left-right HMM.
         min_covar: covariance floor of every HMM, in the modality's own units.
         n_iter: Baum-Welch iterations of every fit (at most).
+        exemplar_n_iter: at most this many Baum-Welch iterations for the fit of a WM exemplar (New_W, one
+            demonstration; a new concept's first conceptual prototype is that model, Alg. 1 lines 22-23); None:
+            ``n_iter`` (the paper). Perceptual prototypes, conceptual refits and the batch baselines keep ``n_iter``.
         tol: a fit stops early when an iteration raises the total log-likelihood by less than ``tol``
             (hmmlearn's rule). The learners keep 1e-4, with which every result in the README was measured
             (``GaussianHMM`` alone defaults to hmmlearn's 1e-2).
@@ -158,6 +161,7 @@ class LearnerConfig:
     max_jump: int = 1
     min_covar: float = 1e-3
     n_iter: int = 20
+    exemplar_n_iter: int | None = None
     tol: float = 1e-4
     conceptual_prototypes: bool = True
     update_mode: Literal["overweight", "retrain"] = "overweight"
@@ -246,6 +250,8 @@ class LearnerConfig:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
         if not _is_int(self.num_th) or self.num_th < 0:
             raise ValueError(f"num_th must be an int >= 0, got {self.num_th!r}")
+        if self.exemplar_n_iter is not None and (not _is_int(self.exemplar_n_iter) or self.exemplar_n_iter < 1):
+            raise ValueError(f"exemplar_n_iter must be None or a positive int, got {self.exemplar_n_iter!r}")
         if self.distance_length is not None and (not _is_int(self.distance_length) or self.distance_length < 2):
             raise ValueError(f"distance_length must be None or an int >= 2, got {self.distance_length!r}")
         for name, most in _UPPER_BOUNDS.items():  # the HMM files' bounds (cimodel.hmm.records), one definition

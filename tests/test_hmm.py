@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -11,6 +12,7 @@ import torch
 from hmmlearn import hmm as hl
 
 from cimodel.hmm import CheckpointError, GaussianHMM, HMMBank, fit_models, inference as inf
+from cimodel.hmm.params import stack_parameters
 from cimodel.hmm.sequences import pad_sequences
 
 
@@ -203,6 +205,41 @@ def test_gradient_descent_improves_nll():
         bank = HMMBank([m, m.clone()])
         bank.log_likelihood(seqs).sum().backward()
         assert m.means.grad is not None
+
+
+def _same_stack(a, b) -> None:
+    """Two stacked forms hold exactly the same values (every field)."""
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, torch.Tensor) or isinstance(y, torch.Tensor):
+            assert x is not None and y is not None and torch.equal(x, y), f.name
+        else:
+            assert x == y, f.name
+
+
+@pytest.mark.parametrize("cov", ["diag", "full", "spherical", "tied"])
+def test_bank_stack_equals_stacking_at_once_and_restacks_a_changed_model(cov):
+    """A bank puts its models' own cached stacked forms one after another: exactly stack_parameters of all of them
+    (mixed topologies, jumps and end constraints), and after one model changes only that one is stacked again."""
+    g = torch.Generator().manual_seed(0)
+
+    def fitted(seed, topology, **kw):
+        m = GaussianHMM(4, 3, covariance_type=cov, topology=topology, seed=seed, n_iter=3, dtype=torch.float64, **kw)
+        return m.fit([torch.randn(25, 3, generator=g, dtype=torch.float64) for _ in range(3)])
+
+    models = [fitted(0, "ergodic"), fitted(1, "left-right"), fitted(2, "left-right", max_jump=2),
+              fitted(3, "left-right", strict=True)]
+    for some in (models, models[1:], models[1:3], models[:2]):
+        _same_stack(HMMBank(some).stacked(), stack_parameters(some))
+    bank = HMMBank(models)
+    before, form0 = bank.stacked(), models[0].stacked()
+    with torch.no_grad():
+        models[2].means.add_(1.0)
+    after = bank.stacked()
+    assert after is not before and models[0].stacked() is form0
+    _same_stack(after, stack_parameters(models))
+    assert bank.stacked() is after  # nothing changed since
 
 
 def test_fit_models_equals_separate_fits():

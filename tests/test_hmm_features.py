@@ -259,6 +259,11 @@ def test_gmmhmm_loglik_and_one_em_step_equal_hmmlearn(cov):
         bank = HMMBank([m, gmm_pair(cov, seed=3)[1]]).log_likelihood([torch.tensor(X), torch.tensor(X[:50])])
     assert float(bank[0, 0]) == pytest.approx(h.score(X), abs=1e-6)
     assert float(bank[1, 0]) == pytest.approx(h.score(X[:50]), abs=1e-6)
+    pair = [m, gmm_pair(cov, seed=3)[1]]  # the bank's stack of the models' own forms: exactly GMMHMM.stack
+    got, want = HMMBank(pair).stacked(), GMMHMM.stack(pair)
+    assert type(got) is type(want) and (got.band, got.covariance_type) == (want.band, want.covariance_type)
+    for name in ("log_startprob", "log_transmat", "log_weights", "means", "covars"):
+        assert torch.equal(getattr(got, name), getattr(want, name)), name
     h.fit(X)
     m.fit(torch.tensor(X), n_iter=1, tol=-np.inf, init=False)
     for name in ("startprob_", "transmat_", "weights_", "means_", "covars_"):

@@ -60,6 +60,8 @@ def _learn(stream, **kw) -> tuple[RBCIL, SimulatedTeacher]:
     ("absorb_test", "likelihood"), ("absorb_test", None),
     ("conceptual_fit", "retrain"), ("conceptual_fit", 1),
     ("refit_growth", 0.9), ("refit_growth", float("inf")), ("refit_growth", "1.5"), ("refit_growth", True),
+    ("exemplar_n_iter", 0), ("exemplar_n_iter", -1), ("exemplar_n_iter", 2.5), ("exemplar_n_iter", "5"),
+    ("exemplar_n_iter", True), ("exemplar_n_iter", 10**9),
     ("reabsorb", 1), ("reabsorb", "yes"), ("reabsorb", None),
     ("reservoir", 1), ("reservoir", 0), ("reservoir", -5), ("reservoir", 2.5), ("reservoir", True), ("reservoir", "30"),
     ("recall", "exemplars"), ("recall", "Prototypes"), ("recall", None), ("recall", 1), ("recall", ("prototypes",)),
@@ -86,15 +88,15 @@ def test_paper_reading_is_one_call_away():
     # every listed point is one where the defaults (LearnerConfig's or a built-in modality's) depart from the paper
     default = LearnerConfig(2)
     same = [k for k, v in PAPER_READING.items() if getattr(default, k) == v]
-    assert same == ["num_th", "min_cluster_exemplars", "tol", "n_distance_samples"]
+    assert same == ["num_th", "min_cluster_exemplars", "tol", "n_distance_samples", "exemplar_n_iter"]
     auditory = modalities.get("auditory").config()  # points where the auditory defaults depart
-    assert (auditory.tol, auditory.n_distance_samples) == (1e-2, 2)
+    assert (auditory.tol, auditory.n_distance_samples, auditory.exemplar_n_iter) == (1e-2, 2, 5)
     for name in ("auditory", "visual"):
         modality = modalities.get(name)
         assert (modality.config().num_th, modality.config().min_cluster_exemplars) == (2, 2)
     literal = modalities.get("auditory").config(**PAPER_READING)
     assert (literal.num_th, literal.min_cluster_exemplars, literal.k_cutoff, literal.n_states) == (3, 3, 0.9, 5)
-    assert (literal.tol, literal.n_distance_samples) == (1e-4, 5)
+    assert (literal.tol, literal.n_distance_samples, literal.exemplar_n_iter) == (1e-4, 5, None)
     literal = modalities.get("visual").config(**PAPER_READING)
     assert (literal.num_th, literal.min_cluster_exemplars, literal.covariance_type) == (3, 3, "full")
 
@@ -219,6 +221,20 @@ def test_conceptual_refit_follows_the_growth_schedule():
     assert not absorb._refits(Prototype(0, 0, "conceptual", None, [], n_encoded=5), 4)
     perceptual = Prototype(0, 0, "perceptual", None, [], n_encoded=5)
     assert not learner._refits(perceptual, 4)
+
+
+def test_exemplar_n_iter_caps_the_fits_of_wm_exemplars_only():
+    """New_W exemplars (and so a new concept's first conceptual prototype) stop at exemplar_n_iter iterations; the
+    perceptual prototypes made from them and the conceptual refits keep n_iter; None is the paper (n_iter)."""
+    stream = _stream({"arc": "A", "circle": "B"}, 6, seed=3)
+    capped, _ = _learn(stream, exemplar_n_iter=1, tol=0.0, n_iter=6)
+    plain, _ = _learn(stream, tol=0.0, n_iter=6)
+    iterations = lambda els: [len(e.model.monitor_.history) for e in els]  # noqa: E731
+    assert len(capped.memory.wm) >= 3 and set(iterations(capped.memory.wm)) == {1}
+    assert set(iterations(plain.memory.wm)) == {6}
+    # the prototypes: made by Try_Clustering from >= 2 exemplars, or refitted (conceptual) on what they encode
+    assert len(capped.memory.ltm.perceptual()) == 2 and len(capped.memory.ltm) == 4
+    assert all(p.n_encoded > 1 for p in capped.memory.ltm) and set(iterations(capped.memory.ltm)) == {6}
 
 
 def test_reservoir_bounds_what_a_prototype_stores_but_not_what_it_encodes():

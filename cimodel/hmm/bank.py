@@ -25,8 +25,8 @@ import torch
 from torch import Tensor, nn
 
 from . import kernels
-from .base import BaseHMM, version_key
-from .params import StackedParams, check_compatible
+from .base import BaseHMM
+from .params import StackedParams, check_compatible, concat_stacked
 from .sampling import default_generator, sample_stacked
 from .scaled import forward_loglik_shared_gaussian, forward_pairs
 from .sequences import pad_sequences, validate_sequences
@@ -69,16 +69,18 @@ class HMMBank(nn.Module):
         return self.models[0].n_features
 
     def stacked(self, *, differentiable: bool = False) -> Any:
-        """All models' parameters in the engine's one stacked form (:func:`~cimodel.hmm.stack_parameters`);
-        the detached form is cached until a model's parameter changes."""
+        """All models' parameters in the engine's one stacked form (:func:`~cimodel.hmm.stack_parameters`).
+
+        The detached form is each model's own (cached by the model until one of its parameters changes, and
+        kept across banks) put one after another (:func:`~cimodel.hmm.params.concat_stacked`), cached until one
+        of them changes: a bank rebuilt after one model changed re-stacks that model only."""
         models = list(self.models)
         if differentiable and torch.is_grad_enabled():
             return type(models[0]).stack(models, differentiable=True)
-        if len(models) == 1:  # the model's own stacked form, kept by the model across banks
-            return models[0].stacked()
-        key = version_key(models)
-        if key is None or self._cache is None or self._cache[0] != key:
-            self._cache = (key, type(models[0]).stack(models))
+        forms = [m.stacked() for m in models]
+        if self._cache is None or len(self._cache[0]) != len(forms) or any(
+                a is not b for a, b in zip(self._cache[0], forms)):
+            self._cache = (forms, concat_stacked(forms))
         return self._cache[1]
 
     def log_likelihood(self, sequences: Sequence[Tensor] | Tensor) -> Tensor:

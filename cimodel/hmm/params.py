@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import torch
@@ -26,7 +26,8 @@ from .statistics import SufficientStatistics
 
 __all__ = ["StackedChain", "StackedParams", "stack_parameters", "check_compatible", "common_band", "bakis_masks",
            "masked_log_softmax", "scale_tril_from_raw", "raw_from_scale_tril", "min_length", "stack_priors",
-           "scatter", "pad_states", "version_key", "module_tensor", "stack_states", "end_constraint"]
+           "scatter", "pad_states", "version_key", "module_tensor", "stack_states", "end_constraint",
+           "concat_stacked"]
 
 
 # Sequences from which the bank's kernel runs eight (AVX-512) or four sequences per vector (gauss_score_lanes) rather
@@ -305,9 +306,17 @@ def check_compatible(models: Sequence[Any], *, same_states: bool = True) -> None
     if len(models) == 0:
         raise ValueError("no models given")
     m0 = models[0]
+    sig0 = None
     for i, m in enumerate(models):
-        if not hasattr(m, "stack_family") or not isinstance(getattr(m, "start_logits", None), Tensor):
+        start = _start_logits(m)
+        if not hasattr(m, "stack_family") or not isinstance(start, Tensor):
             raise TypeError(f"model {i} is a {type(m).__name__}, not a GaussianHMM")
+        # one tuple per model (the module's tables, not its attribute lookup); the messages name the mismatch
+        sig = (m.stack_family(), m.n_states if same_states else None, m.n_features, start.dtype, start.device)
+        if sig0 is None:
+            sig0 = sig
+        if sig == sig0:
+            continue
         if m.stack_family() != m0.stack_family():
             raise ValueError(f"model {i} is a {m.stack_family()}, model 0 a {m0.stack_family()}: they cannot be stacked")
         if same_states and m.n_states != m0.n_states or m.n_features != m0.n_features:
@@ -316,8 +325,16 @@ def check_compatible(models: Sequence[Any], *, same_states: bool = True) -> None
                 f"{(m.n_states, m.n_features, m.covariance_type)}, model 0 has "
                 f"{(m0.n_states, m0.n_features, m0.covariance_type)}"
             )
-        if m.dtype != m0.dtype or m.device != m0.device:
-            raise ValueError(f"model {i} has dtype/device {m.dtype}/{m.device}, model 0 {m0.dtype}/{m0.device}")
+        raise ValueError(f"model {i} has dtype/device {m.dtype}/{m.device}, model 0 {m0.dtype}/{m0.device}")
+
+
+def _start_logits(m: Any) -> Any:
+    """``m.start_logits`` read from the module's tables (``None`` if it has none)."""
+    tables = (getattr(m, "_parameters", None), getattr(m, "_buffers", None))
+    if not all(isinstance(t, dict) for t in tables):
+        return getattr(m, "start_logits", None)
+    t = tables[0].get("start_logits")
+    return t if t is not None else tables[1].get("start_logits")
 
 
 def common_band(models: Sequence[Any]) -> int | None:
@@ -398,6 +415,29 @@ def stack_parameters(models: Sequence[Any], *, differentiable: bool = False, n_s
         covars, tril = cov.canonical(raw, ct, K, D)
         log_end = end_constraint(models, K, m0.dtype, m0.device)
     return StackedParams(log_start, log_trans, means, covars, ct, log_end, common_band(models), tril)
+
+
+def concat_stacked(forms: Sequence[Any]) -> Any:
+    """Stacked forms (:class:`StackedParams`, or a mixture's) of models one after another, as one form: the same
+    numbers as stacking all the models at once (the transforms act per model), so a bank whose models are mostly
+    unchanged re-stacks only those that changed. All forms have the same kind and ``K`` states."""
+    forms = list(forms)
+    if len(forms) == 1:
+        return forms[0]
+    f0 = forms[0]
+    out: dict[str, Any] = {}
+    for f in fields(f0):
+        vals = [getattr(x, f.name) for x in forms]
+        if f.name == "band":  # as common_band: exact for all only if every model is left-right
+            out[f.name] = None if any(v is None for v in vals) else max(vals)
+        elif f.name == "log_endprob":  # as end_constraint: 0 on every state of the models that are not strict
+            out[f.name] = None if all(v is None for v in vals) else torch.cat(
+                [torch.zeros_like(x.log_startprob) if v is None else v for x, v in zip(forms, vals)])
+        elif isinstance(vals[0], Tensor) or vals[0] is None:
+            out[f.name] = None if any(v is None for v in vals) else torch.cat(vals)
+        else:
+            out[f.name] = vals[0]
+    return type(f0)(**out)
 
 
 def _broadcast(value: Any, shape: tuple[int, ...], dtype: torch.dtype, device: Any, name: str) -> Tensor:

@@ -233,16 +233,23 @@ class ConceptLearner:
 
     def _fit_groups(self, groups: Sequence[Sequence[torch.Tensor]],
                     weights: Sequence[Sequence[float] | None] | None = None, *,
-                    start: Sequence[GaussianHMM] | None = None, n_iter: int | None = None) -> list[GaussianHMM]:
+                    start: Sequence[GaussianHMM] | None = None, n_iter: int | None = None,
+                    exemplars: Sequence[int] = ()) -> list[GaussianHMM]:
         """Train one fresh HMM per group of sequences in ONE batched ``fit_models`` call (Baum-Welch), each
         sequence with its weight (default 1), covariances then shrunk toward the noise prior. ``start``: begin each
         fit from a copy of that model's parameters instead (a warm start; the models given are not changed).
-        ``n_iter``: at most this many Baum-Welch iterations (default: the config's)."""
+        ``n_iter``: at most this many Baum-Welch iterations (default: the config's). ``exemplars``: the indices
+        of the groups that are New_W exemplars (one demonstration each), fitted with at most
+        ``exemplar_n_iter`` iterations when that is set."""
         if not groups:
             return []
         if start is not None and len(start) != len(groups):
             raise ValueError(f"{len(start)} start models for {len(groups)} groups")
         models = [self._new_hmm() for _ in groups] if start is None else [m.clone() for m in start]
+        cap = self.config.exemplar_n_iter
+        if cap is not None:
+            for i in exemplars:  # each model stops at its own n_iter within the batch
+                models[i].n_iter = min(models[i].n_iter, cap)
         fitted = list(fit_models(models, [list(g) for g in groups], None if weights is None else list(weights),
                                  n_iter=n_iter, init=start is None))
         return [self._shrink(m) for m in fitted]
@@ -316,11 +323,12 @@ class ConceptLearner:
         return due <= p.n_encoded
 
     def _update(self, updates: Sequence[tuple[Prototype, list[torch.Tensor], list[int]]],
-                new_groups: Sequence[tuple[list[torch.Tensor], list[float] | None]] = ()) -> list[GaussianHMM]:
+                new_groups: Sequence[tuple[list[torch.Tensor], list[float] | None]] = (), *,
+                exemplars: bool = False) -> list[GaussianHMM]:
         """Update prototypes with new sequences (and their learning steps): over-weighting absorb, or Baum-Welch
         refits on the stored sequences (weighted to stand for all the prototype encodes); the refits and the
-        fresh models of ``new_groups`` (sequences, weights) are fitted in ONE batched call, whose new models
-        are returned."""
+        fresh models of ``new_groups`` (sequences, weights; ``exemplars``: New_W exemplars) are fitted in ONE
+        batched call, whose new models are returned."""
         pending = []
         for p, seqs, steps in updates:
             n_before = p.n_encoded
@@ -330,7 +338,8 @@ class ConceptLearner:
             else:  # into a copy (a failed step restores the old model), then shrunk toward the noise prior
                 p.model = self._shrink(p.model.clone().absorb(list(seqs)))
         models = self._fit_groups([p.sequences for p in pending] + [g for g, _ in new_groups],
-                                  [self._weights(p) for p in pending] + [w for _, w in new_groups])
+                                  [self._weights(p) for p in pending] + [w for _, w in new_groups],
+                                  exemplars=range(len(pending), len(pending) + len(new_groups)) if exemplars else ())
         for p, m in zip(pending, models):
             p.model = m
         if updates:
@@ -405,7 +414,7 @@ class ConceptLearner:
         """Lines 22-24: New_W(x), New_L(lambda_e) as conceptual prototype, New_C, a_y = m*."""
         mem = self.memory
         self._perceive(x)
-        model = self._fit_groups([[x]])[0]
+        model = self._fit_groups([[x]], exemplars=[0])[0]
         y = mem.new_concept_id()
         mem.concepts[y] = Concept(y, motor, label, step)
         mem.wm.add(Exemplar(mem.new_model_id(), y, model, x, step))
@@ -452,7 +461,8 @@ class ConceptLearner:
                 self._update(updates)
                 return StepOutcome("absorbed")
         # lines 10-12: New_W(x) and the conceptual prototype's update in one batched fit
-        exemplar = self._update([] if conceptual is None else [(conceptual, [x], [step])], [([x], None)])[0]
+        exemplar = self._update([] if conceptual is None else [(conceptual, [x], [step])], [([x], None)],
+                                exemplars=True)[0]
         mem.wm.add(Exemplar(mem.new_model_id(), y, exemplar, x, step))
         mem.touch()
         return self._try_clustering(y, step)
