@@ -329,16 +329,18 @@ def check_compatible(models: Sequence[Any], *, same_states: bool = True) -> None
 
 
 def _start_logits(m: Any) -> Any:
-    """``m.start_logits`` read from the module's tables (``None`` if it has none)."""
-    tables = (getattr(m, "_parameters", None), getattr(m, "_buffers", None))
-    if not all(isinstance(t, dict) for t in tables):
+    """``m.start_logits`` (:func:`module_tensor` for a module), ``None`` if it has none."""
+    if not all(isinstance(getattr(m, t, None), dict) for t in ("_parameters", "_buffers")):
         return getattr(m, "start_logits", None)
-    t = tables[0].get("start_logits")
-    return t if t is not None else tables[1].get("start_logits")
+    try:
+        return module_tensor(m, "start_logits")
+    except KeyError:
+        return None
 
 
 def common_band(models: Sequence[Any]) -> int | None:
-    """One band for a batch of models: the largest jump if all are left-right (exact for all), else None."""
+    """One band for a batch of models (or of stacked forms: anything with a ``band``): the largest jump if all are
+    left-right (exact for all), else None."""
     bands = [m.band for m in models]
     return None if any(b is None for b in bands) else max(bands)
 
@@ -428,8 +430,8 @@ def concat_stacked(forms: Sequence[Any]) -> Any:
     out: dict[str, Any] = {}
     for f in fields(f0):
         vals = [getattr(x, f.name) for x in forms]
-        if f.name == "band":  # as common_band: exact for all only if every model is left-right
-            out[f.name] = None if any(v is None for v in vals) else max(vals)
+        if f.name == "band":
+            out[f.name] = common_band(forms)
         elif f.name == "log_endprob":  # as end_constraint: 0 on every state of the models that are not strict
             out[f.name] = None if all(v is None for v in vals) else torch.cat(
                 [torch.zeros_like(x.log_startprob) if v is None else v for x, v in zip(forms, vals)])
