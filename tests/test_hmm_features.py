@@ -307,3 +307,27 @@ def test_compiled_kernels_equal_the_pytorch_recursions():
     torch.testing.assert_close(fast[1], slow[1], rtol=0, atol=1e-10)
     assert torch.equal(fast[2], slow[2])
     np.testing.assert_allclose(fast[3], slow[3], atol=1e-9)
+
+
+@pytest.mark.skipif(not kernels.available(), reason="cimodel.hmm._kernels not built (no C compiler at install)")
+@pytest.mark.parametrize("full", [False, True])
+def test_compiled_segmentation_moments_equal_the_pytorch_ones(full):
+    """The left-right initialisation's moments (a uniform segmentation) in one compiled pass are bit for bit those
+    of the PyTorch path, for weighted sequences of models of several sizes in one padded batch."""
+    from cimodel.hmm.init import hard_assignments, state_moments
+    from cimodel.hmm.sequences import pad_sequences
+
+    g = torch.Generator().manual_seed(3)
+    seqs = [torch.randn(int(torch.randint(4, 40, (1,), generator=g)), 3, generator=g, dtype=torch.float64) * 2 + 5
+            for _ in range(7)]
+    X, lengths = pad_sequences(seqs)
+    owner = torch.tensor([0, 0, 1, 2, 2, 2, 1])
+    w = torch.rand(7, generator=g, dtype=torch.float64) + 0.25
+    models = [GaussianHMM(k, 3, topology="left-right") for k in (4, 6, 3)]
+    center = torch.randn(3, 3, generator=g, dtype=torch.float64)
+    labels, trans = hard_assignments(models, X, lengths, owner, w, 6)
+    slow = (*state_moments(labels, lengths, owner, w, X - center[owner].unsqueeze(1), 3, 6, full), trans)
+    fast = kernels.segment_stats(X, lengths, owner, w, torch.tensor([4, 6, 3]), center, 6, full)
+    for name, a, b in zip(("post", "obs", "second", "trans"), fast, slow):
+        assert a.shape == b.shape and torch.equal(a, b), name
+    assert float(fast[0].sum()) == pytest.approx(float((w * lengths).sum()))

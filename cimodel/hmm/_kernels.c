@@ -1982,6 +1982,61 @@ static PyObject *py_frame_stats(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* segment_stats(B, T, D, M, K, X [B, T, D], len [B], owner [B], w [B], nstates [M], center [M, D], full,
+ *               post [M, K], obs [M, K, D], second [M, K, D] or [M, K, D, D], trans [M, K, K])
+ * The hard-assignment moments of a uniform segmentation (cimodel.hmm.init.hard_assignments, state_moments):
+ * frame t of a sequence of L frames whose model has k states is in state min(t k / L, k - 1) (integer division);
+ * post, obs and second sum w, w (x - c) and w (x - c)^2 (full: the outer product) over each state's frames, c the
+ * model's centre, and trans counts w for every step of the hard path. Frames are summed in the order of the
+ * PyTorch path (sequence by sequence, frame by frame), so the sums are the same. The outputs are zeroed here. */
+static PyObject *py_segment_stats(PyObject *self, PyObject *args) {
+    long long B, T, D, M, K;
+    unsigned long long px, plen, powner, pw, pks, pcenter, ppost, pobs, psecond, ptrans;
+    int full;
+    if (!PyArg_ParseTuple(args, "LLLLLKKKKKKiKKKK", &B, &T, &D, &M, &K, &px, &plen, &powner, &pw, &pks, &pcenter,
+                          &full, &ppost, &pobs, &psecond, &ptrans))
+        return NULL;
+    const double *X = (const double *)px, *w = (const double *)pw, *center = (const double *)pcenter;
+    const int64_t *len = (const int64_t *)plen, *owner = (const int64_t *)powner, *ks = (const int64_t *)pks;
+    double *post = (double *)ppost, *obs = (double *)pobs, *second = (double *)psecond, *trans = (double *)ptrans;
+    double *xc = (double *)malloc((size_t)(D > 0 ? D : 1) * sizeof(double));
+    if (!xc) return PyErr_NoMemory();
+    Py_BEGIN_ALLOW_THREADS
+    const int64_t S = full ? D * D : D;
+    memset(post, 0, (size_t)(M * K) * sizeof(double));
+    memset(obs, 0, (size_t)(M * K * D) * sizeof(double));
+    memset(second, 0, (size_t)(M * K * S) * sizeof(double));
+    memset(trans, 0, (size_t)(M * K * K) * sizeof(double));
+    for (int64_t b = 0; b < B; b++) {
+        const int64_t m = owner[b], L = len[b], k = ks[m];
+        const double wb = w[b], *c = center + m * D;
+        int64_t prev = -1;
+        for (int64_t t = 0; t < L; t++) {
+            int64_t s = (t * k) / L;
+            if (s > k - 1) s = k - 1;
+            const int64_t ms = m * K + s;
+            const double *x = X + (b * T + t) * D;
+            for (int64_t d = 0; d < D; d++) xc[d] = x[d] - c[d];
+            post[ms] += wb;
+            double *o = obs + ms * D, *q = second + ms * S;
+            for (int64_t d = 0; d < D; d++) o[d] += xc[d] * wb;
+            if (full) {
+                for (int64_t d = 0; d < D; d++) {
+                    const double a = xc[d] * wb;
+                    for (int64_t e = 0; e < D; e++) q[d * D + e] += a * xc[e];
+                }
+            } else {
+                for (int64_t d = 0; d < D; d++) q[d] += xc[d] * wb * xc[d];
+            }
+            if (prev >= 0) trans[(m * K + prev) * K + s] += wb;
+            prev = s;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    free(xc);
+    Py_RETURN_NONE;
+}
+
 static PyObject *py_lanes_width(PyObject *self, PyObject *noargs) { return PyLong_FromLong(lanes_wide() ? 8 : EL); }
 
 static PyMethodDef methods[] = {
@@ -1994,6 +2049,7 @@ static PyMethodDef methods[] = {
     {"gauss_score_lanes", py_gauss_score_lanes, METH_VARARGS, "Exact log-likelihoods of N sequences x M models."},
     {"gauss_estep", py_gauss_estep, METH_VARARGS, "Baum-Welch sufficient statistics of Gaussian HMMs."},
     {"frame_stats", py_frame_stats, METH_VARARGS, "Per-model mean frame, largest deviation and frame count."},
+    {"segment_stats", py_segment_stats, METH_VARARGS, "Moments and path counts of a uniform segmentation."},
     {"lanes_width", py_lanes_width, METH_NOARGS, "Sequences per vector of gauss_score_lanes on this CPU (8 or 4)."},
     {NULL, NULL, 0, NULL},
 };

@@ -228,13 +228,16 @@ def fit_models(
         center = frame_centers(X, lengths, owner, w, M)
         check_magnitude(X, lengths, owner, center, dt, m0.min_covar)
         frames = Frames(X, owner, center)
-        if M == 1 and m0.n_states == K and hasattr(m0, "stacked_work"):
-            params = m0.stacked_work()  # cached while the parameters do not change
-        else:
-            params = family.stack(models, n_states=K).to(WORK_DTYPE)
         initialised = [""] * M
         if init:
             initialised = [m.letters_to_initialise(warn=warn, who=_who(models, i)) for i, m in enumerate(models)]
+        if init and all(set(ch) >= set(m.LETTERS) for ch, m in zip(initialised, models)):
+            params = family.initialise(models, X, lengths, owner, w, center, K)  # fresh models: nothing to keep
+        else:
+            if M == 1 and m0.n_states == K and hasattr(m0, "stacked_work"):
+                params = m0.stacked_work()  # cached while the parameters do not change
+            else:
+                params = family.stack(models, n_states=K).to(WORK_DTYPE)
             if any(initialised):
                 fresh = family.initialise(models, X, lengths, owner, w, center, K)
                 params = params.take(fresh, Update.from_letters(initialised, dev))

@@ -3,8 +3,10 @@
 Left-right models: uniform segmentation along time; ergodic models: k-means++ on the model's frames (seeded
 by its ``seed``). The hard assignment gives the first moments; a state's covariance falls back to the model's
 pooled covariance when too few frames fall in it; transitions get the hard path's counts plus a pseudo-count
-of 0.1 on every allowed entry; the start distribution is uniform over the allowed start states. Models of
-different sizes can share one batch (padded to the largest, see :func:`~cimodel.hmm.params.stack_parameters`).
+of 0.1 on every allowed entry; the start distribution is uniform over the allowed start states. A batch of
+left-right models on the CPU in float64 takes the segmentation's sums from one compiled pass
+(:func:`cimodel.hmm.kernels.segment_stats`, the same sums). Models of different sizes can share one batch
+(padded to the largest, see :func:`~cimodel.hmm.params.stack_parameters`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from scipy.cluster.vq import kmeans2
 from torch import Tensor
 
 from . import covariance as cov
+from . import kernels
 from .params import StackedParams, common_band, end_constraint, stack_states
 
 __all__ = ["hard_assignments", "masks", "initial_transitions", "initialise_gaussian", "pooled_moments",
@@ -124,9 +127,14 @@ def initialise_gaussian(models: Sequence[Any], X: Tensor, lengths: Tensor, owner
     m0 = models[0]
     D, ct, floor = m0.n_features, m0.covariance_type, m0.min_covar
     dt = X.dtype
-    labels, trans = hard_assignments(models, X, lengths, owner, w, K)
-    Xc = X - center[owner].unsqueeze(1)
-    post, obs, second = state_moments(labels, lengths, owner, w, Xc, M, K, cov.is_full(ct))
+    if all(m.topology == "left-right" for m in models) and X.dtype == torch.float64 and kernels.usable(X):
+        # the same sums in one compiled pass: no [B, T] labels, no padded moment tensors
+        ks = torch.tensor([m.n_states for m in models], dtype=torch.int64)
+        post, obs, second, trans = kernels.segment_stats(X, lengths, owner, w, ks, center, K, cov.is_full(ct))
+    else:
+        labels, trans = hard_assignments(models, X, lengths, owner, w, K)
+        Xc = X - center[owner].unsqueeze(1)
+        post, obs, second = state_moments(labels, lengths, owner, w, Xc, M, K, cov.is_full(ct))
     g_mu, g_cov = pooled_moments(post, obs, second, floor)
     seen = post > 0.5
     denom = post.clamp_min(1e-10)[..., None]

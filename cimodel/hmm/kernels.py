@@ -19,8 +19,8 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
     _kernels = None
 
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
-           "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "LANES_MAX_K",
-           "ESTEP_LANES_MIN", "lanes_width"]
+           "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "segment_stats",
+           "LANES_MAX_K", "ESTEP_LANES_MIN", "lanes_width"]
 
 LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes and of gauss_estep's lanes (and n_features <= 16)
 # sequences from which gauss_estep runs four pairs per vector (faster from 2 on: K = 4, 10, T = 80-2,000, one thread)
@@ -271,3 +271,24 @@ def frame_stats(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_mo
     _kernels.frame_stats(B, T, D, n_models, X.data_ptr(), lengths.data_ptr(), owner.data_ptr(), weights.data_ptr(),
                          center.data_ptr(), worst.data_ptr(), count.data_ptr(), mode)
     return center, worst, count
+
+
+def segment_stats(X: Tensor, lengths: Tensor, owner: Tensor, weights: Tensor, n_states: Tensor, center: Tensor,
+                  K: int, full: bool) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The moments of a uniform segmentation of a padded batch ``X [B, T, D]`` (frame ``t`` of ``L`` in state
+    ``min(t k // L, k - 1)``, ``k = n_states [M]`` of its model): weighted frame counts ``[M, K]``, sums
+    ``[M, K, D]`` and second moments (``[M, K, D]`` squares, ``[M, K, D, D]`` when ``full``) about each model's
+    ``center [M, D]``, and the weighted transition counts of the hard paths ``[M, K, K]``; the sums of
+    :func:`cimodel.hmm.init.hard_assignments` and :func:`~cimodel.hmm.init.state_moments`."""
+    B, T, D = X.shape
+    M = center.shape[0]
+    X, lengths, owner, weights = _c(X), _c(lengths, torch.int64), _c(owner, torch.int64), _c(weights)
+    n_states, center = _c(n_states, torch.int64), _c(center)
+    post = torch.empty(M, K, dtype=_F64)
+    obs = torch.empty(M, K, D, dtype=_F64)
+    second = torch.empty((M, K, D, D) if full else (M, K, D), dtype=_F64)
+    trans = torch.empty(M, K, K, dtype=_F64)
+    _kernels.segment_stats(B, T, D, M, K, X.data_ptr(), lengths.data_ptr(), owner.data_ptr(), weights.data_ptr(),
+                           n_states.data_ptr(), center.data_ptr(), int(full), post.data_ptr(), obs.data_ptr(),
+                           second.data_ptr(), trans.data_ptr())
+    return post, obs, second, trans

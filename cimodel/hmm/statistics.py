@@ -78,7 +78,9 @@ class SufficientStatistics:
 
     def split(self) -> list["SufficientStatistics"]:
         """The statistics of each stacked model, as ``M`` stacks of one (copies: a model fitted in a batch must
-        not keep, and save, the whole batch's tensors)."""
+        not keep, and save, the whole batch's tensors; a stack of one is returned as it is)."""
+        if self.start.shape[0] == 1:  # a batch of one model: its tensors are its own already
+            return [self]
         parts = [[t.clone() for t in v.split(1)] for v in self._counts()]
         M = len(parts[0])
         centers = [None] * M if self.center is None else [t.clone() for t in self.center.split(1)]
