@@ -10,13 +10,15 @@ Data (read from ``../shared/data``; nothing is copied or downloaded):
   paper's digit -> sign concepts: ``fsdd-mixed`` (the paper's 210 recordings, speakers round-robin, 5-fold stratified; what
   ``cimodel run scenario1 --modality auditory --fsdd ../shared/data/fsdd`` learns), ``fsdd-speaker-out``
   (the same 210, each speaker left out in turn), ``fsdd-2spk-A`` / ``fsdd-2spk-B`` (two speakers x 10 digits
-  x 10 recordings, 5-fold: the size of issue 10's held-out speakers; A = george + jackson, B = nicolas + theo).
+  x 10 recordings, 5-fold: the size of issue 10's held-out speakers; A = george + jackson, B = nicolas + theo;
+  the other pairs, ``fsdd-2spk-C`` to ``F``, only when named: see :data:`SPEAKER_PAIRS`).
 * $1 unistroke stylus gestures (7 writers), the ``visual`` modality (the settings of the generated signs),
   the 7 relational concepts of :mod:`cimodel.experiments.dollar1`: ``dollar1-mixed`` (2 medium-speed
   repetitions per gesture and writer, 224 gestures, 5-fold; what ``cimodel run dollar1 --dollar1 auto``
   learns), ``dollar1-writers-out`` (the same 224, writers dealt into 5 groups, each left out),
   ``dollar1-3wr-A`` / ``dollar1-3wr-B`` (three writers x 16 gestures x 4 medium repetitions, 5-fold: the size
-  of issue 10's held-out writers; A = s02 s03 s05, B = s06 s08 s09).
+  of issue 10's held-out writers; A = s02 s03 s05, B = s06 s08 s09; ``dollar1-3wr-C`` to ``E``, with s11, only
+  when named: see :data:`WRITER_TRIPLES`).
 
 Per fold it reports test accuracy of RBCIL (``rbcil``: the headline, recognising with the learner's ``recall``
 setting, by default prototypes + WM exemplars; and each mode under its name: ``rbcil_prototypes`` all LTM
@@ -64,7 +66,7 @@ from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
 
-__all__ = ["Split", "build_split", "SPLITS", "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
+__all__ = ["Split", "build_split", "SPLITS", "KNOWN_SPLITS", "HELD_OUT_SPLITS", "SPEAKER_PAIRS", "WRITER_TRIPLES", "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
 
 
 # ------------------------------------------------------------------------------------------------ the data
@@ -113,6 +115,17 @@ SPLITS = ("fsdd-mixed", "fsdd-speaker-out", "fsdd-2spk-A", "fsdd-2spk-B",
 """The real-data splits, then the default reproduction's generated signs (visual, motor) as the guard that the
 one set of settings per modality still holds the paper's accuracies there."""
 
+SPEAKER_PAIRS = {"A": ("george", "jackson"), "B": ("nicolas", "theo"), "C": ("george", "nicolas"),
+                 "D": ("george", "theo"), "E": ("jackson", "nicolas"), "F": ("jackson", "theo")}
+WRITER_TRIPLES = {"A": ("s02", "s03", "s05"), "B": ("s06", "s08", "s09"), "C": ("s02", "s06", "s11"),
+                  "D": ("s03", "s08", "s11"), "E": ("s05", "s09", "s11")}
+"""The held-out-size subsets: ``fsdd-2spk-X`` two speakers, ``dollar1-3wr-X`` three writers. A and B are the
+ones every setting was measured on while it was chosen; C-F (FSDD) and C-E ($1, each with s11, the writer no
+other subset has) were added afterwards as a check that the settings generalise, and are not in the default run."""
+HELD_OUT_SPLITS = tuple([f"fsdd-2spk-{k}" for k in SPEAKER_PAIRS if k not in "AB"]
+                        + [f"dollar1-3wr-{k}" for k in WRITER_TRIPLES if k not in "AB"])
+KNOWN_SPLITS = SPLITS + HELD_OUT_SPLITS
+
 
 def build_split(name: str, cache: dict[str, Any], seed: int = 0, paper: bool = False) -> Split:
     """Build one of :data:`SPLITS` (feature extraction shared through ``cache``); ``paper``: perceived and learned
@@ -143,7 +156,7 @@ def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool) -> Sp
             note = ("5-fold stratified, speakers mixed" if name == "fsdd-mixed"
                     else f"leave one speaker out ({', '.join(sorted(ds.by_subject()))})")
         else:
-            spk = ("george", "jackson") if name.endswith("A") else ("nicolas", "theo")
+            spk = SPEAKER_PAIRS[name.rsplit("-", 1)[1]]
             ds = _fsdd_two_speakers(folder, spk, seed=seed)
             feats = features_for(ds, speech)
             folds = ds.split_kfold(5, seed)
@@ -163,7 +176,7 @@ def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool) -> Sp
             folds = ds.split_by_subject(n_groups=5, seed=seed)
             note = "7 writers dealt into 5 groups, each group left out"
     else:
-        wr = ("s02", "s03", "s05") if name.endswith("A") else ("s06", "s08", "s09")
+        wr = WRITER_TRIPLES[name.rsplit("-", 1)[1]]
         ds = _dollar1_writers(folder, wr)
         feats = features_for(ds, "visual")
         folds = ds.split_kfold(5, seed)
@@ -400,7 +413,8 @@ def plot_wm(curves: dict[str, dict[str, list[dict[str, Any]]]], path: Path) -> N
 # ------------------------------------------------------------------------------------------------ CLI
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--splits", default=",".join(SPLITS), help=f"comma-separated, from {SPLITS}")
+    ap.add_argument("--splits", default=",".join(SPLITS),
+                    help=f"comma-separated, from {KNOWN_SPLITS} (default: all but the held-out check {HELD_OUT_SPLITS})")
     ap.add_argument("--quick", action="store_true", help="two folds per split (folds 1-2)")
     ap.add_argument("--folds", default=None, help="comma-separated fold numbers (1-based) to run")
     ap.add_argument("--option", action="append", default=[],
@@ -417,9 +431,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plots", default=None, help="folder for the WM and distance plots")
     args = ap.parse_args(argv)
     names = [s.strip() for s in args.splits.split(",") if s.strip()]
-    unknown = sorted(set(names) - set(SPLITS))
+    unknown = sorted(set(names) - set(KNOWN_SPLITS))
     if unknown:
-        ap.error(f"unknown splits {unknown}; known: {SPLITS}")
+        ap.error(f"unknown splits {unknown}; known: {KNOWN_SPLITS}")
     folds = [int(f) - 1 for f in args.folds.split(",")] if args.folds else ([0, 1] if args.quick else None)
     try:
         options = {**(PAPER_READING if args.paper else {}), **parse_settings(args.option)}
