@@ -66,7 +66,8 @@ from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
 
-__all__ = ["Split", "build_split", "SPLITS", "KNOWN_SPLITS", "HELD_OUT_SPLITS", "SPEAKER_PAIRS", "WRITER_TRIPLES", "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
+__all__ = ["Split", "build_split", "SPLITS", "KNOWN_SPLITS", "HELD_OUT_SPLITS", "SPEAKER_PAIRS", "WRITER_TRIPLES",
+           "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
 
 
 # ------------------------------------------------------------------------------------------------ the data
@@ -414,7 +415,8 @@ def plot_wm(curves: dict[str, dict[str, list[dict[str, Any]]]], path: Path) -> N
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--splits", default=",".join(SPLITS),
-                    help=f"comma-separated, from {KNOWN_SPLITS} (default: all but the held-out check {HELD_OUT_SPLITS})")
+                    help=f"comma-separated, from {KNOWN_SPLITS} "
+                         f"(default: all but the held-out check {HELD_OUT_SPLITS})")
     ap.add_argument("--quick", action="store_true", help="two folds per split (folds 1-2)")
     ap.add_argument("--folds", default=None, help="comma-separated fold numbers (1-based) to run")
     ap.add_argument("--option", action="append", default=[],
