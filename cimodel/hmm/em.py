@@ -95,13 +95,9 @@ def m_step(stats: SufficientStatistics, previous: Any, start_mask: Tensor, trans
     return replace(new, log_startprob=log_start, log_transmat=log_trans)
 
 
-def _compiled(X: Tensor, *others: Tensor) -> bool:
-    return X.dtype == torch.float64 and all(t.dtype == torch.float64 for t in others) and kernels.usable(X)
-
-
 def frame_centers(X: Tensor, lengths: Tensor, owner: Tensor, w: Tensor, n_models: int) -> Tensor:
     """Each model's weighted mean frame ``[M, D]`` (the centre its statistics' moments are taken about)."""
-    if _compiled(X, w):
+    if kernels.usable_float64(X, w):
         return kernels.frame_stats(X, lengths, owner, w, n_models)[0]
     t = torch.arange(X.shape[1], device=X.device)
     valid = (t[None, :] < lengths[:, None]).to(X.dtype) * w[:, None]
@@ -123,7 +119,7 @@ def check_magnitude(X: Tensor, lengths: Tensor, owner: Tensor, center: Tensor, d
         ValueError: naming the model, the largest deviation and the limit; suggests rescaling the features.
     """
     M = center.shape[0]
-    if _compiled(X, center):
+    if kernels.usable_float64(X, center):
         _, worst, n = kernels.frame_stats(X, lengths, owner, torch.ones(X.shape[0], dtype=X.dtype), M, center)
     else:
         t = torch.arange(X.shape[1], device=X.device)

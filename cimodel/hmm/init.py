@@ -127,7 +127,7 @@ def initialise_gaussian(models: Sequence[Any], X: Tensor, lengths: Tensor, owner
     m0 = models[0]
     D, ct, floor = m0.n_features, m0.covariance_type, m0.min_covar
     dt = X.dtype
-    if all(m.topology == "left-right" for m in models) and X.dtype == torch.float64 and kernels.usable(X):
+    if all(m.topology == "left-right" for m in models) and kernels.usable_float64(X, w, center):
         # the same sums in one compiled pass: no [B, T] labels, no padded moment tensors
         ks = torch.tensor([m.n_states for m in models], dtype=torch.int64)
         post, obs, second, trans = kernels.segment_stats(X, lengths, owner, w, ks, center, K, cov.is_full(ct))

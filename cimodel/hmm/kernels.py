@@ -20,7 +20,7 @@ except ImportError:  # no compiler at install time: the PyTorch recursions serve
 
 __all__ = ["available", "set_enabled", "usable", "forward", "forward_backward", "viterbi", "forward_log",
            "forward_backward_log", "gauss_score", "gauss_score_lanes", "gauss_estep", "frame_stats", "segment_stats",
-           "LANES_MAX_K", "ESTEP_LANES_MIN", "lanes_width"]
+           "usable_float64", "LANES_MAX_K", "ESTEP_LANES_MIN", "lanes_width"]
 
 LANES_MAX_K = 32  # the largest n_states of gauss_score_lanes and of gauss_estep's lanes (and n_features <= 16)
 # sequences from which gauss_estep runs four pairs per vector (faster from 2 on: K = 4, 10, T = 80-2,000, one thread)
@@ -57,6 +57,11 @@ def usable(*tensors: Tensor | None) -> bool:
         if t is not None and (t.device.type != "cpu" or (t.requires_grad and torch.is_grad_enabled())):
             return False
     return True
+
+
+def usable_float64(X: Tensor, *others: Tensor) -> bool:
+    """The kernels apply (:func:`usable`) to ``X`` and every one of ``others`` is float64 (the kernels' type)."""
+    return X.dtype == _F64 and all(t.dtype == _F64 for t in others) and usable(X)
 
 
 def lanes_width() -> int:
