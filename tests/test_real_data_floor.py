@@ -6,7 +6,7 @@ and features. Measured (benchmarks/README.md, "Real recordings"): the paper's li
 issue 10, four MFCCs: ``modalities.paper_modality``) reaches 0.625 / 0.792 (mean 0.708); today's learner settings
 on the four MFCCs 0.875 / 0.917 (0.896); the defaults (ten MFCCs and their deltas) 0.958 / 0.958, 1.0 / 0.958
 when speech refitted at refit_growth 2 with tol 1e-2, and 0.958 / 0.958 since it refits at refit_growth 3 and samples
-2 sequences for eq. 18, and since its exemplar fits stop at 5 iterations; batch perceptual HMMs 0.958 / 0.917 on four MFCCs, 1.0 / 0.958 on the default features.
+2 sequences for eq. 18, and since its exemplar fits stop at 5, then 3 iterations; batch perceptual HMMs 0.958 / 0.917 on four MFCCs, 1.0 / 0.958 on the default features.
 """
 import numpy as np
 import pytest
