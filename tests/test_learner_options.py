@@ -13,6 +13,7 @@ from cimodel.clustering import adjusted_rand_index
 from cimodel.config import PAPER_READING
 from cimodel.learners import RBCIL, SimulatedTeacher
 from cimodel.learners import consolidation
+from cimodel.learners.base import linear_quantile
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.splitting import bic_split, k_means, merge_delta_bic, two_means
 from cimodel.memory import Prototype
@@ -205,6 +206,23 @@ def test_ll_min_quantile_is_a_quantile_of_the_members():
             expected = float(ll.min()) if q == 0 else float(torch.quantile(ll, q))
             assert p.ll_min == pytest.approx(expected, rel=1e-9, abs=1e-9)
 
+
+
+def test_linear_quantile_is_torch_quantile():
+    """ll_min's quantile without a tensor gives torch.quantile's float64 value to the bit (its lerp rounds once)."""
+    rng = np.random.default_rng(0)
+    for _ in range(3000):
+        n = int(rng.integers(1, 40))
+        v = (rng.standard_normal(n) * 10.0 ** rng.uniform(-3, 4, n) - rng.uniform(0, 100, n)).tolist()
+        for q in (0.1, 0.25, 0.5, 0.9, float(rng.uniform())):
+            assert linear_quantile(v, q) == float(torch.quantile(torch.tensor(v, dtype=torch.float64), q))
+    for v, q in (([3.0, -math.inf, 1.0], 0.1), ([-math.inf, 1.0], 0.9), ([-math.inf, -math.inf, 2.0], 0.3)):
+        expected = float(torch.quantile(torch.tensor(v, dtype=torch.float64), q))  # an infinity: inf or NaN alike
+        got = linear_quantile(v, q)
+        assert got == expected or (math.isnan(got) and math.isnan(expected))
+    assert math.isnan(linear_quantile([1.0, math.nan], 0.5))
+    with pytest.raises(ValueError, match="no values"):
+        linear_quantile([], 0.1)
 
 def test_conceptual_refit_follows_the_growth_schedule():
     learner = RBCIL(2, n_states=N_STATES, conceptual_fit="refit", refit_growth=1.25)

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["COVARIANCE_TYPES", "is_full", "raw_shape", "canonical", "raw_from_canonical", "view", "from_view",
-           "n_parameters", "floor", "tie", "apply_floor_"]
+           "n_parameters", "floor", "clears_floor", "tie", "apply_floor_"]
 
 COVARIANCE_TYPES = ("spherical", "diag", "full", "tied")
 
@@ -116,12 +116,31 @@ def floor(covars: Tensor, covariance_type: str, min_covar: float) -> Tensor:
     if not is_full(covariance_type):
         return covars.clamp_min(min_covar)
     sym = 0.5 * (covars + covars.transpose(-1, -2))
+    if clears_floor(sym, min_covar):  # the usual case, decided without an eigendecomposition
+        return sym
     evals, evecs = torch.linalg.eigh(sym)
     if bool((evals >= min_covar).all()) and bool((torch.linalg.cholesky_ex(sym)[1] == 0).all()):
         return sym
     # eigenvalues below the floor, or (far from the origin of the scale) below what Cholesky resolves
     lo = torch.maximum(torch.full_like(evals[..., :1], min_covar), 1e-12 * evals.abs().amax(-1, keepdim=True))
     return evecs @ torch.diag_embed(evals.clamp(min=lo)) @ evecs.transpose(-1, -2)
+
+
+# How far above min_covar, relative to the trace, clears_floor asks every eigenvalue to be: far beyond the
+# rounding of Cholesky and of eigh (about D * 1e-16 of the largest eigenvalue), so it never passes a matrix that
+# floor's eigenvalue test would change.
+FLOOR_MARGIN = 1e-10
+
+
+def clears_floor(sym: Tensor, min_covar: float) -> bool:
+    """Whether every symmetric matrix of ``sym [..., D, D]`` has all its eigenvalues above ``min_covar`` with a
+    margin (``FLOOR_MARGIN`` of its trace), so that :func:`floor` keeps it as it is: one Cholesky factorisation of
+    ``sym - (min_covar + FLOOR_MARGIN |trace|) I`` instead of an eigendecomposition. False for a matrix near or
+    under the floor and for NaN/Inf (:func:`floor` then decides by the eigenvalues)."""
+    shifted = sym.clone()
+    diagonal = shifted.diagonal(dim1=-2, dim2=-1)
+    diagonal.sub_(diagonal.sum(-1, keepdim=True).abs_().mul_(FLOOR_MARGIN).add_(min_covar))
+    return not bool(torch.linalg.cholesky_ex(shifted).info.any())
 
 
 def tie(per_state: Tensor, numer_sum: Tensor, denom_sum: Tensor, covariance_type: str) -> Tensor:

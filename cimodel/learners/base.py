@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import math
 from contextlib import contextmanager
+from fractions import Fraction
 from typing import Any, Callable, ClassVar, Hashable, Iterator, NamedTuple, Sequence
 
 import torch
@@ -107,6 +108,29 @@ class RankedConcept(NamedTuple):
 
 
 Scores = dict[ModelRef, tuple[int, float]]
+
+
+def linear_quantile(values: Sequence[float], q: float) -> float:
+    """The ``q``-quantile of ``values`` by linear interpolation between order statistics (``torch.quantile``'s
+    and numpy's default), without building a tensor: for a prototype's few stored log-likelihoods
+    (``ll_min_quantile``) the tensor and the sort kernel cost ten times more. ``a + w (b - a)`` is rounded once (a
+    fused multiply-add, from ``b``'s side when ``w >= 0.5``), as ``torch.lerp`` rounds it: the same float as
+    ``torch.quantile`` in float64 (``test_linear_quantile_is_torch_quantile``); NaN if a value is NaN."""
+    if not values:
+        raise ValueError("the quantile of no values")
+    if any(math.isnan(v) for v in values):
+        return math.nan
+    s = sorted(values)
+    rank = q * (len(s) - 1)
+    lo = int(rank)
+    w = rank - lo
+    if w == 0:
+        return s[lo]
+    a, b = s[lo], s[lo + 1]
+    if math.isfinite(a) and math.isfinite(b):
+        exact = Fraction(a) + Fraction(w) * Fraction(b - a) if w < 0.5 else Fraction(b) - Fraction(b - a) * Fraction(1 - w)
+        return float(exact)
+    return a + w * (b - a) if w < 0.5 else b - (b - a) * (1 - w)  # an infinity: the fused form gives the same
 
 
 class ConceptLearner:
@@ -307,7 +331,7 @@ class ConceptLearner:
             vals[k].append(self._ll_value(float(ll[r, k]), int(s.shape[0])))
         q = float(self.config.ll_min_quantile)
         for p, v in zip(protos, vals):
-            p.ll_min = min(v) if q == 0 else float(torch.quantile(torch.tensor(v, dtype=torch.float64), q))
+            p.ll_min = min(v) if q == 0 else linear_quantile(v, q)
 
     def _refits(self, p: Prototype, n_before: int) -> bool:
         """Whether the update of ``p`` that took it from ``n_before`` to ``p.n_encoded`` demonstrations is a
