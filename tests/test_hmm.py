@@ -12,6 +12,7 @@ import torch
 from hmmlearn import hmm as hl
 
 from cimodel.hmm import CheckpointError, GaussianHMM, HMMBank, fit_models, inference as inf
+from cimodel.hmm.covariance import clears_floor, floor as floor_covariances
 from cimodel.hmm.params import stack_parameters
 from cimodel.hmm.sequences import pad_sequences
 
@@ -413,10 +414,8 @@ def test_constant_sequence_fits_thanks_to_floor():
     assert np.all(np.linalg.eigvalsh(full.covars_) >= 1e-3 - 1e-12)
 
 
-
 def test_floor_keeps_a_matrix_that_clears_it_and_decides_the_others_by_eigenvalues():
     """The Cholesky shortcut (clears_floor) passes only matrices the eigenvalue test keeps unchanged."""
-    from cimodel.hmm import covariance as cov
     g = torch.Generator().manual_seed(0)
     floor = 1e-3
     for scale in (1e-6, 1e-3, 1.0, 1e4):
@@ -425,16 +424,17 @@ def test_floor_keeps_a_matrix_that_clears_it_and_decides_the_others_by_eigenvalu
         sym = 0.5 * (sym + sym.transpose(-1, -2))
         evals, evecs = torch.linalg.eigh(sym)
         keeps = bool((evals >= floor).all())
-        assert not cov.clears_floor(sym, floor) or keeps  # one-sided: never passes what eigh would floor
-        assert cov.clears_floor(sym, floor) == (scale >= 1.0)  # well above the floor: no eigendecomposition
-        out = cov.floor(sym, "full", floor)
+        assert not clears_floor(sym, floor) or keeps  # one-sided: never passes what eigh would floor
+        assert clears_floor(sym, floor) == (scale >= 1.0)  # well above the floor: no eigendecomposition
+        out = floor_covariances(sym, "full", floor)
         lo = torch.maximum(torch.full_like(evals[..., :1], floor), 1e-12 * evals.abs().amax(-1, keepdim=True))
         expected = sym if keeps else evecs @ torch.diag_embed(evals.clamp(min=lo)) @ evecs.transpose(-1, -2)
         assert torch.equal(out, expected) if keeps else torch.allclose(out, expected, rtol=1e-12, atol=1e-15)
     at = torch.eye(3, dtype=torch.float64) * floor  # exactly at the floor: left to the eigenvalues
-    assert not cov.clears_floor(at, floor) and torch.equal(cov.floor(at, "full", floor), at)
-    assert cov.clears_floor(at * 1.01, floor)
-    assert not cov.clears_floor(torch.full((3, 3), math.nan, dtype=torch.float64), floor)
+    assert not clears_floor(at, floor) and torch.equal(floor_covariances(at, "full", floor), at)
+    assert clears_floor(at * 1.01, floor)
+    assert not clears_floor(torch.full((3, 3), math.nan, dtype=torch.float64), floor)
+
 
 def test_bad_parameters_through_views_are_rejected():
     m = GaussianHMM(3, 2, topology="ergodic")

@@ -207,7 +207,6 @@ def test_ll_min_quantile_is_a_quantile_of_the_members():
             assert p.ll_min == pytest.approx(expected, rel=1e-9, abs=1e-9)
 
 
-
 def test_linear_quantile_is_torch_quantile():
     """ll_min's quantile without a tensor gives torch.quantile's float64 value to the bit (its lerp rounds once)."""
     rng = np.random.default_rng(0)
@@ -223,6 +222,7 @@ def test_linear_quantile_is_torch_quantile():
     assert math.isnan(linear_quantile([1.0, math.nan], 0.5))
     with pytest.raises(ValueError, match="no values"):
         linear_quantile([], 0.1)
+
 
 def test_conceptual_refit_follows_the_growth_schedule():
     learner = RBCIL(2, n_states=N_STATES, conceptual_fit="refit", refit_growth=1.25)

@@ -128,8 +128,9 @@ def linear_quantile(values: Sequence[float], q: float) -> float:
         return s[lo]
     a, b = s[lo], s[lo + 1]
     if math.isfinite(a) and math.isfinite(b):
-        exact = Fraction(a) + Fraction(w) * Fraction(b - a) if w < 0.5 else Fraction(b) - Fraction(b - a) * Fraction(1 - w)
-        return float(exact)
+        if w < 0.5:
+            return float(Fraction(a) + Fraction(w) * Fraction(b - a))
+        return float(Fraction(b) - Fraction(b - a) * Fraction(1 - w))
     return a + w * (b - a) if w < 0.5 else b - (b - a) * (1 - w)  # an infinity: the fused form gives the same
 
 
