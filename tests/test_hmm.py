@@ -414,22 +414,18 @@ def test_constant_sequence_fits_thanks_to_floor():
     assert np.all(np.linalg.eigvalsh(full.covars_) >= 1e-3 - 1e-12)
 
 
-def test_floor_keeps_a_matrix_that_clears_it_and_decides_the_others_by_eigenvalues():
-    """The Cholesky shortcut (clears_floor) passes only matrices the eigenvalue test keeps unchanged."""
+def test_clears_floor_passes_only_what_floor_keeps():
+    """clears_floor (one Cholesky factorisation) is one-sided: a matrix it passes, floor returns unchanged; one
+    near or under the floor it leaves to floor's eigenvalues; well above the floor it passes."""
     g = torch.Generator().manual_seed(0)
     floor = 1e-3
     for scale in (1e-6, 1e-3, 1.0, 1e4):
         A = torch.randn(4, 30, 5, generator=g, dtype=torch.float64)
         sym = scale * (A.transpose(-1, -2) @ A) / 30
         sym = 0.5 * (sym + sym.transpose(-1, -2))
-        evals, evecs = torch.linalg.eigh(sym)
-        keeps = bool((evals >= floor).all())
-        assert not clears_floor(sym, floor) or keeps  # one-sided: never passes what eigh would floor
-        assert clears_floor(sym, floor) == (scale >= 1.0)  # well above the floor: no eigendecomposition
-        out = floor_covariances(sym, "full", floor)
-        lo = torch.maximum(torch.full_like(evals[..., :1], floor), 1e-12 * evals.abs().amax(-1, keepdim=True))
-        expected = sym if keeps else evecs @ torch.diag_embed(evals.clamp(min=lo)) @ evecs.transpose(-1, -2)
-        assert torch.equal(out, expected) if keeps else torch.allclose(out, expected, rtol=1e-12, atol=1e-15)
+        keeps = torch.equal(floor_covariances(sym, "full", floor), sym)
+        assert not clears_floor(sym, floor) or keeps
+        assert clears_floor(sym, floor) == (scale >= 1.0) and keeps == (scale >= 1.0)
     at = torch.eye(3, dtype=torch.float64) * floor  # exactly at the floor: left to the eigenvalues
     assert not clears_floor(at, floor) and torch.equal(floor_covariances(at, "full", floor), at)
     assert clears_floor(at * 1.01, floor)

@@ -14,6 +14,7 @@ from cimodel.config import PAPER_READING
 from cimodel.learners import RBCIL, SimulatedTeacher
 from cimodel.learners import consolidation
 from cimodel.learners.base import linear_quantile
+from cimodel.hmm.covariance import floor as floor_covariances
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.splitting import bic_split, k_means, merge_delta_bic, two_means
 from cimodel.memory import Prototype
@@ -277,6 +278,10 @@ def test_noise_prior_shrinks_one_demonstration_exemplars_and_is_saved(tmp_path):
         noise.perceive(x)
     d = torch.cat([x.diff(dim=0) for x in xs])
     assert torch.allclose(noise.covariance(1e-9), d.T @ d / (2 * d.shape[0]))
+    cov = noise.sum_outer / noise.frames  # the floor binds or not: floor's value either way
+    for floor in (1e-9, 10.0 * float(torch.linalg.eigvalsh(cov)[0])):
+        noise._covariance = None
+        assert torch.equal(noise.covariance(floor), floor_covariances(0.5 * (cov + cov.T), "full", floor))
     plain = RBCIL(2, n_states=N_STATES, covariance_type="full", covariance_prior=0.0)._fit_groups([[xs[0]]])[0]
     shrunk = plain.clone()
     sigma0 = noise.covariance(1e-3)

@@ -116,8 +116,6 @@ def floor(covars: Tensor, covariance_type: str, min_covar: float) -> Tensor:
     if not is_full(covariance_type):
         return covars.clamp_min(min_covar)
     sym = 0.5 * (covars + covars.transpose(-1, -2))
-    if clears_floor(sym, min_covar):  # the usual case, decided without an eigendecomposition
-        return sym
     evals, evecs = torch.linalg.eigh(sym)
     if bool((evals >= min_covar).all()) and bool((torch.linalg.cholesky_ex(sym)[1] == 0).all()):
         return sym
@@ -134,9 +132,13 @@ FLOOR_MARGIN = 1e-10
 
 def clears_floor(sym: Tensor, min_covar: float) -> bool:
     """Whether every symmetric matrix of ``sym [..., D, D]`` has all its eigenvalues above ``min_covar`` with a
-    margin (``FLOOR_MARGIN`` of its trace), so that :func:`floor` keeps it as it is: one Cholesky factorisation of
-    ``sym - (min_covar + FLOOR_MARGIN |trace|) I`` instead of an eigendecomposition. False for a matrix near or
-    under the floor and for NaN/Inf (:func:`floor` then decides by the eigenvalues)."""
+    margin (``FLOOR_MARGIN`` of its trace), so that :func:`floor` would keep it as it is: one Cholesky
+    factorisation of ``sym - (min_covar + FLOOR_MARGIN |trace|) I`` instead of an eigendecomposition. False for a
+    matrix near or under the floor and for NaN/Inf (then :func:`floor` decides by the eigenvalues).
+
+    For a caller whose matrices are usually well above the floor (the learner's noise prior). :func:`floor`
+    itself does not try it first: in the M-steps of the 2-D gestures some state of a batch sits at the floor in
+    most iterations, and the Cholesky would be spent for nothing there."""
     shifted = sym.clone()
     diagonal = shifted.diagonal(dim1=-2, dim2=-1)
     diagonal.sub_(diagonal.sum(-1, keepdim=True).abs_().mul_(FLOOR_MARGIN).add_(min_covar))

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from cimodel.hmm import GaussianHMM
-from cimodel.hmm.covariance import floor as floor_covariances
+from cimodel.hmm.covariance import clears_floor, floor as floor_covariances
 
 __all__ = ["NoiseStatistics", "shrink_covariances_"]
 
@@ -50,7 +50,9 @@ class NoiseStatistics:
             return None
         if self._covariance is None or self._covariance[0] != min_covar:
             cov = self.sum_outer / self.frames
-            self._covariance = (min_covar, floor_covariances(0.5 * (cov + cov.T), "full", min_covar))
+            sym = 0.5 * (cov + cov.T)  # far above the floor as a rule: kept without an eigendecomposition
+            self._covariance = (min_covar, sym if clears_floor(sym, min_covar) else
+                                floor_covariances(sym, "full", min_covar))
         return self._covariance[1]
 
     def state(self) -> tuple[int, torch.Tensor]:
