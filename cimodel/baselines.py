@@ -45,10 +45,13 @@ class _BatchModels:
         return self.config.n_features
 
     def validate(self, sequences: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        """Check a list of ``[T, n_features]`` sequences (at least 2 frames, finite) and return them."""
+        """Check a list of ``[T, n_features]`` sequences (at least ``config.min_length`` frames, finite) and
+        return them."""
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("expected a list of [T, D] sequences, got one [T, D] tensor")
-        return validate_sequences(list(sequences), self.n_features, dtype=self.config.torch_dtype, min_length=2)
+        return validate_sequences(list(sequences), self.n_features, dtype=self.config.torch_dtype,
+                                  min_length=self.config.min_length,
+                                  min_length_reason="frames a demonstration needs with these HMMs")
 
     def fit(self, sequences: Sequence[torch.Tensor], concept_labels: Sequence[Hashable],
             variant_labels: Sequence[Hashable] | None = None) -> "_BatchModels":

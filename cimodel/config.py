@@ -22,6 +22,7 @@ from typing import Any, Literal, Sequence
 
 import torch
 
+from cimodel.hmm.params import min_length
 from cimodel.hmm.records import MAX_FEATURES, MAX_ITER, MAX_STATES
 
 __all__ = ["LearnerConfig", "parse_settings", "DTYPES", "MAX_DISTANCE_SAMPLES", "MAX_DISTANCE_LENGTH", "PAPER_READING", "RecallMode",
@@ -60,13 +61,15 @@ PAPER_READING: dict[str, Any] = {
     "covariance_prior": 0.0, "ll_min_mode": "raw", "ll_min_quantile": 0.0, "absorb_test": "ll_min",
     "conceptual_fit": "absorb", "reabsorb": False, "reservoir": None, "recall": "prototypes",
     "num_th": 3, "min_cluster_exemplars": 3, "tol": 1e-4, "n_distance_samples": 5, "exemplar_n_iter": None,
+    "strict": False,
 }
 """The paper's literal reading of every point where the defaults (LearnerConfig's or a modality's: the auditory
-and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2``, the auditory ``tol=1e-2`` and
-``n_distance_samples=2``) are our measured choice (benchmarks/README.md, "Real recordings"):
-``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``. The paper gives no EM stopping rule
-and no number of eq. 18 samples; ``tol`` and ``n_distance_samples`` are LearnerConfig's own 1e-4 and 5, kept here
-so that the paper's reading of speech is the one measured before the auditory changes."""
+and visual modalities' ``num_th=2``, ``min_cluster_exemplars=2`` and exemplar caps, the auditory ``tol=1e-2`` and
+``n_distance_samples=2``, the visual ``strict=True``) are our measured choice (benchmarks/README.md, "Real
+recordings"): ``LearnerConfig.paper(n_features)`` or ``config.replace(**PAPER_READING)``. The paper gives no EM
+stopping rule, no number of eq. 18 samples and no end state; ``tol``, ``n_distance_samples`` and ``strict`` are
+LearnerConfig's own 1e-4, 5 and False, kept here so that the paper's reading is the one measured before the
+modalities' changes."""
 _POSITIVE_INTS = ("n_features", "n_states", "n_distance_samples", "n_iter", "min_cluster_exemplars", "max_jump",
                   "split_min")
 MAX_DISTANCE_SAMPLES = 1_000
@@ -98,6 +101,10 @@ class LearnerConfig:
         covariance_type: ``"diag"`` or ``"full"`` HMM covariances (not in the paper).
         topology: ``"left-right"`` (Bakis) or ``"ergodic"`` HMMs (not in the paper).
         max_jump: largest forward jump of a left-right HMM.
+        strict: a left-right HMM must end in its last state (``GaussianHMM(strict=True)``, HTK's exit state), so
+            that a short gesture cannot score as the first half of a longer one; demonstrations then need
+            :attr:`min_length` frames. The paper does not say (False, its reading; the visual modality: True,
+            README "Choices").
         min_covar: covariance floor of every HMM, in the modality's own units.
         n_iter: Baum-Welch iterations of every fit (at most).
         exemplar_n_iter: at most this many Baum-Welch iterations for the fit of a WM exemplar (New_W, one
@@ -159,6 +166,7 @@ class LearnerConfig:
     covariance_type: Literal["diag", "full"] = "diag"
     topology: Literal["left-right", "ergodic"] = "left-right"
     max_jump: int = 1
+    strict: bool = False
     min_covar: float = 1e-3
     n_iter: int = 20
     exemplar_n_iter: int | None = None
@@ -266,9 +274,11 @@ class LearnerConfig:
         if isinstance(self.tol, bool) or not isinstance(self.tol, (int, float)) \
                 or not (math.isfinite(self.tol) and self.tol >= 0):
             raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
-        for name in ("conceptual_prototypes", "reabsorb"):
+        for name in ("conceptual_prototypes", "reabsorb", "strict"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        if self.strict and self.topology != "left-right":
+            raise ValueError(f"strict=True (end in the last state) needs topology='left-right', got {self.topology!r}")
         if not _is_real(self.covariance_prior) or not self.covariance_prior >= 0:
             raise ValueError(f"covariance_prior must be a finite number >= 0 (pseudo-frames), "
                              f"got {self.covariance_prior!r}")
@@ -294,8 +304,14 @@ class LearnerConfig:
     def hmm_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :class:`cimodel.hmm.GaussianHMM` for this config (all but ``seed``)."""
         return dict(n_states=self.n_states, n_features=self.n_features, covariance_type=self.covariance_type,
-                    topology=self.topology, max_jump=self.max_jump, min_covar=self.min_covar, n_iter=self.n_iter,
-                    tol=self.tol, dtype=self.torch_dtype)
+                    topology=self.topology, max_jump=self.max_jump, strict=self.strict,
+                    min_covar=self.min_covar, n_iter=self.n_iter, tol=self.tol, dtype=self.torch_dtype)
+
+    @property
+    def min_length(self) -> int:
+        """Fewest frames a demonstration needs: 2, or what a :attr:`strict` left-right HMM needs to reach its
+        last state (``ceil((n_states - 1) / max_jump) + 1``)."""
+        return max(2, min_length(self.n_states, self.max_jump, self.strict))
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values of every setting (what a learner file stores)."""

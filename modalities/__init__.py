@@ -5,7 +5,7 @@ Registered by default:
 =========  ======  ==========  ============================================================  ======================
 name       D       kind        raw input                                                     defaults (overrides)
 =========  ======  ==========  ============================================================  ======================
-visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full cov, Num_th 2, 1e-2
+visual     2       perception  frames / video / trajectory [T,2] / stylus [T,3] -> {dx, dy}  full, strict, Num_th 2, 1e-2
 motor      4       perception  joints [T,4] / [T,5], or a visual trajectory via robot IK      full cov, floor 1e-5
 auditory   20      perception  WAV path or (waveform, sample_rate) -> MFCC c0..c9 + deltas   5 states, K 0.9, Num_th 2, 1e-2
 emotion    1024    effect      face image -> cropped 32x32 face (Eigenfaces input)           full cov
@@ -65,10 +65,19 @@ __all__ = [
 # folds, seeds 0-2) the prototype target is then met in 12 of 15 two-speaker-A folds instead of 6, at the same or
 # better accuracy; on the $1 gestures 1.5 splits by writer (concepts within +-1 of their variants 0.27-0.67
 # instead of 0.67-0.87: "Consolidation when the stream ends").
+# The visual HMMs end in their last state (strict=True; the paper does not say, LearnerConfig: False): a free end lets
+# a short gesture score as the first half of a longer one ($1: a caret as the start of a star). Over seeds 0-4 on the
+# seven $1 splits RBCIL 0.959 -> 0.976 (writers mixed 0.948 -> 0.974, writers left out 0.901 -> 0.932, the held-out
+# triple dollar1-3wr-E 0.961 -> 0.982, where it had been 0.024 below the batch HMMs), the batch perceptual HMMs
+# 0.963 -> 0.979 with it; the generated signs stay at 1.0. Speech keeps a free end: over seeds 0-1 on the four
+# FSDD splits a strict end moved RBCIL by -0.004 on average (benchmarks/README.md, "Strict left-right HMMs"). The strict
+# visual HMMs took writers mixed to 1.51x the paper's time per demonstration, over issue 10's 1.5x; their WM
+# exemplars are fitted with at most 5 Baum-Welch iterations, as speech's once were (exemplar_n_iter=5): the same
+# accuracy (the seven $1 splits, seeds 0-4: 0.976 -> 0.976, paired -0.0003 +- 0.0011) in less time.
 _GESTURE = {"covariance_type": "full"}
 _SMALL_CLUSTERS = {"num_th": 2, "min_cluster_exemplars": 2}
 _DEFAULTS = {
-    "visual": {**_GESTURE, "min_covar": 1e-2, **_SMALL_CLUSTERS},
+    "visual": {**_GESTURE, "min_covar": 1e-2, **_SMALL_CLUSTERS, "strict": True, "exemplar_n_iter": 5},
     "motor": {**_GESTURE, "min_covar": 1e-5},
     "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS, "refit_growth": 3.0,
                  "tol": 1e-2, "n_distance_samples": 2, "exemplar_n_iter": 3, "consolidation_penalty": 1.5},

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import itertools
 import math
@@ -14,6 +15,7 @@ from hmmlearn import hmm as hl
 from cimodel.hmm import CheckpointError, GaussianHMM, HMMBank, fit_models, inference as inf
 from cimodel.hmm.covariance import clears_floor, floor as floor_covariances
 from cimodel.hmm.params import stack_parameters
+from cimodel.hmm.sampling import sample_stacked
 from cimodel.hmm.sequences import pad_sequences
 
 
@@ -72,6 +74,72 @@ def test_forward_and_viterbi_equal_brute_force(cov, topology):
     gamma, xi, _ = inf.posteriors(m.log_startprob(), m.log_transmat(), m.log_emission(X), L)
     assert torch.allclose(gamma.sum(-1), torch.ones(1, 5, dtype=torch.float64))
     assert float(xi.detach().sum()) == pytest.approx(4.0)
+
+
+def _strict(m: GaussianHMM) -> GaussianHMM:
+    """``m`` (left-right) as a strict model: the same parameters, ending in the last state."""
+    s = GaussianHMM(m.n_states, m.n_features, covariance_type=m.covariance_type, topology="left-right",
+                    max_jump=m.max_jump, strict=True, dtype=torch.float64)
+    s.load_state_dict(m.state_dict())
+    return s
+
+
+@pytest.mark.parametrize("cov", ["diag", "full"])
+def test_strict_model_equals_brute_force_over_paths_that_end_last(cov):
+    """A strict left-right model sums (and Viterbi maximises) over the paths that end in the last state only:
+    alone and in a bank beside a model that is not strict."""
+    m = random_model(3, 2, cov, "left-right", seed=4, max_jump=2)
+    s = _strict(m)
+    x = torch.randn(6, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(5))
+    K, T = 3, 6
+    ls, lt = m.log_startprob().detach(), m.log_transmat().detach()
+    lb = m.log_emission(x[None]).detach()[0]
+    ending = []
+    for path in itertools.product(range(K), repeat=T):
+        if path[-1] == K - 1:
+            ending.append((float(ls[path[0]] + lb[0, path[0]] + sum(lt[path[t - 1], path[t]] + lb[t, path[t]]
+                                                                     for t in range(1, T))), path))
+    scores = np.array([v for v, _ in ending])
+    finite = scores[np.isfinite(scores)]
+    want = np.log(np.exp(finite - finite.max()).sum()) + finite.max()
+    assert s.score(x) == pytest.approx(want, abs=1e-10)
+    assert m.score(x) > s.score(x) + 1e-6  # the free end adds the paths that stop earlier
+    path, best = s.decode(x)
+    assert best == pytest.approx(max(ending)[0], abs=1e-10) and tuple(path.tolist()) == max(ending)[1]
+    with torch.no_grad():
+        both = HMMBank([m, s]).log_likelihood([x, x[:4]]).numpy()
+    assert both[0, 1] == pytest.approx(want, abs=1e-10) and both[0, 0] == pytest.approx(m.score(x), abs=1e-10)
+    assert both[1, 1] == pytest.approx(s.score(x[:4]), abs=1e-10)
+
+
+def test_strict_samples_are_drawn_given_the_end():
+    """Paths sampled from a strict model end in its last state, with the chain's law given that end: the
+    frequencies of the paths over 4 frames match P(path | last state at frame 4) exactly computed."""
+    m = random_model(3, 1, "diag", "left-right", seed=6)
+    s = _strict(m)
+    A, pi = m.transmat_, m.startprob_
+    law = {}
+    for path in itertools.product(range(3), repeat=4):
+        if path[-1] == 2:
+            law[path] = pi[path[0]] * np.prod([A[path[t - 1], path[t]] for t in range(1, 4)])
+    total = sum(law.values())
+    g = torch.Generator().manual_seed(0)
+    n = 20000
+    _, states = sample_stacked(s.stacked(), n, 4, g)
+    counts = collections.Counter(tuple(p) for p in states[0].tolist())
+    assert set(counts) <= set(law)
+    for path, p in law.items():
+        expected = n * p / total
+        assert abs(counts[path] - expected) < 5 * math.sqrt(expected) + 1, path
+    assert int(s.sample(7, torch.Generator().manual_seed(1))[1][-1]) == 2
+    with pytest.raises(ValueError, match="cannot reach its last state in 2 frames"):
+        s.sample(2)
+    with pytest.raises(ValueError, match="from currstate"):
+        s.sample(2, currstate=0)
+    assert int(s.sample(3, torch.Generator().manual_seed(1), currstate=0)[1][-1]) == 2
+    for free in (m, random_model(3, 1, "diag", "ergodic", seed=7)):  # banded and full backward passes
+        _, mixed = sample_stacked(HMMBank([free, s]).stacked(), 400, 5, g)  # beside a free model, still ends last
+        assert bool((mixed[1, :, -1] == 2).all()) and not bool((mixed[0, :, -1] == 2).all())
 
 
 @pytest.mark.parametrize("cov", ["diag", "full"])

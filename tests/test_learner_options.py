@@ -72,6 +72,7 @@ def _learn(stream, **kw) -> tuple[RBCIL, SimulatedTeacher]:
     ("consolidation", "bic"), ("consolidation", None), ("consolidation", True),
     ("consolidation_penalty", 0.0), ("consolidation_penalty", -2.0), ("consolidation_penalty", float("nan")),
     ("consolidation_penalty", float("inf")), ("consolidation_penalty", "2"), ("consolidation_penalty", True),
+    ("strict", 1), ("strict", "yes"), ("strict", None),
 ])
 def test_bad_option_values_are_rejected_naming_the_option(name, bad):
     with pytest.raises(ValueError, match=name):
@@ -90,7 +91,7 @@ def test_paper_reading_is_one_call_away():
     # every listed point is one where the defaults (LearnerConfig's or a built-in modality's) depart from the paper
     default = LearnerConfig(2)
     same = [k for k, v in PAPER_READING.items() if getattr(default, k) == v]
-    assert same == ["num_th", "min_cluster_exemplars", "tol", "n_distance_samples", "exemplar_n_iter"]
+    assert same == ["num_th", "min_cluster_exemplars", "tol", "n_distance_samples", "exemplar_n_iter", "strict"]
     auditory = modalities.get("auditory").config()  # points where the auditory defaults depart
     assert (auditory.tol, auditory.n_distance_samples, auditory.exemplar_n_iter) == (1e-2, 2, 3)
     for name in ("auditory", "visual"):
@@ -101,6 +102,30 @@ def test_paper_reading_is_one_call_away():
     assert (literal.tol, literal.n_distance_samples, literal.exemplar_n_iter) == (1e-4, 5, None)
     literal = modalities.get("visual").config(**PAPER_READING)
     assert (literal.num_th, literal.min_cluster_exemplars, literal.covariance_type) == (3, 3, "full")
+    assert modalities.get("visual").config().strict and not literal.strict
+    assert modalities.get("visual").config().exemplar_n_iter == 5 and literal.exemplar_n_iter is None
+    assert not modalities.get("auditory").config().strict and not modalities.get("motor").config().strict
+
+
+def test_strict_needs_left_right_and_long_enough_demonstrations():
+    """strict: a left-right HMM ends in its last state, so a demonstration needs n_states frames (max_jump 1); a
+    shorter one is refused naming the reason, and the memory stays as it was."""
+    with pytest.raises(ValueError, match="strict=True .* needs topology='left-right'"):
+        LearnerConfig(2, strict=True, topology="ergodic")
+    assert LearnerConfig(2, strict=True, n_states=6).min_length == 6
+    assert LearnerConfig(2, strict=True, n_states=7, max_jump=2).min_length == 4
+    assert LearnerConfig(2, n_states=6).min_length == 2
+    learner = RBCIL(2, strict=True, n_states=6, num_th=2, min_cluster_exemplars=2)
+    teacher = SimulatedTeacher()
+    for x, c, _ in _stream({"arc": "A", "stroke": "B"}, 3):
+        learner.observe(x, teacher.judging(c))
+    before = learner.memory.to_dict()
+    with pytest.raises(ValueError, match="5 frame.*strict left-right HMM of 6 states needs at least 6"):
+        learner.observe(torch.randn(5, 2, dtype=torch.float64), teacher.judging("A"))
+    with pytest.raises(ValueError, match="strict left-right HMM of 6 states"):
+        learner.recognize(torch.randn(5, 2, dtype=torch.float64))
+    assert str(learner.memory.to_dict()) == str(before)
+    assert learner.recognize(torch.randn(6, 2, dtype=torch.float64)).concept is not None
 
 
 # --------------------------------------------------------------------------------------------- recall

@@ -394,7 +394,8 @@ class BaseHMM(nn.Module):
     def sample(self, n: int, generator: torch.Generator | None = None, *, currstate: int | None = None
                ) -> tuple[Tensor, Tensor]:
         """``n`` frames: ``(X [n, D], states [n])``, reproducible with ``generator``; ``currstate`` fixes the
-        first frame's state (hmmlearn: continue a sampled path)."""
+        first frame's state (hmmlearn: continue a sampled path). A ``strict`` model's path ends in its last state
+        (drawn given that end; :func:`~cimodel.hmm.sampling.sample_stacked`)."""
         X, states = sample_stacked(self.stacked(), 1, n, generator or default_generator(self.seed), currstate=currstate)
         return X[0, 0], states[0, 0]
 

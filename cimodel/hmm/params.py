@@ -377,12 +377,10 @@ def end_constraint(models: Sequence[Any], K: int, dtype: torch.dtype, device: An
     ``-inf`` elsewhere; ``None`` when no model is strict."""
     if not any(m.strict for m in models):
         return None
-    log_end = torch.zeros(len(models), K, dtype=dtype, device=device)
-    for i, m in enumerate(models):
-        if m.strict:
-            log_end[i, : m.n_states - 1] = float("-inf")
-            log_end[i, m.n_states:] = float("-inf")
-    return log_end
+    ninf = float("-inf")
+    rows = [[ninf] * (m.n_states - 1) + [0.0] + [ninf] * (K - m.n_states) if m.strict else [0.0] * K
+            for m in models]  # one tensor call: a stack is often one model, rebuilt whenever it changes
+    return torch.tensor(rows, dtype=dtype, device=device)
 
 
 def stack_parameters(models: Sequence[Any], *, differentiable: bool = False, n_states: int | None = None

@@ -29,28 +29,43 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
         currstate: the state of the first frame (hmmlearn's ``currstate``: continue a sampled path), one for
             all or ``[M]``; default: drawn from the start distribution.
 
+    A strict left-right model (``log_endprob`` of the stack) ends in its last state: its paths are drawn from the
+    chain conditioned on that end (each next state weighted by the chance of still reaching the end in the frames
+    left, a backward pass over the transitions alone), so its samples are sequences it can explain. A stack without
+    a strict model draws exactly as before; in a mixed stack the other models' rows are not weighted.
+
     Returns:
         ``X [M, n, T, D]`` and the state paths ``[M, n, T]``.
 
     Raises:
-        ValueError: ``T < 1``, ``n < 1`` or a ``currstate`` outside the states.
+        ValueError: ``T < 1``, ``n < 1``, a ``currstate`` outside the states, or a strict model that cannot reach
+            its last state in ``T`` frames (from ``currstate``).
     """
     if T < 1 or n < 1:
         raise ValueError(f"need T >= 1 and n >= 1, got T={T}, n={n}")
     M, K = params.log_startprob.shape
     start = params.startprob.detach().cpu().double()
     trans = params.transmat.detach().cpu().double()
+    end = getattr(params, "log_endprob", None)
+    reach = None if end is None else _reach(trans, end.detach().cpu().double().exp(), T, getattr(params, "band", None))
     states = torch.empty(M, n, T, dtype=torch.long)
     if currstate is None:
-        probs = start[:, None, :].expand(M, n, K).reshape(M * n, K)
+        first = start if reach is None else start * reach[0]
+        if reach is not None and not bool((first.sum(1) > 0).all()):
+            raise ValueError(f"a strict model cannot reach its last state in {T} frames")
+        probs = first[:, None, :].expand(M, n, K).reshape(M * n, K)
         s = torch.multinomial(probs, 1, generator=generator).reshape(M, n)
     else:
         s = torch.as_tensor(currstate, dtype=torch.long).reshape(-1, 1).expand(M, n).clone()
         if bool((s < 0).any()) or bool((s >= K).any()):
             raise ValueError(f"currstate must lie in [0, {K - 1}], got {torch.as_tensor(currstate).tolist()}")
+        if reach is not None and not bool((torch.gather(reach[0], 1, s) > 0).all()):
+            raise ValueError(f"a strict model cannot reach its last state in {T} frames from currstate "
+                             f"{torch.as_tensor(currstate).tolist()}")
     states[:, :, 0] = s
     if T > 1:
-        _walk(states, s.reshape(M * n), trans.repeat_interleave(n, dim=0), generator)
+        _walk(states, s.reshape(M * n), trans.repeat_interleave(n, dim=0), generator,
+              None if reach is None else reach.repeat_interleave(n, dim=1))
     states_d = states.to(params.log_startprob.device)
     return params.sample_emissions(states_d, generator), states_d
 
@@ -59,8 +74,33 @@ _CHUNK = 1 << 20
 """Exponentials drawn at once (a chunk of frames of every row and state)."""
 
 
-def _walk(states: Tensor, s: Tensor, trans: Tensor, generator: torch.Generator) -> None:
-    """Fill ``states [M, n, T]`` from frame 1 on, each row's next state drawn from ``trans [M n, K, K]``.
+def _reach(trans: Tensor, end: Tensor, T: int, band: int | None) -> Tensor:
+    """``[T, M, K]``: per frame t and state, the chance that the chain of ``trans [M, K, K]``, in that state at frame
+    t, is in an allowed end state (``end [M, K]``, 1 / 0) at frame T - 1; exactly 1 for the models without an end
+    constraint (every state allowed). ``band``: the stack's largest forward jump when every model is left-right, which
+    takes the recursion along the ``band + 1`` diagonals instead of full products. No rescaling is needed: a strict
+    model is left-right, so its last state is absorbing and keeps the chance 1."""
+    A = trans.numpy()
+    M, K = end.shape
+    out = np.empty((T, M, K))
+    out[T - 1] = end.numpy()
+    if band is not None:
+        diagonals = [np.ascontiguousarray(np.diagonal(A, j, 1, 2)) for j in range(min(band, K - 1) + 1)]
+        for t in range(T - 2, -1, -1):
+            r, b = out[t + 1], out[t]
+            np.multiply(diagonals[0], r, out=b)
+            for j in range(1, len(diagonals)):
+                b[:, :K - j] += diagonals[j] * r[:, j:]
+    else:
+        for t in range(T - 2, -1, -1):
+            out[t] = np.matmul(A, out[t + 1][..., None])[..., 0]
+    out[:, (out[T - 1] == 1.0).all(1)] = 1.0  # the free models: no weight, not the row sums' rounding
+    return torch.from_numpy(out)
+
+
+def _walk(states: Tensor, s: Tensor, trans: Tensor, generator: torch.Generator, reach: Tensor | None = None) -> None:
+    """Fill ``states [M, n, T]`` from frame 1 on, each row's next state drawn from ``trans [M n, K, K]``
+    (weighted by ``reach [T, M n, K]``, :func:`_reach`, for strict models).
 
     The same draws as ``torch.multinomial(trans[r, s_r], 1)`` frame after frame, whose one-sample path is
     ``argmax(p / q)`` with ``q`` standard exponentials, one per row and state: the exponentials of a chunk of
@@ -71,10 +111,14 @@ def _walk(states: Tensor, s: Tensor, trans: Tensor, generator: torch.Generator) 
     step = max(1, _CHUNK // (R * K))
     flat = states.view(R, T).numpy()
     p = trans.numpy()
+    w = None if reach is None else reach.numpy()
     rows = np.arange(R)
     col = s.numpy()
     for t0 in range(1, T, step):
         q = torch.empty(min(step, T - t0), R, K, dtype=trans.dtype).exponential_(1, generator=generator).numpy()
         for c in range(q.shape[0]):
-            col = (p[rows, col] / q[c]).argmax(1)
+            if w is None:
+                col = (p[rows, col] / q[c]).argmax(1)
+            else:
+                col = (p[rows, col] * w[t0 + c] / q[c]).argmax(1)
             flat[:, t0 + c] = col

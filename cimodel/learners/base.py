@@ -191,16 +191,20 @@ class ConceptLearner:
         """Check one demonstration and return it as a ``[T, n_features]`` tensor of :attr:`dtype` (a copy).
 
         Raises:
-            ValueError: not a 2-D tensor, fewer than 2 frames, another feature dimension, NaN/Inf, or values too
-                large to be learnt in :attr:`dtype` (:meth:`max_abs_value`).
+            ValueError: not a 2-D tensor, fewer than 2 frames (``config.min_length`` with ``strict`` HMMs),
+                another feature dimension, NaN/Inf, or values too large to be learnt in :attr:`dtype`
+                (:meth:`max_abs_value`).
         """
         if not isinstance(x, torch.Tensor):
             raise ValueError(f"observation must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
         if x.dim() != 2:
             raise ValueError(f"observation must be [T, {self.n_features}], got shape {tuple(x.shape)}")
-        if x.shape[0] < 2:
-            raise ValueError(f"observation has {x.shape[0]} frame(s); a demonstration needs at least 2")
-        seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=2)[0]
+        need = self.config.min_length
+        if x.shape[0] < need:
+            why = (f"a strict left-right HMM of {self.config.n_states} states needs at least {need}"
+                   if need > 2 else "a demonstration needs at least 2")
+            raise ValueError(f"observation has {x.shape[0]} frame(s); {why}")
+        seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=need)[0]
         largest, limit = float(seq.abs().max()), self.max_abs_value(int(seq.shape[0]))
         if largest > limit:
             raise ValueError(f"observation values up to {largest:.3g} are too large to be learnt in "
