@@ -45,13 +45,26 @@ class _BatchModels:
         return self.config.n_features
 
     def validate(self, sequences: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        """Check a list of ``[T, n_features]`` sequences (at least ``config.min_length`` frames, finite) and
-        return them."""
+        """Check a list of ``[T, n_features]`` sequences (at least ``config.min_length`` frames, finite, within
+        the learners' magnitude limit :meth:`LearnerConfig.max_abs_value`) and return them."""
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("expected a list of [T, D] sequences, got one [T, D] tensor")
-        return validate_sequences(list(sequences), self.n_features, dtype=self.config.torch_dtype,
-                                  min_length=self.config.min_length,
-                                  min_length_reason="frames a demonstration needs with these HMMs")
+        sequences = list(sequences)
+        try:
+            seqs = validate_sequences(sequences, self.n_features, dtype=self.config.torch_dtype,
+                                      min_length=self.config.min_length,
+                                      min_length_reason="frames a demonstration needs with these HMMs")
+        except ValueError:
+            for i, s in enumerate(sequences):  # finite, but Inf once converted to the dtype
+                problem = self.config.range_problem(s) if isinstance(s, torch.Tensor) else None
+                if problem:
+                    raise ValueError(f"sequence {i} {problem}; rescale it") from None
+            raise
+        for i, s in enumerate(seqs):
+            problem = self.config.magnitude_problem(s)
+            if problem:
+                raise ValueError(f"sequence {i} {problem}; rescale it")
+        return seqs
 
     def fit(self, sequences: Sequence[torch.Tensor], concept_labels: Sequence[Hashable],
             variant_labels: Sequence[Hashable] | None = None) -> "_BatchModels":

@@ -20,6 +20,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Literal, Sequence
 
+import numpy as np
 import torch
 
 from cimodel.hmm.params import min_length
@@ -86,6 +87,22 @@ def _is_int(v: Any) -> bool:
 
 def _is_real(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _plain(v: Any) -> Any:
+    """``v`` with numpy (and other) scalars of the built-in kinds as plain ``bool`` / ``int`` / ``float`` /
+    ``str``; anything else unchanged (for :meth:`LearnerConfig.check` to judge)."""
+    if type(v) in (bool, int, float, str) or v is None:
+        return v
+    if isinstance(v, np.bool_):  # not a numbers.Integral
+        return bool(v)
+    if isinstance(v, numbers.Integral) and not isinstance(v, bool):
+        return int(v)
+    if isinstance(v, numbers.Real) and not isinstance(v, bool):
+        return float(v)
+    if isinstance(v, str):
+        return str.__str__(v)
+    return v
 
 
 @dataclass(frozen=True)
@@ -198,10 +215,10 @@ class LearnerConfig:
         if isinstance(self.dtype, torch.dtype):
             object.__setattr__(self, "dtype", str(self.dtype).replace("torch.", ""))
         cp = self.conceptual_prototypes
-        if not isinstance(cp, bool) and (isinstance(cp, numbers.Integral) or type(cp).__name__ == "bool_"):
-            object.__setattr__(self, "conceptual_prototypes", bool(cp))  # 0/1, numpy bools
-        if isinstance(self.seed, numbers.Integral) and not isinstance(self.seed, bool):
-            object.__setattr__(self, "seed", int(self.seed))  # numpy ints (e.g. seed + fold index)
+        if not isinstance(cp, bool) and isinstance(cp, numbers.Integral):
+            object.__setattr__(self, "conceptual_prototypes", bool(cp))  # 0/1
+        for f in dataclasses.fields(self):  # numpy scalars as plain values: a learner file holds only those
+            object.__setattr__(self, f.name, _plain(getattr(self, f.name)))
         self.check()
 
     @classmethod
@@ -250,7 +267,7 @@ class LearnerConfig:
         :mod:`cimodel.hmm.records`; :data:`MAX_DISTANCE_SAMPLES`, :data:`MAX_DISTANCE_LENGTH`), so a tampered
         learner file is refused on load instead of allocating gigabytes at its first step."""
         for name, allowed in _CHOICES.items():
-            if getattr(self, name) not in allowed:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r}; expected one of {allowed}")
         for name in _POSITIVE_INTS:
             v = getattr(self, name)
@@ -300,6 +317,32 @@ class LearnerConfig:
     def torch_dtype(self) -> torch.dtype:
         """:attr:`dtype` as a ``torch.dtype``."""
         return DTYPES[self.dtype]
+
+    def max_abs_value(self, n_frames: int) -> float:
+        """The largest magnitude a sequence of ``n_frames`` frames may hold: its squares, summed over all frames
+        and features, must stay representable in :attr:`dtype` (the Gaussian densities need them)."""
+        return math.sqrt(torch.finfo(self.torch_dtype).max / (max(1, n_frames) * self.n_features))
+
+    def magnitude_problem(self, seq: torch.Tensor) -> str | None:
+        """What is wrong with the values of a ``[T, D]`` sequence (one pass): NaN/Inf, or magnitudes above
+        :meth:`max_abs_value`; None when they can be learnt."""
+        largest, limit = float(seq.abs().amax()), self.max_abs_value(int(seq.shape[0]))
+        if largest <= limit:
+            return None
+        if not math.isfinite(largest):
+            return "contains NaN/Inf"
+        return (f"has values up to {largest:.3g}, too large to be learnt in {self.dtype} (the limit for "
+                f"{seq.shape[0]} frames is {limit:.3g})")
+
+    def range_problem(self, x: torch.Tensor) -> str | None:
+        """For a sequence that failed the NaN/Inf check after conversion to :attr:`dtype`: whether it was finite
+        and only overflowed in that conversion (a float64 input beyond float32's range), named as such."""
+        if not (x.is_floating_point() and x.dtype != self.torch_dtype and x.numel()
+                and bool(torch.isfinite(x).all())):
+            return None
+        largest, top = float(x.detach().abs().amax()), torch.finfo(self.torch_dtype).max
+        return f"has values up to {largest:.3g}, beyond the range of {self.dtype} (at most {top:.3g})" \
+            if largest > top else None
 
     def hmm_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :class:`cimodel.hmm.GaussianHMM` for this config (all but ``seed``)."""

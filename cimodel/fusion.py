@@ -26,6 +26,8 @@ A concept none of the perceived modalities knows is never a candidate. Measured 
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 
 from cimodel.config import check_recall_mode
+from cimodel.learners.base import ConceptLearner
 from cimodel.recall import RecallMode, recognize_batch
 
 __all__ = ["FusedRecognition", "MultimodalRecognizer", "fuse_scores", "recognition_confidence", "MISSING_RULES",
@@ -66,10 +69,24 @@ def fuse_scores(per_modality: Mapping[str, Mapping[Hashable, float]],
         Concept label -> fused score, for the candidate concepts.
 
     Raises:
-        ValueError: an unknown ``missing`` rule.
+        ValueError: an unknown ``missing`` rule; a NaN or +inf score (-inf, a concept no model of it can explain,
+            is kept).
+        TypeError: ``per_modality`` or a modality's terms not a mapping, a score that is not a real number.
     """
     if missing not in MISSING_RULES:
         raise ValueError(f"unknown missing-term rule {missing!r}; expected one of {MISSING_RULES}")
+    if not isinstance(per_modality, Mapping):
+        raise TypeError(f"per_modality must be a dict modality -> {{concept: score}}, got "
+                        f"{type(per_modality).__name__}")
+    for name, terms in per_modality.items():
+        if not isinstance(terms, Mapping):
+            raise TypeError(f"modality {name!r}: the terms must be a dict concept -> score, got {type(terms).__name__}")
+        for key, v in terms.items():
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+                raise TypeError(f"modality {name!r}, concept {key!r}: score {v!r} is not a real number")
+            if math.isnan(v) or v == math.inf:
+                raise ValueError(f"modality {name!r}, concept {key!r}: score {v!r}; expected a log-likelihood "
+                                 "(finite, or -inf)")
     present = [terms for terms in per_modality.values() if terms]
     keys = list(dict.fromkeys(k for terms in present for k in terms))
     if missing == "common":
@@ -114,21 +131,47 @@ class MultimodalRecognizer:
             check_recall_mode(using)
         if missing not in MISSING_RULES:
             raise ValueError(f"unknown missing-term rule {missing!r}; expected one of {MISSING_RULES}")
+        if concept_labels is not None and not isinstance(concept_labels, Mapping):
+            raise TypeError(f"concept_labels must be a dict modality -> {{concept id: label}}, got "
+                            f"{type(concept_labels).__name__}")
         self.learners = dict(learners)
+        for name, learner in self.learners.items():
+            if not isinstance(learner, ConceptLearner):
+                raise TypeError(f"modality {name!r}: expected a learner (RBCIL, EBCIL), got {type(learner).__name__}")
         self.using = using
         self.missing = missing
-        self.concept_labels: dict[str, dict[int, Hashable]] = {}
-        for name, learner in self.learners.items():
+        self._given: dict[str, dict[int, Hashable]] = {}
+        for name in self.learners:
             given = None if concept_labels is None else concept_labels.get(name)
             if given is not None:
-                self.concept_labels[name] = dict(given)
-                continue
-            labels = learner.memory.concept_labels
-            missing = [cid for cid in learner.memory.concepts if cid not in labels]
-            if missing:
-                raise ValueError(f"modality {name!r}: concept {missing[0]} has no label; pass concept_labels "
-                                 "to align the modalities")
-            self.concept_labels[name] = labels
+                if not isinstance(given, Mapping):
+                    raise TypeError(f"modality {name!r}: concept_labels must be a dict concept id -> label, got "
+                                    f"{type(given).__name__}")
+                self._given[name] = dict(given)
+            else:
+                self.labels_of(name)  # every concept must carry a label
+
+    def labels_of(self, name: str) -> dict[int, Hashable]:
+        """Modality ``name``'s concept id -> shared label: the ``concept_labels`` given, else its concepts' own
+        labels as they are now (a concept founded after construction included).
+
+        Raises:
+            ValueError: a concept without a label.
+        """
+        if name in self._given:
+            return self._given[name]
+        memory = self.learners[name].memory
+        labels = memory.concept_labels
+        unlabelled = [cid for cid in memory.concepts if cid not in labels]
+        if unlabelled:
+            raise ValueError(f"modality {name!r}: concept {unlabelled[0]} has no label; pass concept_labels "
+                             "to align the modalities")
+        return labels
+
+    @property
+    def concept_labels(self) -> dict[str, dict[int, Hashable]]:
+        """Modality name -> :meth:`labels_of` it."""
+        return {name: self.labels_of(name) for name in self.learners}
 
     @property
     def modalities(self) -> list[str]:
@@ -144,11 +187,11 @@ class MultimodalRecognizer:
             raise ValueError(f"unknown modality {name!r}; this recogniser has {self.modalities}")
         learner = self.learners[name]
         try:
-            seqs = [learner.validate(s) for s in sequences]
+            seqs = [learner.validate(s, f"sequence {i}") for i, s in enumerate(sequences)]
+            recs = recognize_batch(learner.memory, seqs, using=self.mode_of(name))
         except ValueError as exc:
             raise ValueError(f"modality {name!r}: {exc}") from None
-        recs = recognize_batch(learner.memory, seqs, using=self.mode_of(name))
-        keys = self.concept_labels[name]
+        keys = self.labels_of(name)
         out = []
         for seq, rec in zip(seqs, recs):
             T = int(seq.shape[0])
@@ -167,9 +210,16 @@ class MultimodalRecognizer:
         """Eqs. 24-25 for many items; each item maps modality names to its ``[T_l, D_l]`` sequence.
 
         All items must perceive the same modalities (batched per modality)."""
+        if isinstance(perceptions, Mapping):
+            raise TypeError("recognize_batch expects a list of dicts modality name -> sequence; use recognize() "
+                            "for one")
         perceptions = list(perceptions)
         if not perceptions:
             return []
+        for i, p in enumerate(perceptions):
+            if not isinstance(p, Mapping):
+                raise TypeError(f"item {i} is a {type(p).__name__}; each item must be a dict modality name -> "
+                                "[T, D] sequence")
         names = list(perceptions[0])
         if not names:
             raise ValueError("an item perceives no modality")
@@ -190,6 +240,9 @@ class MultimodalRecognizer:
 
     def recognize(self, perception: Mapping[str, torch.Tensor]) -> FusedRecognition:
         """Eqs. 24-25 for one item (modality name -> ``[T_l, D_l]`` sequence)."""
+        if not isinstance(perception, Mapping):
+            raise TypeError(f"recognize needs a dict modality name -> [T, D] sequence, got "
+                            f"{type(perception).__name__}")
         return self.recognize_batch([perception])[0]
 
 

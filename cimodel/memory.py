@@ -27,7 +27,7 @@ PrototypeKind = Literal["conceptual", "perceptual"]
 __all__ = [
     "ModelKind", "PrototypeKind", "ModelRef", "Exemplar", "Prototype", "Concept",
     "WorkingMemory", "LongTermMemory", "ConceptMemory", "MemoryCheckpoint", "MemoryFileError", "check_memory",
-    "element_problem",
+    "element_problem", "motor_program_problem",
 ]
 
 
@@ -264,7 +264,8 @@ class ConceptMemory:
 
     @property
     def a_y(self) -> dict[int, torch.Tensor]:
-        return {c.id: c.motor_program for c in self.concepts.values()}
+        """Concept id -> a copy of its motor program (changing it does not change the memory)."""
+        return {c.id: c.motor_program.clone() for c in self.concepts.values()}
 
     @property
     def Q(self) -> dict[int, list[int]]:
@@ -390,14 +391,29 @@ def _integer(v: Any, what: str) -> int:
     return v
 
 
-def _sequence_problem(s: Any, n_features: int | None) -> str | None:
+def _sequence_problem(s: Any, config: LearnerConfig | None) -> str | None:
     if not isinstance(s, torch.Tensor) or not s.is_floating_point() or s.dim() != 2:
         return "is not a [T, D] floating-point tensor"
-    if n_features is not None and s.shape[1] != n_features:
-        return f"has {s.shape[1]} features, the learner {n_features}"
+    if config is not None and s.shape[1] != config.n_features:
+        return f"has {s.shape[1]} features, the learner {config.n_features}"
     if s.shape[0] < 2:
         return f"has {s.shape[0]} frame(s)"
+    if config is not None:  # NaN/Inf and values too large to be learnt (ConceptLearner.validate's limit), one pass
+        return config.magnitude_problem(s)
     if not torch.isfinite(s).all():
+        return "contains NaN/Inf"
+    return None
+
+
+def motor_program_problem(a: Any) -> str | None:
+    """What is wrong with a motor program a_y (a non-empty real or integer tensor, finite), or None."""
+    if not isinstance(a, torch.Tensor):
+        return f"is a {type(a).__name__}, not a torch.Tensor"
+    if a.numel() == 0:
+        return "is empty"
+    if a.is_complex():
+        return f"is complex ({a.dtype}); a motor program is a real (or integer) signal"
+    if a.is_floating_point() and not torch.isfinite(a).all():
         return "contains NaN/Inf"
     return None
 
@@ -406,7 +422,7 @@ def _model_problem(m: Any, config: LearnerConfig | None) -> str | None:
     if not isinstance(m, GaussianHMM):
         return f"is a {type(m).__name__}, not a GaussianHMM"
     if config is not None:
-        for name in ("n_features", "n_states", "covariance_type", "topology", "max_jump", "min_covar"):
+        for name in ("n_features", "n_states", "covariance_type", "topology", "max_jump", "strict", "min_covar"):
             if getattr(m, name) != getattr(config, name):
                 return f"has {name}={getattr(m, name)!r}, the learner's config {getattr(config, name)!r}"
         if m.dtype != config.torch_dtype:
@@ -426,7 +442,7 @@ def element_problem(el: Exemplar | Prototype, config: LearnerConfig | None = Non
     if not el.sequences:
         return "encodes no sequence"
     for k, s in enumerate(el.sequences):
-        problem = _sequence_problem(s, None if config is None else config.n_features)
+        problem = _sequence_problem(s, config)
         if problem:
             return f"sequence {k} {problem}"
     problem = _model_problem(el.model, config)
@@ -452,10 +468,9 @@ def check_memory(mem: ConceptMemory, config: LearnerConfig | None = None) -> Non
     for c in mem.concepts.values():
         if not 0 <= c.id < mem._next_concept_id:
             fail(f"concept id {c.id} is not below next_concept_id {mem._next_concept_id}")
-        if not isinstance(c.motor_program, torch.Tensor) or c.motor_program.numel() == 0:
-            fail(f"the motor program of concept {c.id} is not a non-empty tensor")
-        if c.motor_program.is_floating_point() and not torch.isfinite(c.motor_program).all():
-            fail(f"the motor program of concept {c.id} contains NaN/Inf")
+        problem = motor_program_problem(c.motor_program)
+        if problem:
+            fail(f"the motor program of concept {c.id} {problem}")
         if c.label is not None and (isinstance(c.label, bool) or not isinstance(c.label, (str, int))):
             fail(f"concept {c.id} has label {c.label!r} (str, int or None)")
     conceptual: set[int] = set()

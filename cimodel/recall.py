@@ -116,10 +116,17 @@ def recognize_scores(ll: torch.Tensor, refs: Sequence[ModelRef], concepts: Seque
     Returns:
         One :class:`Recognition` per row; the eq. 3 winner is the best model (ties: the first), its concept
         the recognised one.
+
+    Raises:
+        ValueError: a row whose every log-likelihood is ``-inf`` (no model can explain that sequence).
     """
     order = list(dict.fromkeys(concepts)) if order is None else list(order)
     col = {y: k for k, y in enumerate(order)}
     per_concept, _ = best_per_concept(ll, torch.tensor([col[y] for y in concepts], dtype=torch.long), len(order))
+    hopeless = (ll == float("-inf")).all(1).nonzero().flatten()
+    if len(hopeless):
+        raise ValueError(f"sequence {int(hopeless[0])}: no model can explain it (every log-likelihood is -inf); "
+                         "its values may be far outside what was learnt")
     out = []
     for r in range(ll.shape[0]):
         row = ll[r]
@@ -166,7 +173,14 @@ def regenerate(memory: ConceptMemory, target: int | Recognition, length: int | N
         concept = target.concept
         proto = None
         if target.model is not None and target.model.kind == "perceptual":
-            proto = memory.ltm[target.model.id]
+            proto = memory.ltm.prototypes.get(target.model.id)
+            if proto is None:
+                raise ValueError(f"regenerate: the recognised model perceptual:{target.model.id} is no longer in "
+                                 "memory (learning since replaced it); recognise the sequence again")
+            if proto.kind != "perceptual" or proto.concept != concept:
+                raise ValueError(f"regenerate: model {target.model.id} of this memory is a {proto.kind} prototype "
+                                 f"of concept {proto.concept}, not the recognition's perceptual prototype of concept "
+                                 f"{concept!r} (a recognition by another learner?)")
         else:
             scored = [(v, ref.id) for ref, v in target.log_likelihoods.items()
                       if ref.kind == "perceptual" and ref.id in memory.ltm.prototypes
@@ -190,4 +204,4 @@ def regenerate(memory: ConceptMemory, target: int | Recognition, length: int | N
         t = int(length) if length is not None else _length_of(proto.sequences)
         traj = proto.model.generalized_trajectory(t)
         return Regeneration("perceptual_prototype", traj, concept, proto.ref)
-    return Regeneration("motor_program", memory.concepts[concept].motor_program, concept, None)
+    return Regeneration("motor_program", memory.concepts[concept].motor_program.clone(), concept, None)

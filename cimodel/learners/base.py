@@ -84,7 +84,7 @@ from cimodel.learners.records import StepOutcome, StepRecord
 from cimodel.learners.scores import ExemplarScores
 from cimodel.learners.splitting import SPLIT_GROWTH, bic_split, merge_delta_bic
 from cimodel.memory import (Concept, ConceptMemory, Exemplar, MemoryFileError, ModelRef, Prototype,
-                            element_problem)
+                            element_problem, motor_program_problem)
 from cimodel.recall import RecallMode, Recognition, Regeneration, best_per_concept, recognize_batch, regenerate
 
 __all__ = ["ConceptLearner", "RankedConcept", "MemoryFileError", "LEARNER_FORMAT", "LEARNER_VERSION"]
@@ -183,32 +183,39 @@ class ConceptLearner:
         return (self.config.seed * 1_000_003 + self._seed_counter * 7_919) % (2**31 - 1)
 
     def max_abs_value(self, n_frames: int) -> float:
-        """The largest magnitude a demonstration of ``n_frames`` frames may hold: its squares, summed over all
-        frames and features, must stay representable in :attr:`dtype` (the Gaussian densities need them)."""
-        return math.sqrt(torch.finfo(self.dtype).max / (max(1, n_frames) * self.n_features))
+        """The largest magnitude a demonstration of ``n_frames`` frames may hold
+        (:meth:`LearnerConfig.max_abs_value <cimodel.config.LearnerConfig.max_abs_value>`)."""
+        return self.config.max_abs_value(n_frames)
 
-    def validate(self, x: Any) -> torch.Tensor:
-        """Check one demonstration and return it as a ``[T, n_features]`` tensor of :attr:`dtype` (a copy).
+    def validate(self, x: Any, what: str = "observation") -> torch.Tensor:
+        """Check one demonstration and return it as a ``[T, n_features]`` tensor of :attr:`dtype` (a copy);
+        messages call it ``what`` (e.g. ``"sequence 2"`` for an item of a batch).
 
         Raises:
             ValueError: not a 2-D tensor, fewer than 2 frames (``config.min_length`` with ``strict`` HMMs),
-                another feature dimension, NaN/Inf, or values too large to be learnt in :attr:`dtype`
-                (:meth:`max_abs_value`).
+                another feature dimension, NaN/Inf, values beyond the range of :attr:`dtype`, or values too large
+                to be learnt in it (:meth:`max_abs_value`).
         """
         if not isinstance(x, torch.Tensor):
-            raise ValueError(f"observation must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
+            raise ValueError(f"{what} must be a [T, {self.n_features}] torch.Tensor, got {type(x).__name__}")
         if x.dim() != 2:
-            raise ValueError(f"observation must be [T, {self.n_features}], got shape {tuple(x.shape)}")
+            raise ValueError(f"{what} must be [T, {self.n_features}], got shape {tuple(x.shape)}")
         need = self.config.min_length
         if x.shape[0] < need:
             why = (f"a strict left-right HMM of {self.config.n_states} states needs at least {need}"
                    if need > 2 else "a demonstration needs at least 2")
-            raise ValueError(f"observation has {x.shape[0]} frame(s); {why}")
-        seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=need)[0]
-        largest, limit = float(seq.abs().max()), self.max_abs_value(int(seq.shape[0]))
-        if largest > limit:
-            raise ValueError(f"observation values up to {largest:.3g} are too large to be learnt in "
-                             f"{self.config.dtype} (the limit for {seq.shape[0]} frames is {limit:.3g}); rescale it")
+            raise ValueError(f"{what} has {x.shape[0]} frame(s); {why}")
+        try:
+            seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=need,
+                                     name=what.replace("{", "{{").replace("}", "}}"))[0]
+        except ValueError:
+            problem = self.config.range_problem(x)  # finite, but Inf once converted to dtype
+            if problem:
+                raise ValueError(f"{what} {problem}; rescale it") from None
+            raise
+        problem = self.config.magnitude_problem(seq)
+        if problem:
+            raise ValueError(f"{what} {problem}; rescale it")
         return seq.clone()
 
     @contextmanager
@@ -249,12 +256,10 @@ class ConceptLearner:
             self._in_step = False
 
     def _validate_action(self, a: Any, what: str) -> torch.Tensor:
-        if not isinstance(a, torch.Tensor):
-            raise ValueError(f"{what} must be a torch.Tensor, got {type(a).__name__}")
-        if a.numel() == 0:
-            raise ValueError(f"{what} is empty")
-        if a.is_floating_point() and not torch.isfinite(a).all():
-            raise ValueError(f"{what} contains NaN/Inf")
+        """A copy of motor program ``a`` (:func:`~cimodel.memory.motor_program_problem`), else ``ValueError``."""
+        problem = motor_program_problem(a)
+        if problem:
+            raise ValueError(f"{what} {problem}")
         return a.detach().clone()
 
     def _new_hmm(self) -> GaussianHMM:
@@ -740,7 +745,7 @@ class ConceptLearner:
         if action is not None:
             return action
         if self.motor_inverse is not None:
-            return self._validate_action(self.motor_inverse(x), "motor_inverse(x)")
+            return self._validate_action(self.motor_inverse(x.clone()), "motor_inverse(x)")
         return x.clone()
 
     # ------------------------------------------------------------------ recall (Sec. IV-D)
@@ -762,7 +767,8 @@ class ConceptLearner:
                 the learner's setting ``config.recall`` (``"prototypes+exemplars"`` unless configured otherwise,
                 ``"prototypes"`` in :meth:`LearnerConfig.paper`).
         """
-        return self.recognize_batch([x], using=using)[0]
+        mode = self.recall_mode(using)
+        return recognize_batch(self.memory, [self.validate(x)], using=mode)[0]
 
     def recognize_batch(self, sequences: Sequence[torch.Tensor], using: RecallMode | None = None) -> list[Recognition]:
         """Eqs. 2-3 for many sequences with ONE batched HMMBank call; ``using`` as in :meth:`recognize` (None:
@@ -770,7 +776,7 @@ class ConceptLearner:
         mode = self.recall_mode(using)
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("recognize_batch expects a list of [T, D] sequences; use recognize() for one")
-        seqs = [self.validate(s) for s in sequences]
+        seqs = [self.validate(s, f"sequence {i}") for i, s in enumerate(sequences)]
         if not seqs:
             return []
         return recognize_batch(self.memory, seqs, using=mode)

@@ -7,6 +7,7 @@ before asking, so a teacher can show the performed gesture (:class:`InteractiveT
 """
 from __future__ import annotations
 
+import numbers
 from typing import Any, Callable, Hashable, Protocol, runtime_checkable
 
 import torch
@@ -133,6 +134,8 @@ class InteractiveTeacher:
 
     def __init__(self, learner: Any = None, show: Callable[[int, Any], Any] | None = None,
                  input: Callable[[str], str] = input, max_attempts: int = 3) -> None:
+        if isinstance(max_attempts, bool) or not isinstance(max_attempts, numbers.Integral) or max_attempts < 1:
+            raise ValueError(f"max_attempts must be an int >= 1, got {max_attempts!r}")
         self.learner, self.show, self.input, self.max_attempts = learner, show, input, int(max_attempts)
 
     def bind_learner(self, learner: Any) -> None:
