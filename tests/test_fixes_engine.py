@@ -61,7 +61,8 @@ def test_posteriors_that_cannot_be_resolved_raise_instead_of_nan(fitted, value):
     with pytest.raises(ValueError, match="posteriors .* cannot be resolved"):
         fitted.predict_proba(x)
     assert not math.isnan(fitted.score(x))
-    assert fitted.predict(x).shape == (5,)
+    with pytest.raises(ValueError, match="no state path can explain"):  # no path to return either (as "map")
+        fitted.predict(x)
 
 
 def test_posteriors_of_hopeless_but_finite_sequences_are_normalised_or_refused(fitted):

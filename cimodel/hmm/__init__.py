@@ -1,12 +1,12 @@
 """Batched, differentiable HMMs: the engine under every exemplar and prototype (a batched hmmlearn).
 
-Rooms: :mod:`.sequences` (checks, padding), :mod:`.emissions` (Gaussian log-densities), :mod:`.covariance`
-(the four covariance types), :mod:`.params` (the stacked parameter form), :mod:`.inference` (exact log-space
-recursions), :mod:`.scaled` (the fast recursions, their exactness bound, the compiled :mod:`.kernels`),
-:mod:`.statistics`, :mod:`.init`, :mod:`.mstep`, :mod:`.em` (batched Baum-Welch), :mod:`.monitor`,
-:mod:`.sampling`, :mod:`.base` (what every HMM shares), :mod:`.gaussian` (``GaussianHMM``), :mod:`.gmm`
-(``GMMHMM``), :mod:`.bank` (``HMMBank``), :mod:`.selection` (number of states by BIC), :mod:`.records` and
-:mod:`.serialization` (checked, atomic files).
+Rooms: :mod:`.sequences` (checks, padding), :mod:`.checks` (the public methods' argument checks),
+:mod:`.emissions` (Gaussian log-densities), :mod:`.covariance` (the four covariance types), :mod:`.params` (the
+stacked parameter form), :mod:`.inference` (exact log-space recursions), :mod:`.scaled` (the fast recursions,
+their exactness bound, the compiled :mod:`.kernels`), :mod:`.statistics`, :mod:`.init`, :mod:`.mstep`,
+:mod:`.em` (batched Baum-Welch), :mod:`.monitor`, :mod:`.sampling`, :mod:`.base` (what every HMM shares),
+:mod:`.gaussian` (``GaussianHMM``), :mod:`.gmm` (``GMMHMM``), :mod:`.bank` (``HMMBank``), :mod:`.selection`
+(number of states by BIC), :mod:`.records` and :mod:`.serialization` (checked, atomic files).
 """
 
 from . import emissions, inference, kernels, scaled

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from . import kernels
 from .base import BaseHMM
+from .checks import check_generator, check_int
 from .params import StackedParams, check_compatible, concat_stacked
 from .sampling import default_generator, sample_stacked
 from .scaled import forward_loglik_shared_gaussian, forward_pairs
@@ -130,6 +131,14 @@ class HMMBank(nn.Module):
 
     @torch.no_grad()
     def sample(self, n: int, T: int, generator: torch.Generator | None = None) -> Tensor:
-        """``n`` sequences of ``T`` frames from every model -> ``[M, n, T, D]`` (reproducible with ``generator``)."""
+        """``n`` sequences of ``T`` frames from every model -> ``[M, n, T, D]`` (reproducible with ``generator``).
+
+        Raises:
+            ValueError: ``n`` or ``T`` not an int >= 1, or a strict model that cannot end in ``T`` frames.
+            TypeError: ``generator`` not a CPU ``torch.Generator``.
+        """
+        check_int("n", n, 1)
+        check_int("T", T, 1)
+        check_generator(generator)
         X, _ = sample_stacked(self.stacked(), n, T, generator or default_generator(0))
         return X

@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import numbers
 import os
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from .checks import check_bool, check_generator, check_int, check_positive, check_prior, check_seed, check_tol
 from .em import WORK_DTYPE, absorb, check_finite, check_magnitude, e_step, fit_models, frame_centers, m_step
 from .inference import check_normalised
 from .monitor import ConvergenceMonitor, log
@@ -32,7 +32,7 @@ from .params import bakis_masks, check_compatible, masked_log_softmax, min_lengt
 from .sampling import default_generator, sample_stacked
 from .scaled import forward_pairs, posteriors_pairs, viterbi_pairs
 from .sequences import as_sequence_list, pad_sequences, sequence_weights, split_lengths, validate_sequences
-from .records import DTYPES
+from .records import DTYPES, below_floor
 from .serialization import CheckpointError, atomic_save, load_checked
 from .statistics import SufficientStatistics
 
@@ -58,10 +58,15 @@ class BaseHMM(nn.Module):
             ``tol``).
         verbose: report every EM iteration on ``sys.stderr`` (hmmlearn's format).
         params, init_params: letters of the parameters EM re-estimates and ``fit`` initialises (hmmlearn's).
-        startprob_prior, transmat_prior: Dirichlet concentrations of pi and of each row of A (1: none).
+        startprob_prior, transmat_prior: Dirichlet concentrations of pi and of each row of A (1: none), finite,
+            >= 0 and broadcasting to ``[K]`` / ``[K, K]``.
         algorithm: the default of :meth:`decode`, ``"viterbi"`` or ``"map"``.
         dtype, device: of all parameters; inputs are converted to them (float32 models compute in float64).
-        seed: seeds k-means initialisation (ergodic) and default sampling.
+        seed: seeds k-means initialisation (ergodic; modulo ``2**32``) and default sampling: an int in
+            ``[-2**63, 2**63 - 1]`` (what a file stores).
+
+    Raises:
+        ValueError: an argument of the wrong type or out of range, naming it.
     """
 
     LETTERS: ClassVar[str] = "stmc"
@@ -76,7 +81,9 @@ class BaseHMM(nn.Module):
                  dtype: torch.dtype = torch.float64, device: torch.device | str | None = None, seed: int = 0) -> None:
         super().__init__()
         _check_settings(n_states=n_states, n_features=n_features, max_jump=max_jump, min_covar=min_covar,
-                        n_iter=n_iter, tol=tol, dtype=dtype, seed=seed)
+                        n_iter=n_iter, tol=tol, dtype=dtype, seed=seed, strict=strict)
+        check_prior("startprob_prior", startprob_prior, (n_states,), 0.0)
+        check_prior("transmat_prior", transmat_prior, (n_states, n_states), 0.0)
         if strict and topology != "left-right":
             raise ValueError("strict=True (end in the last state) needs topology='left-right'")
         if algorithm not in ("viterbi", "map"):
@@ -279,6 +286,13 @@ class BaseHMM(nn.Module):
             raise ValueError(f"{name} contains NaN or Inf")
         return t
 
+    def _check_floor(self, covars: Tensor, full: bool) -> None:
+        """Refuse covariances (a ``covars_`` view) below ``min_covar``: the loader's rule
+        (:func:`~cimodel.hmm.records.below_floor`)."""
+        problem = below_floor(covars, full, self.min_covar)
+        if problem is not None:
+            raise ValueError(f"covars_: {problem}")
+
     def get_stationary_distribution(self) -> np.ndarray:
         """The stationary distribution of the chain: the left eigenvector of A for eigenvalue 1 (hmmlearn)."""
         evals, evecs = np.linalg.eig(self.transmat_.astype(np.float64).T)
@@ -362,6 +376,10 @@ class BaseHMM(nn.Module):
         ``algorithm="viterbi"`` (default: the model's ``algorithm``): the best path and its joint log-probability;
         ``"map"``: the most probable state of each frame and the sum of their log posteriors (hmmlearn returns
         the sum of the posteriors themselves). Unlike hmmlearn the path comes first, as in earlier versions.
+
+        Raises:
+            ValueError: bad sequences, or one no state path can explain (log-probability ``-inf``, e.g. frames
+                far outside every state's reach; ``"map"``: its posteriors cannot be resolved).
         """
         algorithm = algorithm or self.algorithm
         if algorithm == "map":
@@ -372,6 +390,10 @@ class BaseHMM(nn.Module):
             raise ValueError(f"algorithm must be 'viterbi' or 'map', got {algorithm!r}")
         ls, lt, lb, L, le, owner = self._terms(as_sequence_list(split_lengths(x, lengths)))
         path, score = viterbi_pairs(ls[None], lt[None], lb, L, owner, None if le is None else le[None], self.band)
+        if not bool((score > float("-inf")).all()):  # NaN too: no path to return
+            bad = (~(score > float("-inf"))).nonzero().flatten()[:5].tolist()
+            raise ValueError(f"no state path can explain sequence(s) {bad}: log-probability -inf (frames far outside "
+                             f"every state's reach{', or no path to the last state' if self.strict else ''})")
         valid = torch.arange(lb.shape[1], device=lb.device) < L.unsqueeze(-1)
         return path[valid], float(score.sum())
 
@@ -395,7 +417,15 @@ class BaseHMM(nn.Module):
                ) -> tuple[Tensor, Tensor]:
         """``n`` frames: ``(X [n, D], states [n])``, reproducible with ``generator``; ``currstate`` fixes the
         first frame's state (hmmlearn: continue a sampled path). A ``strict`` model's path ends in its last state
-        (drawn given that end; :func:`~cimodel.hmm.sampling.sample_stacked`)."""
+        (drawn given that end; :func:`~cimodel.hmm.sampling.sample_stacked`).
+
+        Raises:
+            ValueError: ``n`` not an int >= 1, a ``currstate`` that is not one state, or a strict model that cannot
+                end in its last state in ``n`` frames.
+            TypeError: ``generator`` not a CPU ``torch.Generator``.
+        """
+        check_int("n", n, 1)
+        check_generator(generator)
         X, states = sample_stacked(self.stacked(), 1, n, generator or default_generator(self.seed), currstate=currstate)
         return X[0, 0], states[0, 0]
 
@@ -414,6 +444,10 @@ class BaseHMM(nn.Module):
 
         Returns:
             ``self``; ``monitor_`` holds the log-likelihood of every iteration (before its M-step).
+
+        Raises:
+            ValueError: bad sequences or weights, ``n_iter`` not an int >= 0, a NaN ``tol`` (the constructor's
+                checks), data beyond the covariances' reach; the model is then unchanged.
         """
         fit_models([self], [as_sequence_list(split_lengths(sequences, lengths))], None if weights is None else [weights],
                    n_iter=n_iter, tol=tol, init=init, warn=True)
@@ -519,15 +553,15 @@ class BaseHMM(nn.Module):
         expected counts and the ``params`` letters re-estimated (:func:`cimodel.hmm.em.absorb`).
 
         Raises:
-            ValueError: no statistics, a non-positive weight, bad sequences, or data out of the covariances'
-                reach; the model is then unchanged.
+            ValueError: no statistics, a weight that is not a positive finite number, ``n_iter`` not an int >= 1,
+                bad sequences, or data out of the covariances' reach; the model is then unchanged.
         """
         if self._stats is None:
             raise ValueError("this model has no sufficient statistics to absorb into: fit it first")
-        if not weight > 0 or not math.isfinite(weight):
-            raise ValueError(f"weight must be positive and finite, got {weight}")
+        weight = check_positive("weight", weight)
+        n_iter = check_int("n_iter", n_iter, 1)
         X, lengths, _ = self._padded(sequences, None)
-        w = torch.full((X.shape[0],), float(weight), dtype=WORK_DTYPE, device=self.device)
+        w = torch.full((X.shape[0],), weight, dtype=WORK_DTYPE, device=self.device)
         priors, update = self._priors_update()
         params, total = absorb(self.stacked().to(WORK_DTYPE), self._stats, X, lengths, w, self.start_mask[None],
                                self.trans_mask[None], self.min_covar, priors, update, n_iter)
@@ -644,6 +678,7 @@ class BaseHMM(nn.Module):
 
         Raises:
             FileNotFoundError: no such file.
+            ValueError: ``map_location`` is no device of this machine.
             CheckpointError: unreadable, truncated, another format or version, or malformed.
         """
         m = cls.from_dict(load_checked(path, format=cls.FORMAT, version=cls.READS, map_location=map_location))
@@ -691,23 +726,15 @@ def _check_stochastic(P: Tensor, name: str) -> None:
 
 
 def _check_settings(*, n_states: Any, n_features: Any, max_jump: Any, min_covar: Any, n_iter: Any, tol: Any,
-                    dtype: Any, seed: Any) -> None:
-    """Raise ``ValueError`` naming the first constructor argument of the wrong type or out of range."""
-    def is_int(v: Any) -> bool:
-        return type(v) is int or isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
-    def is_real(v: Any) -> bool:
-        return type(v) in (float, int) or isinstance(v, numbers.Real) and not isinstance(v, bool)
-
+                    dtype: Any, seed: Any, strict: Any) -> None:
+    """Raise ``ValueError`` naming the first constructor argument of the wrong type or out of range (the checkers
+    of :mod:`.checks`, which ``fit``/``absorb``/``sample`` share)."""
     for name, v, low in (("n_states", n_states, 1), ("n_features", n_features, 1), ("max_jump", max_jump, 1),
                          ("n_iter", n_iter, 0)):
-        if not is_int(v) or v < low:
-            raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
-    if not is_real(min_covar) or not (math.isfinite(min_covar) and min_covar > 0):
-        raise ValueError(f"min_covar must be a positive finite number, got {min_covar!r}")
-    if not is_real(tol) or math.isnan(tol):
-        raise ValueError(f"tol must be a number, got {tol!r}")
+        check_int(name, v, low)
+    check_positive("min_covar", min_covar)
+    check_tol(tol)
     if dtype not in DTYPES.values():
         raise ValueError(f"dtype must be one of {sorted(DTYPES)} (torch.float32 / torch.float64), got {dtype!r}")
-    if not is_int(seed):
-        raise ValueError(f"seed must be an int, got {seed!r}")
+    check_seed(seed)
+    check_bool("strict", strict)

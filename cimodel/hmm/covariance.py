@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["COVARIANCE_TYPES", "is_full", "raw_shape", "canonical", "raw_from_canonical", "view", "from_view",
-           "n_parameters", "floor", "clears_floor", "tie", "apply_floor_"]
+           "prior_shape", "n_parameters", "floor", "clears_floor", "tie", "apply_floor_"]
 
 COVARIANCE_TYPES = ("spherical", "diag", "full", "tied")
 
@@ -36,6 +36,11 @@ def is_full(covariance_type: str) -> bool:
 
 def raw_shape(covariance_type: str, K: int, D: int) -> tuple[int, ...]:
     return {"spherical": (K,), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[covariance_type]
+
+
+def prior_shape(covariance_type: str, K: int, D: int) -> tuple[int, ...]:
+    """Shape of one model's ``covars_prior`` (hmmlearn's: spherical priors are per feature too)."""
+    return {"spherical": (K, D), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[covariance_type]
 
 
 def _tril_from_raw(raw: Tensor) -> Tensor:

@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from . import kernels
+from .checks import check_bool, check_int, check_tol
 from .init import masks
 from .monitor import ConvergenceMonitor, log
 from .mstep import Priors, Update, transition_m_step
@@ -179,13 +180,24 @@ def fit_models(
         :class:`~cimodel.hmm.monitor.ConvergenceMonitor`) and ``converged_`` (the gain fell below ``tol``).
 
     Raises:
-        ValueError: mismatched groups, bad sequences (naming the model), bad weights, data beyond the
-            covariances' reach, or a non-finite result; no model is changed then.
+        ValueError: mismatched groups or weights, a model given twice, ``n_iter`` not an int >= 0, a NaN
+            ``tol``, bad sequences (naming the model), bad weights, data beyond the covariances' reach, or a
+            non-finite result; no model is changed then.
+        TypeError: weights that are not numbers.
     """
     models = list(models)
     check_compatible(models, same_states=False)
     if len(sequence_groups) != len(models):
         raise ValueError(f"got {len(sequence_groups)} sequence groups for {len(models)} models")
+    if weights is not None and not (hasattr(weights, "__len__") and len(weights) == len(models)):
+        raise ValueError(f"weights must hold one group per model ({len(models)}), got {weights!r:.80}")
+    seen: dict[int, int] = {}
+    for k, m in enumerate(models):
+        if seen.setdefault(id(m), k) != k:
+            raise ValueError(f"models {seen[id(m)]} and {k} are the same model object (each model is fitted once)")
+    n_iter = None if n_iter is None else check_int("n_iter", n_iter, 0)
+    tol = None if tol is None else check_tol(tol)
+    check_bool("init", init)
     m0 = models[0]
     family = type(m0)
     dt, dev = m0.dtype, m0.device
@@ -203,10 +215,8 @@ def fit_models(
             ws.append(sequence_weights(weights[i], len(g), dt, dev))
     M = len(models)
     K = max(m.n_states for m in models)
-    iters = [m.n_iter if n_iter is None else int(n_iter) for m in models]
-    tols = [m.tol if tol is None else float(tol) for m in models]
-    if min(iters) < 0:
-        raise ValueError(f"n_iter must be >= 0, got {min(iters)}")
+    iters = [m.n_iter if n_iter is None else n_iter for m in models]
+    tols = [m.tol if tol is None else tol for m in models]
     start_mask, trans_mask = masks(models, K)
     fitted = Update.from_letters(_letters(models, "params"), dev)
 

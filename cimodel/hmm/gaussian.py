@@ -20,6 +20,7 @@ from torch import Tensor, nn
 from . import covariance as cov
 from . import interop
 from .base import BaseHMM, _plain
+from .checks import check_prior
 from .emissions import log_emission_diag, log_emission_full
 from .init import initialise_gaussian
 from .params import StackedParams, stack_parameters, stack_priors
@@ -45,10 +46,13 @@ class GaussianHMM(BaseHMM):
         topology, max_jump, strict, min_covar, n_iter, tol, verbose, params, init_params, startprob_prior,
             transmat_prior, algorithm, dtype, device, seed: see :class:`~cimodel.hmm.base.BaseHMM`
             (``params``/``init_params`` letters ``s t m c``).
-        means_prior, means_weight: mean and precision of the normal prior of the means (hmmlearn's).
+        means_prior, means_weight: mean and precision (>= 0) of the normal prior of the means (hmmlearn's).
         covars_prior, covars_weight: the inverse-gamma (spherical, diag) or inverse-Wishart (full, tied) prior
             of the covariances, as hmmlearn uses them. The default ``covars_prior=0`` is plain maximum
-            likelihood with the ``min_covar`` floor; hmmlearn's default is ``1e-2``.
+            likelihood with the ``min_covar`` floor; hmmlearn's default is ``1e-2``. Spherical/diag scales
+            must be >= 0; ``covars_weight`` may be any finite number (hmmlearn's ``max(covars_weight - 1, 0)``,
+            full/tied ``- D``: values below that mean no weight).
+        Every prior is finite and broadcasts to its parameter's shape (checked here, not at the first fit).
     """
 
     FORMAT = FORMAT
@@ -87,9 +91,16 @@ class GaussianHMM(BaseHMM):
                          n_iter=n_iter, tol=tol, verbose=verbose, params=params, init_params=init_params,
                          startprob_prior=startprob_prior, transmat_prior=transmat_prior, algorithm=algorithm,
                          dtype=dtype, device=device, seed=seed)
+        K, D = self.n_states, self.n_features
+        check_prior("means_prior", means_prior, (K, D))
+        check_prior("means_weight", means_weight, (K,), 0.0)
+        # variances' scales >= 0 (matrices: only finite; the floor keeps them positive definite); covars_weight any
+        # finite number: hmmlearn uses max(covars_weight - 1, 0) (full, tied: - D), so values below 1 mean none
+        check_prior("covars_prior", covars_prior, cov.prior_shape(covariance_type, K, D),
+                    None if cov.is_full(covariance_type) else 0.0)
+        check_prior("covars_weight", covars_weight, (K,))
         self._settings_(covariance_type=covariance_type, means_prior=means_prior, means_weight=means_weight,
                         covars_prior=covars_prior, covars_weight=covars_weight)
-        K, D = self.n_states, self.n_features
         fk = dict(dtype=dtype, device=device)
         # log variances (spherical, diag) or a Cholesky factor with log diagonal (full, tied): unit variances, or
         # the floor when it is above 1 (so that an unfitted model still satisfies its own floor, e.g. on load)
@@ -190,7 +201,8 @@ class GaussianHMM(BaseHMM):
     @property
     def covars_(self) -> np.ndarray:
         """hmmlearn's setter shapes: ``[K]`` (spherical), ``[K, D]`` (diag), ``[K, D, D]`` (full), ``[D, D]``
-        (tied). (hmmlearn's getter returns full matrices; :meth:`covariance_matrices` does.)"""
+        (tied). (hmmlearn's getter returns full matrices; :meth:`covariance_matrices` does.) The setter refuses
+        variances below ``min_covar`` (``ValueError``), as the loader does."""
         with torch.no_grad():
             return cov.as_numpy_view(self._canonical()[0], self.covariance_type)
 
@@ -198,6 +210,7 @@ class GaussianHMM(BaseHMM):
     def covars_(self, value: np.ndarray | Tensor) -> None:
         c = self._as_param_tensor(value, None, "covars_")
         canon = cov.from_view(c, self.covariance_type, self.n_states, self.n_features)
+        self._check_floor(c, cov.is_full(self.covariance_type))
         with torch.no_grad():
             self.cov_raw.copy_(cov.raw_from_canonical(canon, None, self.covariance_type))
         self._set.add("c")

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 
 from . import covariance as cov
 from .base import BaseHMM, _plain
+from .checks import check_int, check_prior, kmeans_seed
 from .emissions import log_emission_cross, log_emission_diag, log_emission_full
 from .init import hard_assignments, initial_transitions, pooled_moments, state_moments
 from .mstep import Priors, Update, keep
@@ -190,16 +191,24 @@ class GMMHMM(BaseHMM):
                  means_weight: Any = 0.0, covars_prior: Any = None, covars_weight: Any = None, **kwargs: Any) -> None:
         if covariance_type not in ("diag", "full"):
             raise ValueError(f"GMMHMM covariance_type must be 'diag' or 'full', got {covariance_type!r}")
-        if int(n_mix) < 1:
-            raise ValueError(f"n_mix must be >= 1, got {n_mix}")
+        check_int("n_mix", n_mix, 1)
         super().__init__(n_states, n_features, topology, **kwargs)
         self.n_mix, self.covariance_type = int(n_mix), covariance_type
+        K, C, D = self.n_states, self.n_mix, self.n_features
+        full = covariance_type == "full"
+        # the Dirichlet and the means' precision >= 0; the covariance priors any finite numbers (hmmlearn's GMMHMM
+        # defaults are negative)
+        check_prior("weights_prior", weights_prior, (K, C), 0.0)
+        check_prior("means_prior", means_prior, (K, C, D))
+        check_prior("means_weight", means_weight, (K, C), 0.0)
+        if covars_prior is not None:
+            check_prior("covars_prior", covars_prior, (K, C, D, D) if full else (K, C, D))
+        if covars_weight is not None:
+            check_prior("covars_weight", covars_weight, (K, C) if full else (K, C, D))
         self.weights_prior, self.means_prior, self.means_weight = weights_prior, means_prior, means_weight
-        D = self.n_features
         default_prior, default_weight = ((-1.5, 0.0) if covariance_type == "diag" else (0.0, -(1.0 + D + 1.0)))
         self.covars_prior = default_prior if covars_prior is None else covars_prior
         self.covars_weight = default_weight if covars_weight is None else covars_weight
-        K, C = self.n_states, self.n_mix
         fk = dict(dtype=self.dtype, device=self.device)
         self._new_tensors_(parameters={
             "weight_logits": torch.zeros(K, C, **fk), "means": torch.zeros(K, C, D, **fk),
@@ -264,7 +273,7 @@ class GMMHMM(BaseHMM):
             for k in range(m.n_states):
                 fk = frames[states == k].cpu().double().numpy()
                 if len(fk) >= C:
-                    centers, _ = kmeans2(fk, C, minit="++", seed=m.seed + k)
+                    centers, _ = kmeans2(fk, C, minit="++", seed=kmeans_seed(m.seed + k))
                     means[i, k] = torch.from_numpy(centers).to(dt)
                 elif len(fk):
                     means[i, k] = torch.from_numpy(fk.mean(0)).to(dt)
@@ -377,6 +386,7 @@ class GMMHMM(BaseHMM):
         K, C, D = self.n_states, self.n_mix, self.n_features
         c = self._as_param_tensor(value, (K, C, D) if self.covariance_type == "diag" else (K, C, D, D), "covars_")
         canon = cov.from_view(c.reshape(K * C, *c.shape[2:]), self.covariance_type, K * C, D).reshape(c.shape)
+        self._check_floor(c, self.covariance_type == "full")
         with torch.no_grad():
             if self.covariance_type == "diag":
                 self.cov_raw.copy_(torch.log(canon))

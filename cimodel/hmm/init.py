@@ -20,6 +20,7 @@ from torch import Tensor
 
 from . import covariance as cov
 from . import kernels
+from .checks import kmeans_seed
 from .params import StackedParams, common_band, end_constraint, stack_states
 
 __all__ = ["hard_assignments", "masks", "initial_transitions", "initialise_gaussian", "pooled_moments",
@@ -53,7 +54,7 @@ def hard_assignments(models: Sequence[Any], X: Tensor, lengths: Tensor, owner: T
         rows = (owner == i).nonzero().flatten().tolist()
         frames = torch.cat([X[b, : lengths[b]] for b in rows]).cpu().double().numpy()
         k = min(m.n_states, len(frames))
-        _, found = kmeans2(frames, k, minit="++", seed=m.seed)
+        _, found = kmeans2(frames, k, minit="++", seed=kmeans_seed(m.seed))
         found = torch.from_numpy(found).to(dev)
         start = 0
         for b in rows:

@@ -16,7 +16,8 @@ def from_hmmlearn(cls: type, hm: Any, **kwargs: Any) -> Any:
     transition make a left-right model with the largest forward jump as ``max_jump``.
 
     Raises:
-        ValueError: a covariance type the engine does not support.
+        ValueError: a covariance type the engine does not support, or variances below ``min_covar`` (hmmlearn's
+            M-step does not keep its floor: pass a smaller ``min_covar``).
     """
     cov_type = hm.covariance_type
     if cov_type not in ("spherical", "diag", "full", "tied"):

@@ -461,7 +461,7 @@ def stack_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: Any)
     out: dict[str, list[Tensor]] = {k: [] for k in names}
     for m in models:
         k, D, ct = m.n_states, m.n_features, m.covariance_type
-        cshape = {"spherical": (k, D), "diag": (k, D), "full": (k, D, D), "tied": (D, D)}[ct]
+        cshape = cov.prior_shape(ct, k, D)
         parts = {
             "startprob": (_broadcast(m.startprob_prior, (k,), dtype, device, "startprob_prior"), (0,), 1.0),
             "transmat": (_broadcast(m.transmat_prior, (k, k), dtype, device, "transmat_prior"), (0, 1), 1.0),
@@ -488,7 +488,7 @@ def _scalar_priors(models: Sequence[Any], K: int, dtype: torch.dtype, device: An
         return None
     m0 = models[0]
     M, D, ct = len(models), m0.n_features, m0.covariance_type
-    cshape = {"spherical": (K, D), "diag": (K, D), "full": (K, D, D), "tied": (D, D)}[ct]
+    cshape = cov.prior_shape(ct, K, D)
     shapes = [(K,), (K, K), (K, D), (K,), cshape, (K,)]
 
     def stacked(vals: list[float], shape: tuple[int, ...]) -> Tensor:

@@ -14,15 +14,17 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .checks import SEED_RANGE
 from .serialization import CheckpointError
 
-__all__ = ["check_gaussian_record", "check_floor", "MAX_STATES", "MAX_FEATURES", "MAX_ITER", "COVAR_FLOOR_RTOL",
-           "DTYPES", "STATISTICS_KEYS"]
+__all__ = ["check_gaussian_record", "check_floor", "below_floor", "check_moments", "MAX_STATES", "MAX_FEATURES",
+           "MAX_ITER", "COVAR_FLOOR_RTOL", "STATISTICS_RTOL", "DTYPES", "STATISTICS_KEYS"]
 
 MAX_STATES = 10_000  # bounds a tampered config cannot exceed (far above any model this engine is meant for)
 MAX_FEATURES = 10_000
 MAX_ITER = 10_000_000
 COVAR_FLOOR_RTOL = 1e-5  # stored variances may sit this far (relatively) under min_covar: float32 rounding
+STATISTICS_RTOL = 1e-5  # stored moments may be this far (relative to their largest) off what sums give: rounding
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
 STATISTICS_KEYS = ("start", "trans", "post", "obs", "obs2", "weight", "loglik")
 
@@ -83,7 +85,7 @@ def check_config(cfg: Any, what: str, covariance_types: tuple[str, ...], extra_k
         if key in cfg and not _is_int(cfg[key]):
             raise _fail(what, f"config {key} = {cfg[key]!r} is not an integer")
     bounds = {"n_states": (1, MAX_STATES), "n_features": (1, MAX_FEATURES), "n_iter": (0, MAX_ITER),
-              "max_jump": (1, max(1, cfg["n_states"])), "seed": (-(2**63), 2**63 - 1)}
+              "max_jump": (1, max(1, cfg["n_states"])), "seed": SEED_RANGE}
     for key, (lo, hi) in bounds.items():
         if key in cfg and not lo <= cfg[key] <= hi:
             raise _fail(what, f"config {key} = {cfg[key]} is outside [{lo}, {hi}]")
@@ -111,7 +113,8 @@ def check_config(cfg: Any, what: str, covariance_types: tuple[str, ...], extra_k
 
 def check_statistics(stats: Any, K: int, D: int, full: bool, what: str, n_mix: int | None = None
                      ) -> dict[str, Tensor]:
-    """The stored sufficient statistics of one model: the expected keys, shapes, finite, counts >= 0.
+    """The stored sufficient statistics of one model: the expected keys, shapes, finite, counts >= 0, moments
+    consistent with the counts (:func:`check_moments`).
 
     Raises:
         CheckpointError: naming the offending entry.
@@ -132,9 +135,31 @@ def check_statistics(stats: Any, K: int, D: int, full: bool, what: str, n_mix: i
     for k in ("start", "trans", "post", "weight", *(("post_mix",) if n_mix is not None else ())):
         if bool((out[k] < 0).any()):
             raise _fail(what, f"stats.{k} has negative expected counts")
+    check_moments(out["post"] if n_mix is None else out["post_mix"], out["obs"], out["obs2"], full, what)
     if not float(out["weight"]) > 0:
         raise _fail(what, "stats.weight is not positive")
     return out
+
+
+def check_moments(counts: Tensor, obs: Tensor, obs2: Tensor, full: bool, what: str) -> None:
+    """Moments that sums of ``gamma (x - c)`` and ``gamma (x - c)^2`` can give, up to rounding
+    (:data:`STATISTICS_RTOL` of the largest magnitudes, which is what the rounding of moving them to another
+    centre can lose): no negative second moment (full: diagonal entry), and none but rounding residues where a
+    state (component) has no expected frame (``counts == 0``). ``counts [1, K(, C)]``, ``obs [..., D]``,
+    ``obs2 [..., D(, D)]``."""
+    second = torch.diagonal(obs2, dim1=-2, dim2=-1) if full else obs2
+    tiny = torch.finfo(obs.dtype).tiny
+    seen = counts > 0
+    # obs^2 / post: the part of a second moment a change of centre adds (and whose rounding it leaves)
+    spread = torch.where(seen.unsqueeze(-1), obs * obs / counts.clamp_min(tiny).unsqueeze(-1), 0.0)
+    limit2 = STATISTICS_RTOL * float((second.abs() + spread).max()) + tiny
+    if bool((second < -limit2).any()):
+        raise _fail(what, f"stats.obs2 has negative second moments (down to {float(second.min()):.3g})")
+    if not bool(seen.all()):
+        limit1 = STATISTICS_RTOL * float(obs.abs().max()) + tiny
+        stray = (obs.abs().amax(-1) > limit1) | (obs2.abs().flatten(counts.dim()).amax(-1) > limit2)
+        if bool((stray & ~seen).any()):
+            raise _fail(what, "stats.obs/obs2 are non-zero for a state with no expected frames (stats.post = 0)")
 
 
 def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
@@ -165,13 +190,21 @@ def check_gaussian_record(d: dict[str, Any], what: str = "cimodel.GaussianHMM",
     return cfg, DTYPES[d["dtype"]]
 
 
-def check_floor(covars: Tensor, full: bool, min_covar: float, what: str) -> None:
-    """Every stored variance (full/tied: every diagonal entry, which bounds the least eigenvalue from above) is at
-    least the covariance floor ``min_covar`` (up to :data:`COVAR_FLOOR_RTOL`), as EM and fine-tuning keep it."""
+def below_floor(covars: Tensor, full: bool, min_covar: float) -> str | None:
+    """What is wrong when a variance (full/tied: a diagonal entry, which bounds the least eigenvalue from above)
+    is below the covariance floor ``min_covar`` (up to :data:`COVAR_FLOOR_RTOL`), as EM and fine-tuning keep it;
+    ``None`` when none is. The rule of the loader (:func:`check_floor`) and of the ``covars_`` setters."""
     variances = torch.diagonal(covars, dim1=-2, dim2=-1) if full else covars
     if bool((variances < min_covar * (1 - COVAR_FLOOR_RTOL)).any()):
-        raise _fail(what, f"covars go down to {float(variances.min()):.3g}, below the covariance floor "
-                          f"min_covar = {min_covar!r}")
+        return f"covars go down to {float(variances.min()):.3g}, below the covariance floor min_covar = {min_covar!r}"
+    return None
+
+
+def check_floor(covars: Tensor, full: bool, min_covar: float, what: str) -> None:
+    """Stored covariances that keep the floor (:func:`below_floor`)."""
+    problem = below_floor(covars, full, min_covar)
+    if problem is not None:
+        raise _fail(what, problem)
 
 
 def check_chain(d: dict[str, Any], K: int, what: str) -> None:

@@ -56,7 +56,7 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
         probs = first[:, None, :].expand(M, n, K).reshape(M * n, K)
         s = torch.multinomial(probs, 1, generator=generator).reshape(M, n)
     else:
-        s = torch.as_tensor(currstate, dtype=torch.long).reshape(-1, 1).expand(M, n).clone()
+        s = _currstate(currstate, M).reshape(-1, 1).expand(M, n).clone()
         if bool((s < 0).any()) or bool((s >= K).any()):
             raise ValueError(f"currstate must lie in [0, {K - 1}], got {torch.as_tensor(currstate).tolist()}")
         if reach is not None and not bool((torch.gather(reach[0], 1, s) > 0).all()):
@@ -68,6 +68,24 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
               None if reach is None else reach.repeat_interleave(n, dim=1))
     states_d = states.to(params.log_startprob.device)
     return params.sample_emissions(states_d, generator), states_d
+
+
+def _currstate(currstate: Any, M: int) -> Tensor:
+    """``currstate`` as a long tensor of one state or ``M`` (one per model).
+
+    Raises:
+        ValueError: not integers (``1.5`` is no state), or neither one nor ``M`` of them.
+    """
+    try:
+        t = torch.as_tensor(np.asarray(currstate) if not isinstance(currstate, Tensor) else currstate)
+    except (TypeError, ValueError, RuntimeError):
+        t = None
+    if t is None or t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
+        raise ValueError(f"currstate must be an int state index (or one per model), got {currstate!r}")
+    if t.numel() not in (1, M):
+        raise ValueError(f"currstate must be one state{f' or {M}, one per model' if M > 1 else ''}, got "
+                         f"{t.numel()}: {t.tolist()}")
+    return t.to(torch.long).reshape(-1)
 
 
 _CHUNK = 1 << 20

@@ -45,7 +45,7 @@ def validate_sequences(
 
     Raises:
         ValueError: empty input, a sequence that is not 2-D, empty or too short, a wrong feature dimension,
-            complex, NaN or Inf.
+            complex, NaN or Inf (or finite values beyond the range of ``dtype``).
         TypeError: None, or something that is not an array of numbers.
     """
     if sequences is None:
@@ -62,8 +62,10 @@ def validate_sequences(
     if len(sequences) == 0:
         raise ValueError("no sequences given (empty list)")
     out: list[Tensor] = []
+    given: list[Tensor] = []  # before the conversion to dtype: where a NaN/Inf came from, if one is found
     for i, s in enumerate(sequences):
         t = s if type(s) is Tensor and not s.is_complex() else _as_tensor(s, name.format(i=i))
+        given.append(t)
         if (dtype is not None and t.dtype != dtype) or (device is not None and t.device != device):
             t = t.to(dtype=dtype or (t.dtype if t.is_floating_point() else torch.get_default_dtype()), device=device)
         if not t.is_floating_point():
@@ -94,6 +96,11 @@ def validate_sequences(
         for i, t in enumerate(out):
             if not torch.isfinite(t).all():
                 bad = (~torch.isfinite(t)).any(dim=1).nonzero().flatten()[:5].tolist()
+                src = given[i]
+                if src.is_floating_point() and src.dtype != t.dtype and bool(torch.isfinite(src).all()):
+                    raise ValueError(f"{name.format(i=i)} has values up to {float(src.abs().max()):.3g}, beyond the "
+                                     f"range of {str(t.dtype)[6:]} (max {torch.finfo(t.dtype).max:.3g}; frames "
+                                     f"{bad}...)")
                 raise ValueError(f"{name.format(i=i)} contains NaN or Inf (frames {bad}...)")
     return out
 
@@ -157,10 +164,16 @@ def sequence_weights(weights: Sequence[float] | Tensor | None, n: int, dtype: to
 
     Raises:
         ValueError: not ``n`` of them, NaN/Inf or negative, or all zero.
+        TypeError: not numbers.
     """
     if weights is None:
         return torch.ones(n, dtype=dtype, device=device)
-    w = torch.as_tensor(weights, dtype=dtype, device=device).reshape(-1)
+    try:
+        if isinstance(weights, (str, bytes)):
+            raise TypeError
+        w = torch.as_tensor(weights, dtype=dtype, device=device).reshape(-1)
+    except (TypeError, ValueError, RuntimeError):
+        raise TypeError(f"weights must be numbers, got {weights!r:.80}") from None
     if w.numel() != n:
         raise ValueError(f"got {w.numel()} weights for {n} sequences")
     if not torch.isfinite(w).all() or bool((w < 0).any()) or float(w.sum()) <= 0:

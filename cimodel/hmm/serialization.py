@@ -13,6 +13,7 @@ module knows no model: each file's owner builds and checks its own payload.
 
 from __future__ import annotations
 
+import errno
 import os
 import secrets
 import stat
@@ -32,7 +33,8 @@ def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
     """``torch.save(payload)`` to ``path`` atomically: temporary file in the same folder, fsync, ``os.replace``.
 
     If serialising or writing fails (an unsupported value, a full disk, an interrupt), the temporary file is
-    removed and an existing file at ``path`` is left as it was. A writable binary file object (e.g.
+    removed and an existing file at ``path`` is left as it was. A missing folder or a directory at ``path`` raise
+    ``FileNotFoundError`` / ``IsADirectoryError`` naming ``path``. A writable binary file object (e.g.
     ``io.BytesIO``) is written directly: its atomicity is the caller's.
     """
     if hasattr(path, "write"):
@@ -40,7 +42,13 @@ def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
         return
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = _create_temporary(folder, os.path.basename(path))
+    if os.path.isdir(path):
+        raise IsADirectoryError(errno.EISDIR, "cannot save: it is a directory", path)
+    try:
+        fd, tmp = _create_temporary(folder, os.path.basename(path))
+    except OSError as exc:  # named after the target, not the hidden temporary file
+        reason = f"no folder {folder!r}" if isinstance(exc, FileNotFoundError) else exc.strerror
+        raise type(exc)(exc.errno, f"cannot save: {reason}", path) from None
     try:
         try:  # a replaced file keeps its permissions
             os.chmod(tmp, stat.S_IMODE(os.stat(path).st_mode))
@@ -102,6 +110,25 @@ def _load_failure(exc: Exception) -> str:
     return first if len(first) <= 200 else first[:200] + "..."
 
 
+def _check_device(map_location: Any) -> None:
+    """A device name or ``torch.device`` given as ``map_location`` names a device this machine has (callables and
+    dicts are ``torch.load``'s to check)."""
+    if not isinstance(map_location, (str, torch.device)):
+        return
+    try:
+        dev = torch.device(map_location)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"map_location {map_location!r} is not a device") from None
+    backend = getattr(torch, dev.type, None) if dev.type not in ("cpu", "meta") else None
+    if backend is None or not hasattr(backend, "is_available"):
+        return
+    if not backend.is_available():
+        raise ValueError(f"map_location {map_location!r}: this machine has no {dev.type} device")
+    count = getattr(backend, "device_count", None)
+    if dev.index is not None and count is not None and dev.index >= count():
+        raise ValueError(f"map_location {map_location!r}: this machine has {count()} {dev.type} device(s)")
+
+
 def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: int | Collection[int],
                  what: str | None = None,
                  error: type[CheckpointError] = CheckpointError, map_location: Any = "cpu") -> dict[str, Any]:
@@ -117,9 +144,11 @@ def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: in
 
     Raises:
         FileNotFoundError: no such file.
+        ValueError: ``map_location`` names no device, or one this machine does not have.
         CheckpointError: (or ``error``) unreadable, truncated, not a dict, another format, another version.
     """
     what = what or format
+    _check_device(map_location)
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
