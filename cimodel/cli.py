@@ -16,7 +16,7 @@ from cimodel.config import parse_settings
 from cimodel.experiments.data import DataError
 from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
-from cimodel.experiments.reproduction import AUTO, ReproduceConfig, ReproduceConfigError
+from cimodel.experiments.reproduction import AUTO, MAX_SEED, ReproduceConfig, ReproduceConfigError
 from cimodel.experiments.runner import default_jobs
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models
 
@@ -125,21 +125,33 @@ def _folder(value: str | None, what: str) -> Path | None:
 
 
 def load_plugins(specs: list[str] | None) -> None:
-    """Import each ``--plugin``: a Python file or an importable module that registers modalities."""
+    """Import each ``--plugin``: a Python file or an importable module that registers modalities.
+
+    Raises:
+        ReproduceConfigError: a missing file, a name that cannot be imported, or a plugin that fails on import
+            (naming the plugin and the exception's first line).
+    """
     for spec in specs or []:
+        if not spec.strip():
+            raise ReproduceConfigError("--plugin needs a Python file or a module name, got an empty one")
         path = Path(spec)
-        if spec.endswith(".py") or path.is_file():
-            if not path.is_file():
-                raise ReproduceConfigError(f"plugin file {spec!r} does not exist")
-            module_spec = importlib.util.spec_from_file_location(f"cimodel_plugin_{path.stem}", path)
-            module = importlib.util.module_from_spec(module_spec)
-            sys.modules[module_spec.name] = module
-            module_spec.loader.exec_module(module)
-        else:
-            try:
+        as_file = spec.endswith(".py") or path.is_file()
+        if as_file and not (path.is_file() and path.suffix == ".py"):
+            raise ReproduceConfigError(f"plugin file {spec!r} " + ("is not a Python file (.py)" if path.is_file()
+                                                                   else "does not exist"))
+        name = f"cimodel_plugin_{path.stem}"
+        try:
+            if as_file:
+                module_spec = importlib.util.spec_from_file_location(name, path)
+                sys.modules[name] = importlib.util.module_from_spec(module_spec)
+                module_spec.loader.exec_module(sys.modules[name])
+            else:
                 importlib.import_module(spec)
-            except ImportError as exc:
-                raise ReproduceConfigError(f"cannot import plugin {spec!r}: {exc}") from None
+        except Exception as exc:  # a SyntaxError in it, what it raises on import, a relative or unknown name...
+            if as_file:
+                sys.modules.pop(name, None)
+            first = (str(exc).strip().splitlines() or [""])[0]
+            raise ReproduceConfigError(f"cannot import plugin {spec!r}: {type(exc).__name__}: {first}") from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -154,7 +166,7 @@ def _fail(message: str) -> NoReturn:
     sys.exit(2)
 
 
-def _int_at_least(low: int) -> Callable[[str], int]:
+def _int_in(low: int, high: int | None = None) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -162,9 +174,18 @@ def _int_at_least(low: int) -> Callable[[str], int]:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high}, got {value}")
         return value
     parse.__name__ = f"int >= {low}"
     return parse
+
+
+def _out_folder(text: str) -> str:
+    """``--out``: any path but an empty one (which would mean the current directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path; name the report folder")
+    return text
 
 
 def _teach(args: argparse.Namespace) -> int:
@@ -205,8 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cimodel", description="Conceptual imitation learning toolkit")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fit, score and sample small HMMs on generated data (a smoke test of the engine)")
-    d.add_argument("--states", type=_int_at_least(1), default=10)
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--states", type=_int_in(1), default=10)
+    d.add_argument("--seed", type=_int_in(-MAX_SEED - 1, MAX_SEED), default=0)
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios on generated data and on the real data found "
                        "(FSDD, $1) and write the report (figures, tables, metrics.json)")
@@ -242,18 +263,18 @@ def _dollar1_option(p: argparse.ArgumentParser) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="report folder to write (a finished run replaces the previous "
-                   "run's report.md, metrics.json, timings.json and figures/ at once; other files stay)")
+    p.add_argument("--out", required=True, type=_out_folder, help="report folder to write (a finished run replaces "
+                   "the previous run's report.md, metrics.json, timings.json and figures/ at once; other files stay)")
     p.add_argument("--fsdd", default=AUTO, help="FSDD-format spoken digits ({digit}_{speaker}_{index}.wav) for the "
                    "auditory modality: 'auto' (default) uses ../shared/data/fsdd when it is there; 'none' skips it")
     p.add_argument("--faces", default=None, help="real face images for Scenario 2's effects: "
                    "FACES/<angry|unhappy|happy>/*.png (the reactions to Anger, Unhappiness and Happiness; Love's "
                    "is a caress on the touch sensor); any other sub-folder, e.g. neutral/, trains the recogniser only")
-    p.add_argument("--folds", type=_int_at_least(2), default=5, help="cross-validation folds (paper: 5)")
+    p.add_argument("--folds", type=_int_in(2), default=5, help="cross-validation folds (paper: 5)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=_int_at_least(1), default=1,
+    p.add_argument("--threads", type=_int_in(1), default=1,
                    help="torch threads per process (1 is steadier for these small HMMs)")
-    p.add_argument("--jobs", type=_int_at_least(1), default=None, help="worker processes for the folds (default: "
+    p.add_argument("--jobs", type=_int_in(1), default=None, help="worker processes for the folds (default: "
                    "one per CPU available; the results do not depend on it)")
     p.add_argument("--plugin", action="append", default=[], metavar="FILE.py|MODULE",
                    help="import this first (e.g. a file that calls modalities.register); repeatable")

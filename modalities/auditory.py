@@ -21,6 +21,7 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
 from __future__ import annotations
 
 import io
+import math
 import numbers
 import os
 import warnings
@@ -31,7 +32,7 @@ import numpy as np
 import torch
 from scipy.io import wavfile
 
-from ._checks import as_float_array
+from ._checks import as_float_array, check_bool, check_int, check_real
 
 __all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "n_features", "KEEP", "DELTA_WIDTH",
            "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS"]
@@ -76,11 +77,16 @@ def read_wav(source: str | os.PathLike | bytes | bytearray | BinaryIO, *,
             raise ValueError(f"WAV file not found: {path}")
         name, handle = f"WAV file {path}", str(path)
     try:
-        with warnings.catch_warnings():  # unknown chunks are skipped; what matters is checked below
-            warnings.simplefilter("ignore", wavfile.WavFileWarning)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", wavfile.WavFileWarning)
             sr, data = wavfile.read(handle)
     except Exception as exc:  # scipy raises ValueError, struct.error, EOFError... on malformed files
         raise ValueError(f"cannot read {name}: not a readable WAV file ({type(exc).__name__}: {exc})") from None
+    for w in caught:  # scipy skips unknown or broken chunks after the data ("skipping it", "ignoring it"): harmless
+        if not issubclass(w.category, wavfile.WavFileWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        elif not str(w.message).rstrip(".").endswith(("skipping it", "ignoring it")):
+            raise ValueError(f"cannot read {name}: the file is truncated ({w.message})")
     if max_channels is not None and data.ndim == 2 and data.shape[1] > max_channels:
         raise ValueError(f"{name} has {data.shape[1]} channels; at most {max_channels} are accepted")
     if data.dtype == np.uint8:
@@ -107,10 +113,7 @@ def _check_waveform(waveform: Any, sample_rate: Any) -> tuple[np.ndarray, int]:
         x = x.reshape(-1)
     if x.ndim != 1:
         raise ValueError(f"waveform: expected a mono 1-D signal, got shape {x.shape}")
-    if isinstance(sample_rate, bool) or not isinstance(sample_rate, numbers.Real) or not np.isfinite(sample_rate) \
-            or int(sample_rate) != sample_rate or sample_rate <= 0:
-        raise ValueError(f"sample_rate must be a positive whole number of Hz, got {sample_rate!r} "
-                         f"({type(sample_rate).__name__})")
+    check_real(sample_rate, "sample_rate (Hz)", low=0, strict=True, whole=True)
     if sample_rate < MIN_SAMPLE_RATE:
         raise ValueError(f"sample_rate {sample_rate:g} Hz is below the {MIN_SAMPLE_RATE} Hz a speech recording needs "
                          "(wrong rate passed, or not audio?)")
@@ -118,10 +121,12 @@ def _check_waveform(waveform: Any, sample_rate: Any) -> tuple[np.ndarray, int]:
 
 
 def _frame_params(sample_rate: int, frame_ms: float, hop_ms: float) -> tuple[int, int]:
-    if not (frame_ms > 0 and hop_ms > 0):
-        raise ValueError(f"frame_ms and hop_ms must be positive, got {frame_ms}, {hop_ms}")
-    win = int(round(sample_rate * frame_ms / 1000.0))
-    hop = int(round(sample_rate * hop_ms / 1000.0))
+    check_real(frame_ms, "frame_ms", low=0, strict=True)
+    check_real(hop_ms, "hop_ms", low=0, strict=True)
+    win_f, hop_f = sample_rate * frame_ms / 1000.0, sample_rate * hop_ms / 1000.0
+    if not (math.isfinite(win_f) and math.isfinite(hop_f)):
+        raise ValueError(f"frame of {frame_ms} ms / hop of {hop_ms} ms is too long at {sample_rate} Hz")
+    win, hop = int(round(win_f)), int(round(hop_f))
     if win < 2 or hop < 1:
         raise ValueError(f"frame of {frame_ms} ms / hop of {hop_ms} ms is too short at {sample_rate} Hz")
     return win, hop
@@ -143,6 +148,7 @@ def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame
     """
     x, sr = _check_waveform(waveform, sample_rate)
     win, hop = _frame_params(sr, frame_ms, hop_ms)
+    check_real(top_db, "top_db", low=0)
     if x.size < win:
         raise ValueError(f"waveform of {x.size} samples is shorter than one {frame_ms} ms frame ({win} samples)")
     if not np.any(x != 0):
@@ -163,6 +169,9 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     import torchaudio  # lazy: only the auditory path needs it
 
     x, sr = _check_waveform(waveform, sample_rate)
+    for value, name in ((keep, "keep"), (n_mfcc, "n_mfcc"), (n_mels, "n_mels")):
+        check_int(value, name, low=1)
+    check_bool(trim_silence, "trim_silence")
     if not (1 <= keep <= n_mfcc <= n_mels):
         raise ValueError(f"need 1 <= keep <= n_mfcc <= n_mels, got keep={keep}, n_mfcc={n_mfcc}, n_mels={n_mels}")
     win, hop = _frame_params(sr, frame_ms, hop_ms)
@@ -175,7 +184,8 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     if level < MIN_SPEECH_DBFS:
         raise ValueError(f"waveform has no speech energy: {level:.0f} dBFS once its mean (DC) is removed, below "
                          f"{MIN_SPEECH_DBFS:.0f} dBFS (a constant signal?)")
-    f_max = sr / 2.0 if f_max is None else float(f_max)
+    check_real(f_min, "f_min", low=0)
+    f_max = sr / 2.0 if f_max is None else check_real(f_max, "f_max", low=0)
     if not (0 <= f_min < f_max <= sr / 2.0):
         raise ValueError(f"need 0 <= f_min < f_max <= sample_rate/2, got f_min={f_min}, f_max={f_max}, sr={sr}")
     n_fft = win
@@ -215,8 +225,8 @@ def extract(raw: Any, *, keep: int = KEEP, cmn: bool = True, deltas: bool = True
     else:
         raise ValueError("auditory input: expected a WAV path or a (waveform, sample_rate) tuple, "
                          f"got {type(raw).__name__}")
-    if not isinstance(deltas, bool):
-        raise ValueError(f"deltas must be True or False, got {deltas!r}")
+    check_bool(deltas, "deltas")
+    check_bool(cmn, "cmn")
     if isinstance(delta_width, bool) or not isinstance(delta_width, numbers.Integral) or delta_width < 3 \
             or delta_width % 2 == 0:
         raise ValueError(f"delta_width must be an odd whole number of frames >= 3, got {delta_width!r}")

@@ -57,6 +57,7 @@ class UnknownModalityError(ModalityError, KeyError):
 
 
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+_KINDS = ("perception", "effect")
 
 
 @dataclass(frozen=True)
@@ -107,8 +108,7 @@ class Modality:
             self.config()
         except (TypeError, ValueError) as exc:
             raise ModalityError(f"defaults of modality {self.name!r}: {exc}") from None
-        if self.kind not in ("perception", "effect"):
-            raise ModalityError(f"kind must be 'perception' or 'effect', got {self.kind!r}")
+        _check_kind(self.kind)
         if self.signal is not None and (not isinstance(self.signal, str) or not self.signal.isidentifier()):
             raise ModalityError(f"signal of modality {self.name!r} must be a Demonstration attribute name such as "
                                 f"'trajectory', 'motor' or 'audio' (or None), got {self.signal!r}")
@@ -124,7 +124,13 @@ class Modality:
             algorithm: the learner class (``RBCIL`` by default, or ``EBCIL``).
             **overrides: settings over the modality's (e.g. ``seed=3``) and other constructor arguments
                 (``motor_inverse``, EBCIL's ``effect_recognizer``).
+
+        Raises:
+            ModalityError: ``algorithm`` is not a :class:`~cimodel.learners.ConceptLearner` class.
         """
+        if not (isinstance(algorithm, type) and issubclass(algorithm, ConceptLearner)):
+            raise ModalityError(f"learner() of modality {self.name!r}: algorithm must be a ConceptLearner class "
+                                f"such as RBCIL or EBCIL, got {algorithm!r}")
         fields = set(LearnerConfig.field_names())
         settings = {k: v for k, v in overrides.items() if k in fields}
         extras = {k: v for k, v in overrides.items() if k not in fields}
@@ -177,6 +183,14 @@ def get(name: str) -> Modality:
         raise UnknownModalityError(f"unknown modality {name!r}; registered modalities: {known}") from None
 
 
+def _check_kind(kind: Any) -> None:
+    if not isinstance(kind, str) or kind not in _KINDS:
+        raise ModalityError(f"kind must be 'perception' or 'effect', got {kind!r}")
+
+
 def names(kind: str | None = None) -> list[str]:
-    """Registered modality names in registration order, optionally only those of ``kind``."""
+    """Registered modality names in registration order, optionally only those of ``kind`` (``"perception"`` or
+    ``"effect"``)."""
+    if kind is not None:
+        _check_kind(kind)
     return [n for n, m in _REGISTRY.items() if kind is None or m.kind == kind]

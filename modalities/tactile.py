@@ -84,7 +84,7 @@ class TouchEffectRecognizer:
 
     def contact_duration(self, signal: Any) -> float:
         """Seconds of the longest filtered run above ``threshold``."""
-        x = as_float_array(signal, "touch signal", ndim=1)
+        x = as_float_array(signal, "touch signal", ndim=1, allow_bool=True)
         k = int(round(self.median_s * self.rate_hz)) | 1
         if k > 1 and x.size >= k:
             x = medfilt(x, k)
@@ -102,5 +102,5 @@ class TouchEffectRecognizer:
 
 
 def extract(raw: Any) -> torch.Tensor:
-    """Touch perception ``[T, 1]``: the pressure signal itself, validated."""
-    return torch.from_numpy(as_float_array(raw, "touch signal", ndim=1).reshape(-1, 1).copy())
+    """Touch perception ``[T, 1]``: the pressure signal itself, validated (an on/off sensor's booleans as 0/1)."""
+    return torch.from_numpy(as_float_array(raw, "touch signal", ndim=1, allow_bool=True).reshape(-1, 1).copy())

@@ -26,7 +26,7 @@ import torch
 from scipy.interpolate import CubicSpline
 from scipy.signal import savgol_filter
 
-from ._checks import as_float_array
+from ._checks import as_float_array, check_int, check_real
 
 __all__ = [
     "DEFAULT_RATE_HZ",
@@ -286,8 +286,7 @@ def resample(xyt: Any, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
             anything is allocated).
     """
     a = as_float_array(xyt, "resample: xyt", ndim=2, last_dim=3, min_len=2)
-    if not (np.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"resample: rate_hz must be positive, got {rate_hz!r}")
+    check_real(rate_hz, "resample: rate_hz", low=0, strict=True)
     t = a[:, 2]
     if (np.diff(t) <= 0).any():
         raise ValueError("resample: timestamps must be strictly increasing")
@@ -324,16 +323,19 @@ def read_unistroke(path: str | os.PathLike) -> np.ndarray:
 
 
 def trajectory(raw: Any, *, rate_hz: float = DEFAULT_RATE_HZ, **track_kwargs: Any) -> np.ndarray:
-    """Any accepted raw visual input -> hand trajectory ``[T, 2]`` in image pixels (see the module docstring)."""
-    if isinstance(raw, (str, os.PathLike)):
-        if Path(raw).suffix.lower() == ".xml":
-            return resample(read_unistroke(raw), rate_hz)
+    """Any accepted raw visual input -> hand trajectory ``[T, 2]`` in image pixels (see the module docstring).
+
+    ``track_kwargs`` go to :func:`track_hand` and apply to video input only; given with a trajectory or stylus
+    input (where nothing would read them, e.g. a misspelt ``smoothing``) they raise ValueError.
+    """
+    path = isinstance(raw, (str, os.PathLike))
+    if (path and Path(raw).suffix.lower() != ".xml") or (isinstance(raw, np.ndarray) and raw.ndim == 4) \
+            or (isinstance(raw, (list, tuple)) and raw and isinstance(raw[0], np.ndarray) and raw[0].ndim == 3):
         return track_hand(raw, **track_kwargs).xy
-    if isinstance(raw, (list, tuple)) and raw and isinstance(raw[0], np.ndarray) and raw[0].ndim == 3:
-        return track_hand(raw, **track_kwargs).xy
-    if isinstance(raw, np.ndarray) and raw.ndim == 4:
-        return track_hand(raw, **track_kwargs).xy
-    a = as_float_array(raw, "visual input", ndim=2, last_dim=(2, 3))
+    if track_kwargs:
+        raise ValueError(f"visual input: options {sorted(track_kwargs)} do not apply to a trajectory (tracker "
+                         "options apply to video input only; misspelt?)")
+    a = read_unistroke(raw) if path else as_float_array(raw, "visual input", ndim=2, last_dim=(2, 3))
     return resample(a, rate_hz) if a.shape[1] == 3 else a
 
 
@@ -361,10 +363,11 @@ def extract(raw: Any, *, rate_hz: float = DEFAULT_RATE_HZ, smoothing: int = DEFA
     The hand path is smoothed over ``smoothing`` frames (Savitzky-Golay, order 2; 0 disables) before the
     displacements are taken. Needs at least 3 trajectory points so that the sequence has at least 2 frames.
     """
+    check_int(smoothing, "smoothing", low=0)
     xy = trajectory(raw, rate_hz=rate_hz, **track_kwargs)
     if xy.shape[0] < 3:
         raise ValueError(f"visual input: trajectory has {xy.shape[0]} point(s); at least 3 are needed "
                          f"(after resampling at {rate_hz} Hz for timestamped input)")
-    if smoothing and smoothing > 1:
+    if smoothing > 1:
         xy = smooth_path(np.asarray(xy, dtype=np.float64), int(smoothing))
     return torch.from_numpy(displacements(xy))

@@ -105,7 +105,8 @@ def features_for(demos: Sequence[Demonstration], modality: str | modalities.Moda
         try:
             out.append(m.extract(raw, **extract_kwargs))
         except ValueError as exc:  # the extractor refused this recording (silent, too short, out of range...)
-            raise DataError(f"demonstration {i} ({d.audio_path or f'{d.concept}/{d.variant}'}): {exc}") from None
+            where = d.audio_path or d.meta.get("path") or f"{d.concept}/{d.variant}"
+            raise DataError(f"demonstration {i} ({where}): {exc}") from None
     return out
 
 

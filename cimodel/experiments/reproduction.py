@@ -14,13 +14,14 @@ from typing import Any, Literal
 import modalities
 
 from .dollar1 import dollar1_subject_folders
+from .folder import scan_folder
 from .fsdd import default_fsdd_folder, scan_fsdd
 from .fusion_runs import FusionResult
 from .protocol import ExperimentResult
 from .scenario2 import ACTIONS, _face_files
 from .signs import PAPER_COUNTS
 
-__all__ = ["AUTO", "ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
+__all__ = ["AUTO", "MAX_SEED", "ReproduceConfig", "ReproduceConfigError", "Reproduction", "SCENARIO1_MODALITIES"]
 
 SCENARIO1_MODALITIES = ("visual", "motor", "auditory")
 """The built-in modalities of Scenario 1; any registered perception modality that reads a signal the generated
@@ -28,6 +29,10 @@ signs carry may join them."""
 
 AUTO: Literal["auto"] = "auto"
 """A data folder given as ``"auto"``: the shared copy beside the checkout (``../shared/data/...``) if present."""
+
+
+MAX_SEED = 2**63 - 1
+"""The largest seed of a run: a signed 64-bit int, what torch's generators and the HMM files hold."""
 
 
 class ReproduceConfigError(ValueError):
@@ -71,6 +76,8 @@ class ReproduceConfig:
         """Raise :class:`ReproduceConfigError` naming the first mistake; reads folder listings only."""
         if isinstance(self.k, bool) or not isinstance(self.k, int) or self.k < 2:
             raise ReproduceConfigError(f"the number of folds must be an int >= 2, got {self.k!r}")
+        if not str(self.out).strip():
+            raise ReproduceConfigError("the report folder is an empty path; name a folder (--out DIR)")
         out = Path(self.out)
         for p in (out, *out.parents):
             if p.exists() and not p.is_dir():
@@ -106,10 +113,15 @@ class ReproduceConfig:
             raise ReproduceConfigError(str(exc)) from None
         if self.folder is not None and not Path(self.folder).is_dir():
             raise ReproduceConfigError(f"the recordings folder {str(self.folder)!r} does not exist")
+        try:
+            if self.folder is not None:
+                scan_folder(self.folder)  # its layout: concept folders, recordings of known types (listing only)
+        except ValueError as exc:
+            raise ReproduceConfigError(str(exc)) from None
         if self.faces_dir is not None and not Path(self.faces_dir).is_dir():
             raise ReproduceConfigError(f"the faces folder {str(self.faces_dir)!r} does not exist")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ReproduceConfigError(f"the seed must be an int >= 0, got {self.seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
+            raise ReproduceConfigError(f"the seed must be an int in [0, 2**63 - 1], got {self.seed!r}")
         try:
             if self.faces_dir is not None and self.scenario2:
                 _face_files(Path(self.faces_dir))  # every expression folder holds images (listing only)
