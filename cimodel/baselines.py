@@ -49,17 +49,9 @@ class _BatchModels:
         the learners' magnitude limit :meth:`LearnerConfig.max_abs_value`) and return them."""
         if isinstance(sequences, torch.Tensor) and sequences.dim() == 2:
             raise ValueError("expected a list of [T, D] sequences, got one [T, D] tensor")
-        sequences = list(sequences)
-        try:
-            seqs = validate_sequences(sequences, self.n_features, dtype=self.config.torch_dtype,
-                                      min_length=self.config.min_length,
-                                      min_length_reason="frames a demonstration needs with these HMMs")
-        except ValueError:
-            for i, s in enumerate(sequences):  # finite, but Inf once converted to the dtype
-                problem = self.config.range_problem(s) if isinstance(s, torch.Tensor) else None
-                if problem:
-                    raise ValueError(f"sequence {i} {problem}; rescale it") from None
-            raise
+        seqs = validate_sequences(list(sequences), self.n_features, dtype=self.config.torch_dtype,
+                                  min_length=self.config.min_length,
+                                  min_length_reason="frames a demonstration needs with these HMMs")
         for i, s in enumerate(seqs):
             problem = self.config.magnitude_problem(s)
             if problem:

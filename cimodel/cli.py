@@ -16,9 +16,10 @@ from cimodel.config import parse_settings
 from cimodel.experiments.data import DataError
 from cimodel.experiments.dollar1 import default_dollar1_folder
 from cimodel.experiments.reproduce import reproduce
-from cimodel.experiments.reproduction import AUTO, MAX_SEED, ReproduceConfig, ReproduceConfigError
+from cimodel.experiments.reproduction import AUTO, ReproduceConfig, ReproduceConfigError
 from cimodel.experiments.runner import default_jobs
 from cimodel.hmm import GaussianHMM, HMMBank, fit_models
+from cimodel.hmm.checks import SEED_RANGE
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -227,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="fit, score and sample small HMMs on generated data (a smoke test of the engine)")
     d.add_argument("--states", type=_int_in(1), default=10)
-    d.add_argument("--seed", type=_int_in(-MAX_SEED - 1, MAX_SEED), default=0)
+    d.add_argument("--seed", type=_int_in(*SEED_RANGE), default=0)
     d.set_defaults(func=_demo)
     r = sub.add_parser("reproduce", help="run the paper's scenarios on generated data and on the real data found "
                        "(FSDD, $1) and write the report (figures, tables, metrics.json)")

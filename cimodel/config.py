@@ -3,7 +3,8 @@
 Every learner (:class:`~cimodel.learners.RBCIL`, :class:`~cimodel.learners.EBCIL`), every batch baseline
 (:mod:`cimodel.baselines`) and every experiment takes a ``LearnerConfig``. A modality's defaults
 (``modalities.get(name).defaults``) are overrides of it, so ``modalities.get("auditory").config()`` is the
-paper's auditory setting (Sec. V-B: 5 states, K_cutoff 0.9) and ``modalities.get("auditory").learner()`` a
+auditory modality's setting (the paper's Sec. V-B 5 states and K_cutoff 0.9, with our choices for speech; the
+paper's reading: ``modalities.paper_modality("auditory")``) and ``modalities.get("auditory").learner()`` a
 learner built with it.
 
 The defaults are the paper's Sec. V-A values where it states them (10 states, K_cutoff 0.5, Num_th 3) and our
@@ -128,8 +129,8 @@ class LearnerConfig:
             demonstration; a new concept's first conceptual prototype is that model, Alg. 1 lines 22-23); None:
             ``n_iter`` (the paper). Perceptual prototypes, conceptual refits and the batch baselines keep ``n_iter``.
         tol: a fit stops early when an iteration raises the total log-likelihood by less than ``tol``
-            (hmmlearn's rule). The learners keep 1e-4, with which every result in the README was measured
-            (``GaussianHMM`` alone defaults to hmmlearn's 1e-2).
+            (hmmlearn's rule). 1e-4 here (the auditory modality: 1e-2); ``GaussianHMM`` alone defaults to
+            hmmlearn's 1e-2.
         conceptual_prototypes: keep one conceptual prototype per concept (``False``: the paper's comparison
             variant).
         update_mode: ``"overweight"`` (absorb into stored sufficient statistics) or ``"retrain"``.
@@ -333,16 +334,6 @@ class LearnerConfig:
             return "contains NaN/Inf"
         return (f"has values up to {largest:.3g}, too large to be learnt in {self.dtype} (the limit for "
                 f"{seq.shape[0]} frames is {limit:.3g})")
-
-    def range_problem(self, x: torch.Tensor) -> str | None:
-        """For a sequence that failed the NaN/Inf check after conversion to :attr:`dtype`: whether it was finite
-        and only overflowed in that conversion (a float64 input beyond float32's range), named as such."""
-        if not (x.is_floating_point() and x.dtype != self.torch_dtype and x.numel()
-                and bool(torch.isfinite(x).all())):
-            return None
-        largest, top = float(x.detach().abs().amax()), torch.finfo(self.torch_dtype).max
-        return f"has values up to {largest:.3g}, beyond the range of {self.dtype} (at most {top:.3g})" \
-            if largest > top else None
 
     def hmm_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :class:`cimodel.hmm.GaussianHMM` for this config (all but ``seed``)."""

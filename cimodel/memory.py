@@ -84,7 +84,8 @@ class Prototype:
         model: the HMM.
         sequences: the demonstrations encoded in it, or a uniform reservoir sample of them when the learner
             bounds them (``LearnerConfig.reservoir``).
-        ll_min: the lowest log-likelihood of those sequences (Alg. 1 line 7; perceptual prototypes only).
+        ll_min: the lowest (or ``ll_min_quantile``) log-likelihood, raw or per frame (``ll_min_mode``), of those
+            sequences (Alg. 1 line 7; perceptual prototypes only).
         step: the learning step that made it.
         n_encoded: how many demonstrations it encodes (default: ``len(sequences)``).
         members: the learning steps of the demonstrations it encodes (provenance for studies; an int each).

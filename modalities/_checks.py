@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import math
-import numbers
-import reprlib
 from typing import Any
 
 import numpy as np
@@ -46,34 +43,3 @@ def as_float_array(raw: Any, what: str, *, ndim: int | None = None, last_dim: in
     if arr.shape[0] < min_len:
         raise ValueError(f"{what}: needs at least {min_len} samples along the first axis, got {arr.shape[0]}")
     return arr
-
-
-def check_int(value: Any, what: str, *, low: int | None = None) -> int:
-    """``value`` as an int (a Python or NumPy integer, not a bool), at least ``low``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) \
-            or (low is not None and value < low):
-        raise ValueError(f"{what} must be an int" + (f" >= {low}" if low is not None else "")
-                         + f", got {reprlib.repr(value)}")
-    return int(value)
-
-
-def check_real(value: Any, what: str, *, low: float | None = None, strict: bool = False, whole: bool = False) -> float:
-    """``value`` as a finite float (a Python or NumPy int or float, not a bool), at least ``low`` (above it with
-    ``strict``), a whole number with ``whole``."""
-    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-    try:
-        x = float(value) if ok else math.nan
-    except OverflowError:  # an int beyond float's range
-        x = math.nan
-    if not math.isfinite(x) or (low is not None and (x <= low if strict else x < low)) \
-            or (whole and not x.is_integer()):
-        bound = "" if low is None else f" {'>' if strict else '>='} {low:g}"
-        raise ValueError(f"{what} must be a finite {'whole ' if whole else ''}number{bound}, got {reprlib.repr(value)}")
-    return x
-
-
-def check_bool(value: Any, what: str) -> bool:
-    """``value`` as a bool (Python or NumPy; not a truthy string or number)."""
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{what} must be True or False, got {reprlib.repr(value)}")
-    return bool(value)

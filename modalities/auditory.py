@@ -32,7 +32,9 @@ import numpy as np
 import torch
 from scipy.io import wavfile
 
-from ._checks import as_float_array, check_bool, check_int, check_real
+from cimodel.hmm.checks import check_bool, check_int, check_real
+
+from ._checks import as_float_array
 
 __all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "n_features", "KEEP", "DELTA_WIDTH",
            "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS"]
@@ -113,7 +115,7 @@ def _check_waveform(waveform: Any, sample_rate: Any) -> tuple[np.ndarray, int]:
         x = x.reshape(-1)
     if x.ndim != 1:
         raise ValueError(f"waveform: expected a mono 1-D signal, got shape {x.shape}")
-    check_real(sample_rate, "sample_rate (Hz)", low=0, strict=True, whole=True)
+    check_real("sample_rate (Hz)", sample_rate, low=0, strict=True, whole=True)
     if sample_rate < MIN_SAMPLE_RATE:
         raise ValueError(f"sample_rate {sample_rate:g} Hz is below the {MIN_SAMPLE_RATE} Hz a speech recording needs "
                          "(wrong rate passed, or not audio?)")
@@ -121,8 +123,8 @@ def _check_waveform(waveform: Any, sample_rate: Any) -> tuple[np.ndarray, int]:
 
 
 def _frame_params(sample_rate: int, frame_ms: float, hop_ms: float) -> tuple[int, int]:
-    check_real(frame_ms, "frame_ms", low=0, strict=True)
-    check_real(hop_ms, "hop_ms", low=0, strict=True)
+    check_real("frame_ms", frame_ms, low=0, strict=True)
+    check_real("hop_ms", hop_ms, low=0, strict=True)
     win_f, hop_f = sample_rate * frame_ms / 1000.0, sample_rate * hop_ms / 1000.0
     if not (math.isfinite(win_f) and math.isfinite(hop_f)):
         raise ValueError(f"frame of {frame_ms} ms / hop of {hop_ms} ms is too long at {sample_rate} Hz")
@@ -148,7 +150,7 @@ def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame
     """
     x, sr = _check_waveform(waveform, sample_rate)
     win, hop = _frame_params(sr, frame_ms, hop_ms)
-    check_real(top_db, "top_db", low=0)
+    check_real("top_db", top_db, low=0)
     if x.size < win:
         raise ValueError(f"waveform of {x.size} samples is shorter than one {frame_ms} ms frame ({win} samples)")
     if not np.any(x != 0):
@@ -170,8 +172,8 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
 
     x, sr = _check_waveform(waveform, sample_rate)
     for value, name in ((keep, "keep"), (n_mfcc, "n_mfcc"), (n_mels, "n_mels")):
-        check_int(value, name, low=1)
-    check_bool(trim_silence, "trim_silence")
+        check_int(name, value, low=1)
+    check_bool("trim_silence", trim_silence)
     if not (1 <= keep <= n_mfcc <= n_mels):
         raise ValueError(f"need 1 <= keep <= n_mfcc <= n_mels, got keep={keep}, n_mfcc={n_mfcc}, n_mels={n_mels}")
     win, hop = _frame_params(sr, frame_ms, hop_ms)
@@ -184,8 +186,8 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     if level < MIN_SPEECH_DBFS:
         raise ValueError(f"waveform has no speech energy: {level:.0f} dBFS once its mean (DC) is removed, below "
                          f"{MIN_SPEECH_DBFS:.0f} dBFS (a constant signal?)")
-    check_real(f_min, "f_min", low=0)
-    f_max = sr / 2.0 if f_max is None else check_real(f_max, "f_max", low=0)
+    check_real("f_min", f_min, low=0)
+    f_max = sr / 2.0 if f_max is None else check_real("f_max", f_max, low=0)
     if not (0 <= f_min < f_max <= sr / 2.0):
         raise ValueError(f"need 0 <= f_min < f_max <= sample_rate/2, got f_min={f_min}, f_max={f_max}, sr={sr}")
     n_fft = win
@@ -225,8 +227,8 @@ def extract(raw: Any, *, keep: int = KEEP, cmn: bool = True, deltas: bool = True
     else:
         raise ValueError("auditory input: expected a WAV path or a (waveform, sample_rate) tuple, "
                          f"got {type(raw).__name__}")
-    check_bool(deltas, "deltas")
-    check_bool(cmn, "cmn")
+    check_bool("deltas", deltas)
+    check_bool("cmn", cmn)
     if isinstance(delta_width, bool) or not isinstance(delta_width, numbers.Integral) or delta_width < 3 \
             or delta_width % 2 == 0:
         raise ValueError(f"delta_width must be an odd whole number of frames >= 3, got {delta_width!r}")

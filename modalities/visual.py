@@ -26,7 +26,9 @@ import torch
 from scipy.interpolate import CubicSpline
 from scipy.signal import savgol_filter
 
-from ._checks import as_float_array, check_int, check_real
+from cimodel.hmm.checks import check_int, check_real
+
+from ._checks import as_float_array
 
 __all__ = [
     "DEFAULT_RATE_HZ",
@@ -286,7 +288,7 @@ def resample(xyt: Any, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
             anything is allocated).
     """
     a = as_float_array(xyt, "resample: xyt", ndim=2, last_dim=3, min_len=2)
-    check_real(rate_hz, "resample: rate_hz", low=0, strict=True)
+    check_real("resample: rate_hz", rate_hz, low=0, strict=True)
     t = a[:, 2]
     if (np.diff(t) <= 0).any():
         raise ValueError("resample: timestamps must be strictly increasing")
@@ -363,7 +365,7 @@ def extract(raw: Any, *, rate_hz: float = DEFAULT_RATE_HZ, smoothing: int = DEFA
     The hand path is smoothed over ``smoothing`` frames (Savitzky-Golay, order 2; 0 disables) before the
     displacements are taken. Needs at least 3 trajectory points so that the sequence has at least 2 frames.
     """
-    check_int(smoothing, "smoothing", low=0)
+    check_int("smoothing", smoothing, low=0)
     xy = trajectory(raw, rate_hz=rate_hz, **track_kwargs)
     if xy.shape[0] < 3:
         raise ValueError(f"visual input: trajectory has {xy.shape[0]} point(s); at least 3 are needed "

@@ -226,7 +226,7 @@ def test_bad_smoothing_is_named(smoothing):
 
 @pytest.mark.parametrize("rate", ["100", None, float("nan")])
 def test_bad_rate_is_named(rate):
-    with pytest.raises(ValueError, match="rate_hz must be a finite number > 0"):
+    with pytest.raises(ValueError, match="rate_hz must be a positive finite number"):
         V.extract(XYT, rate_hz=rate)
 
 

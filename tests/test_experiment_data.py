@@ -18,6 +18,8 @@ from cimodel.experiments.signs import (FRAME_CENTER, HALF_EXTENT, PAPER_COUNTS, 
 from cimodel.experiments import fsdd as F
 from cimodel.experiments import dollar1 as D1
 from cimodel.experiments import scenario2 as S2
+from cimodel.experiments.reproduce import build_effect_recognizer
+from modalities.emotion import render_face
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 FSDD_DIR = SHARED / "data" / "fsdd"
@@ -245,6 +247,13 @@ def test_fsdd_bad_folders(tmp_path):
         warnings.simplefilter("ignore", F.FSDDSkippedFilesWarning)
         with pytest.raises(ValueError, match="channels"):
             F.load_fsdd(tmp_path)
+    (tmp_path / "9_ann_0.wav").unlink()
+    whole = (tmp_path / "7_ann_0.wav").read_bytes()
+    (tmp_path / "7_ann_0.wav").write_bytes(whole[:len(whole) // 2])  # the one WAV reader refuses a truncated file
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", F.FSDDSkippedFilesWarning)
+        with pytest.raises(ValueError, match="7_ann_0.wav.*truncated"):
+            F.load_fsdd(tmp_path)
 
 
 # --------------------------------------------------------------------------------------------- $1 logs
@@ -376,15 +385,18 @@ def test_scenario2_actions_are_distinct_but_varied(scenario2):
 
 
 def test_scenario2_effects_rendered_or_from_folder(tmp_path):
+    rng = np.random.default_rng(0)
     for e in S2.FACE_EXPRESSIONS:
         (tmp_path / e).mkdir()
         for i in range(2):
-            cv2.imwrite(str(tmp_path / e / f"{i}.png"), np.full((20, 20), 40 * i + 10 * len(e), np.uint8))
+            cv2.imwrite(str(tmp_path / e / f"{i}.png"), render_face(e, rng))
     acts = ["Striking from Right", "Hitting on Chest", "Throwing Fist Up & Down"]
     demos = S2.generate_scenario2(n_per_action=2, actions=acts, faces_dir=tmp_path)
     for d in demos:
-        assert d.effect["face"].shape == (20, 20)
-        assert Path(d.effect["face_path"]).parent.name == d.meta["effect_label"]
+        assert d.effect["face"].shape == (64, 64)
+        assert Path(d.meta["face_path"]).parent.name == d.meta["effect_label"]
+    recognise = build_effect_recognizer(faces_dir=tmp_path)           # what `run scenario2 --faces` perceives with
+    assert [recognise(d.effect) for d in demos] == [d.meta["effect_label"] for d in demos]
     base = S2.generate_scenario2(n_per_action=2, actions=acts, with_effects=False)
     assert all(np.array_equal(a.motor, b.motor) for a, b in zip(demos, base))   # effects don't shift the seeds
     (tmp_path / "happy" / "0.png").unlink()

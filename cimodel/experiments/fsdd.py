@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
-from scipy.io import wavfile
+
+from modalities import auditory
 
 from .data import DataError, Demonstration
 from .signs import PAPER_COUNTS
@@ -85,24 +86,16 @@ def scan_fsdd(folder: str | Path) -> FSDDScan:
 
 
 def read_wav(path: str | Path) -> tuple[np.ndarray, int]:
-    """Read a mono WAV with scipy: ``(float32 waveform in [-1, 1], sample_rate)``. Clear errors on bad files."""
+    """A mono WAV file -> ``(float32 waveform in [-1, 1], sample_rate)``, read by
+    :func:`modalities.auditory.read_wav` (truncated, multi-channel, NaN/Inf or over-range files are refused) with
+    its errors as :class:`~cimodel.experiments.data.DataError`."""
     try:
-        sr, data = wavfile.read(str(path))
-    except (ValueError, OSError, EOFError) as exc:
-        raise DataError(f"cannot read WAV file {str(path)!r}: {exc}") from exc
-    if data.ndim != 1:
-        raise DataError(f"WAV file {str(path)!r} has {data.shape[1]} channels; mono expected")
-    if data.size < 2:
-        raise DataError(f"WAV file {str(path)!r} holds {data.size} samples")
-    if data.dtype == np.uint8:
-        wave = (data.astype(np.float32) - 128.0) / 128.0
-    elif np.issubdtype(data.dtype, np.integer):
-        wave = data.astype(np.float32) / float(np.iinfo(data.dtype).max + 1)
-    else:
-        wave = data.astype(np.float32)
-    if not np.all(np.isfinite(wave)):
-        raise DataError(f"WAV file {str(path)!r} contains NaN or Inf samples")
-    return wave, int(sr)
+        wave, sr = auditory.read_wav(path, max_channels=1)
+    except ValueError as exc:
+        raise DataError(str(exc)) from None
+    if wave.size < 2:
+        raise DataError(f"WAV file {str(path)!r} holds {wave.size} samples")
+    return wave.astype(np.float32), sr
 
 
 def load_fsdd(

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import modalities
+from cimodel.hmm.checks import SEED_RANGE
 
 from .dollar1 import dollar1_subject_folders
 from .folder import scan_folder
@@ -31,7 +32,7 @@ AUTO: Literal["auto"] = "auto"
 """A data folder given as ``"auto"``: the shared copy beside the checkout (``../shared/data/...``) if present."""
 
 
-MAX_SEED = 2**63 - 1
+MAX_SEED = SEED_RANGE[1]
 """The largest seed of a run: a signed 64-bit int, what torch's generators and the HMM files hold."""
 
 

@@ -130,8 +130,11 @@ def _face_files(faces_dir: Path) -> dict[str, list[Path]]:
     return out
 
 
-def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list[Path]] | None = None) -> dict:
-    """The effect perceived after an action: ``{"face": image}`` or ``{"touch": signal}`` (Section VI)."""
+def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list[Path]] | None = None,
+                meta: dict | None = None) -> dict:
+    """The effect perceived after an action: ``{"face": image}`` or ``{"touch": signal}`` (Section VI), what
+    :class:`modalities.effects.FacialOrTouchEffect` reads. A real face image's file goes into ``meta["face_path"]``
+    when ``meta`` is given."""
     if label == "caress":
         return {"touch": tactile.caress_signal(rng)}
     if label not in FACE_EXPRESSIONS:
@@ -144,7 +147,9 @@ def make_effect(label: str, rng: np.random.Generator, face_files: dict[str, list
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if img is None:
             raise DataError(f"cannot read face image {str(path)!r}")
-        return {"face": img, "face_path": str(path)}
+        if meta is not None:
+            meta["face_path"] = str(path)
+        return {"face": img}
     return {"face": emotion.render_face(label, rng)}
 
 
@@ -224,13 +229,13 @@ def generate_scenario2(
                 q = _one_action(action, tempo, gain, rng)
                 label = EFFECT_LABELS[concept]
                 effect = None
+                meta = {"rep": rep, "effect_label": label, "action": action, "fps": FPS}
                 if with_effects:
                     erng = np.random.default_rng(np.random.SeedSequence([seed, ai, rep, 0xEF]))
-                    effect = make_effect(label, erng, face_files)
+                    effect = make_effect(label, erng, face_files, meta)
                 demos.append(Demonstration(
                     concept=concept, variant=action, subject=f"teacher{rep % n_subjects + 1}", motor=q,
-                    timestamps_ms=np.arange(len(q), dtype=np.float64) * (1000.0 / FPS), effect=effect,
-                    meta={"rep": rep, "effect_label": label, "action": action, "fps": FPS},
+                    timestamps_ms=np.arange(len(q), dtype=np.float64) * (1000.0 / FPS), effect=effect, meta=meta,
                 ))
     if shuffle:
         order = np.random.default_rng(np.random.SeedSequence([seed, 0xD1])).permutation(len(demos))

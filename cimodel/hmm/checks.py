@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 import numbers
+import reprlib
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["SEED_RANGE", "KMEANS_SEEDS", "check_int", "check_tol", "check_seed", "check_bool", "check_positive",
+__all__ = ["SEED_RANGE", "KMEANS_SEEDS", "check_int", "check_real", "check_tol", "check_seed", "check_bool", "check_positive",
            "check_prior", "check_generator", "kmeans_seed"]
 
 SEED_RANGE = (-(2**63), 2**63 - 1)  # what a file stores (a signed 64-bit int) and torch's generators accept
@@ -30,11 +31,31 @@ def _is_real(v: Any) -> bool:
     return type(v) in (float, int) or isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
-def check_int(name: str, v: Any, low: int) -> int:
+def check_int(name: str, v: Any, low: int | None = None) -> int:
     """``v`` as an int ``>= low`` (Python or NumPy integers; no bools, floats or strings)."""
-    if not _is_int(v) or v < low:
-        raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+    if not _is_int(v) or (low is not None and v < low):
+        raise ValueError(f"{name} must be an int" + ("" if low is None else f" >= {low}") + f", got {reprlib.repr(v)}")
     return int(v)
+
+
+def check_real(name: str, v: Any, *, low: float | None = None, strict: bool = False, whole: bool = False) -> float:
+    """``v`` as a finite float (a Python/NumPy number, not a bool, or a one-element real tensor), ``>= low``
+    (``> low`` with ``strict``), a whole number with ``whole``."""
+    if isinstance(v, Tensor) and v.numel() == 1 and not v.is_complex() and v.dtype != torch.bool:
+        v = v.item()
+    try:
+        x = float(v) if _is_real(v) else math.nan
+    except OverflowError:  # an int beyond float's range
+        x = math.nan
+    if not math.isfinite(x) or (low is not None and (x <= low if strict else x < low)) \
+            or (whole and not x.is_integer()):
+        kind = "whole number" if whole else "number"
+        if low == 0 and strict:
+            bound = f"a positive finite {kind}"
+        else:
+            bound = f"a finite {kind}" + ("" if low is None else f" {'>' if strict else '>='} {low:g}")
+        raise ValueError(f"{name} must be {bound}, got {reprlib.repr(v)}")
+    return x
 
 
 def check_tol(v: Any) -> float:
@@ -54,17 +75,13 @@ def check_seed(v: Any) -> int:
 def check_bool(name: str, v: Any) -> bool:
     """``v`` as a bool (Python or NumPy; not a truthy string or number)."""
     if not isinstance(v, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {v!r}")
+        raise ValueError(f"{name} must be True or False, got {reprlib.repr(v)}")
     return bool(v)
 
 
 def check_positive(name: str, v: Any) -> float:
-    """A positive finite number (a Python/NumPy number or a one-element real tensor)."""
-    if isinstance(v, Tensor) and v.numel() == 1 and not v.is_complex() and v.dtype != torch.bool:
-        v = v.item()
-    if not _is_real(v) or not (v > 0 and math.isfinite(v)):
-        raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-    return float(v)
+    """A positive finite number (:func:`check_real` above 0)."""
+    return check_real(name, v, low=0, strict=True)
 
 
 def check_prior(name: str, value: Any, shape: tuple[int, ...], minimum: float | None = None) -> None:

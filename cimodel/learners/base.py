@@ -205,14 +205,8 @@ class ConceptLearner:
             why = (f"a strict left-right HMM of {self.config.n_states} states needs at least {need}"
                    if need > 2 else "a demonstration needs at least 2")
             raise ValueError(f"{what} has {x.shape[0]} frame(s); {why}")
-        try:
-            seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=need,
-                                     name=what.replace("{", "{{").replace("}", "}}"))[0]
-        except ValueError:
-            problem = self.config.range_problem(x)  # finite, but Inf once converted to dtype
-            if problem:
-                raise ValueError(f"{what} {problem}; rescale it") from None
-            raise
+        seq = validate_sequences([x.detach()], self.n_features, dtype=self.dtype, min_length=need,
+                                 name=what.replace("{", "{{").replace("}", "}}"))[0]
         problem = self.config.magnitude_problem(seq)
         if problem:
             raise ValueError(f"{what} {problem}; rescale it")

@@ -38,7 +38,7 @@ class StepRecord:
     ``branch``: ``"absorbed"`` (Alg. 1 line 8), ``"exemplar"`` (lines 10-12) or ``"new_concept"`` (lines 22-24).
     ``first_reward``: RBCIL, the teacher's first reinforcement (+1/-1; -1 when nothing could be performed, i.e.
     an empty memory, with ``n_tries == 0``); EBCIL, the +1/-1 recognition score taken before learning (Sec. VI-A).
-    ``n_tries``: concepts performed before the reward (0 for EBCIL). ``tried``: those concepts in order.
+    ``n_tries``: concepts performed, the rewarded one included (0 for EBCIL). ``tried``: those concepts in order.
     ``winning_model``: ``"kind:id"`` of the model whose concept was rewarded (None for a new concept).
     Sizes are taken after the step.
     """
