@@ -275,3 +275,25 @@ def test_float32_model_names_values_beyond_its_range():
         m.clone().fit([torch.full((5, 2), 1e39, dtype=torch.float64)])
     with pytest.raises(ValueError, match="contains NaN or Inf"):
         m.score(torch.full((5, 2), float("nan"), dtype=torch.float64))
+
+
+@pytest.mark.parametrize("covariance_type", ["full", "tied"])
+def test_float32_full_covariance_model_far_from_the_origin_loads_back(covariance_type):
+    """A float32 model's L L^T, rounded to float32, can lose the positive definiteness of an ill-conditioned L:
+    files hold it in float64, and the setter factors what it is given in float64."""
+    failed_before = 0
+    for seed in range(6):
+        g = torch.Generator().manual_seed(seed)
+        X = [torch.randn(40, 3, generator=g, dtype=torch.float64) + 1e4 for _ in range(4)]
+        X = [(x.cumsum(0) * 0.1 + x).float() for x in X]
+        m = GaussianHMM(4, 3, covariance_type=covariance_type, dtype=torch.float32, seed=seed, n_iter=5).fit(X)
+        c32 = torch.as_tensor(m.covars_)
+        failed_before += int(bool((torch.linalg.cholesky_ex(c32.double())[1] != 0).any()))
+        b = io.BytesIO()
+        m.save(b)
+        b.seek(0)
+        back = GaussianHMM.load(b)
+        assert back.dtype == torch.float32
+        assert back.score(X[0]) == pytest.approx(m.score(X[0]), rel=1e-5)
+    if covariance_type == "full":
+        assert failed_before > 0  # the case exists: float32 L L^T not positive definite even in float64

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["COVARIANCE_TYPES", "is_full", "raw_shape", "canonical", "raw_from_canonical", "view", "from_view",
+__all__ = ["COVARIANCE_TYPES", "is_full", "raw_shape", "canonical", "raw_from_canonical", "cholesky", "view", "from_view",
            "prior_shape", "n_parameters", "floor", "clears_floor", "tie", "apply_floor_"]
 
 COVARIANCE_TYPES = ("spherical", "diag", "full", "tied")
@@ -75,8 +75,22 @@ def raw_from_canonical(covars: Tensor, tril: Tensor | None, covariance_type: str
         return torch.log(covars)
     if covariance_type == "spherical":
         return torch.log(covars[..., 0])
-    L = tril if tril is not None else torch.linalg.cholesky(covars)
-    return _raw_from_tril(L[..., 0, :, :] if covariance_type == "tied" else L)
+    if tril is None:
+        tril, info = cholesky(covars)
+        if bool((info != 0).any()):
+            raise torch.linalg.LinAlgError(f"covars_ ({covariance_type}) are not positive definite")
+    return _raw_from_tril(tril[..., 0, :, :] if covariance_type == "tied" else tril)
+
+
+def cholesky(c: Tensor) -> tuple[Tensor, Tensor]:
+    """``torch.linalg.cholesky_ex`` of symmetric matrices ``[..., D, D]``: the factor in ``c``'s dtype and the
+    info codes (0: factored). A float32 matrix that float32 cannot factor (positive definite, but too
+    ill-conditioned for its precision, e.g. a float32 model's saved ``L L^T``) is factored in float64."""
+    L, info = torch.linalg.cholesky_ex(c)
+    if c.dtype != torch.float64 and bool((info != 0).any()):
+        L64, info = torch.linalg.cholesky_ex(c.double())
+        L = L64.to(c.dtype)
+    return L, info
 
 
 def view(covars: Tensor, covariance_type: str) -> Tensor:
@@ -103,7 +117,7 @@ def from_view(c: Tensor, covariance_type: str, K: int, D: int) -> Tensor:
         return c.unsqueeze(-1).expand(K, D).clone() if covariance_type == "spherical" else c
     if not torch.allclose(c, c.transpose(-1, -2), atol=1e-8, rtol=1e-6):
         raise ValueError(f"covars_ ({covariance_type}) must be symmetric")
-    _, info = torch.linalg.cholesky_ex(c)
+    _, info = cholesky(c)
     if bool((info != 0).any()):
         which = info.reshape(-1).nonzero().flatten().tolist()
         raise ValueError(f"covars_ ({covariance_type}) of states {which} are not positive definite")
