@@ -297,3 +297,16 @@ def test_float32_full_covariance_model_far_from_the_origin_loads_back(covariance
         assert back.score(X[0]) == pytest.approx(m.score(X[0]), rel=1e-5)
     if covariance_type == "full":
         assert failed_before > 0  # the case exists: float32 L L^T not positive definite even in float64
+
+
+def test_float32_full_covariance_mixture_far_from_the_origin_loads_back():
+    from cimodel.hmm import GMMHMM
+    for seed in range(3):
+        g = torch.Generator().manual_seed(seed)
+        X = [torch.randn(40, 3, generator=g, dtype=torch.float64) + 1e4 for _ in range(4)]
+        X = [(x.cumsum(0) * 0.1 + x).float() for x in X]
+        m = GMMHMM(3, 3, n_mix=2, covariance_type="full", dtype=torch.float32, seed=seed, n_iter=5).fit(X)
+        b = io.BytesIO()
+        m.save(b)
+        b.seek(0)
+        assert GMMHMM.load(b).score(X[0]) == pytest.approx(m.score(X[0]), rel=1e-5)

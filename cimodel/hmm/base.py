@@ -286,6 +286,15 @@ class BaseHMM(nn.Module):
             raise ValueError(f"{name} contains NaN or Inf")
         return t
 
+    def _matrices_to_factor(self, value: Any, c: Tensor) -> Tensor:
+        """The covariance matrices a ``covars_`` setter factors: ``c`` (``value`` in the model's dtype), or
+        ``value`` itself in float64 when a lower-precision model is given float64 matrices (its files hold them:
+        :func:`~cimodel.hmm.covariance.float64_products`)."""
+        if self.dtype == torch.float64 or getattr(value, "dtype", None) not in (torch.float64, np.float64):
+            return c
+        v = value.detach() if isinstance(value, Tensor) else np.asarray(value)
+        return torch.as_tensor(v, dtype=torch.float64, device=self.device).clone()
+
     def _check_floor(self, covars: Tensor, full: bool) -> None:
         """Refuse covariances (a ``covars_`` view) below ``min_covar``: the loader's rule
         (:func:`~cimodel.hmm.records.below_floor`)."""

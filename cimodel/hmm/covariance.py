@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["COVARIANCE_TYPES", "is_full", "raw_shape", "canonical", "raw_from_canonical", "cholesky", "view", "from_view",
+__all__ = ["COVARIANCE_TYPES", "is_full", "raw_shape", "canonical", "raw_from_canonical", "float64_products", "cholesky", "view", "from_view",
            "prior_shape", "n_parameters", "floor", "clears_floor", "tie", "apply_floor_"]
 
 COVARIANCE_TYPES = ("spherical", "diag", "full", "tied")
@@ -80,6 +80,13 @@ def raw_from_canonical(covars: Tensor, tril: Tensor | None, covariance_type: str
         if bool((info != 0).any()):
             raise torch.linalg.LinAlgError(f"covars_ ({covariance_type}) are not positive definite")
     return _raw_from_tril(tril[..., 0, :, :] if covariance_type == "tied" else tril)
+
+
+def float64_products(tril: Tensor) -> Tensor:
+    """``L L^T`` in float64 (exact products of float32 factors): what a lower-precision model's file holds, since
+    ``L L^T`` rounded to float32 can lose the positive definiteness of an ill-conditioned ``L``."""
+    t = tril.detach().double()
+    return t @ t.transpose(-1, -2)
 
 
 def cholesky(c: Tensor) -> tuple[Tensor, Tensor]:

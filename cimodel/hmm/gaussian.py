@@ -210,11 +210,8 @@ class GaussianHMM(BaseHMM):
     def covars_(self, value: np.ndarray | Tensor) -> None:
         c = self._as_param_tensor(value, None, "covars_")
         full = cov.is_full(self.covariance_type)
-        if full and self.dtype != torch.float64 and getattr(value, "dtype", None) in (torch.float64, np.float64):
-            # factored from the float64 matrices given (a float32 model's files hold them: L L^T rounded to
-            # float32 can lose the positive definiteness of an ill-conditioned L)
-            c = torch.as_tensor(np.asarray(value) if not isinstance(value, Tensor) else value.detach(),
-                                dtype=torch.float64, device=self.device).clone()
+        if full:
+            c = self._matrices_to_factor(value, c)
         canon = cov.from_view(c, self.covariance_type, self.n_states, self.n_features)
         self._check_floor(c, full)
         with torch.no_grad():
@@ -242,12 +239,9 @@ class GaussianHMM(BaseHMM):
         d = self._record()
         with torch.no_grad():
             d["means"] = self.means.detach().cpu().clone()
-            c, tril = self._canonical()
-            if tril is None or self.dtype == torch.float64:
-                d["covars"] = torch.as_tensor(self.covars_)
-            else:  # L L^T in float64 (exact products): rounded to float32 it may no longer be positive definite
-                t = tril.detach().double()
-                d["covars"] = cov.view(t @ t.transpose(-1, -2), self.covariance_type).cpu().clone()
+            tril = self._canonical()[1]
+            d["covars"] = torch.as_tensor(self.covars_) if tril is None or self.dtype == torch.float64 else \
+                cov.view(cov.float64_products(tril), self.covariance_type).cpu().clone()
         return d
 
     @classmethod

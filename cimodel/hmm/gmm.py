@@ -385,13 +385,15 @@ class GMMHMM(BaseHMM):
     def covars_(self, value: Any) -> None:
         K, C, D = self.n_states, self.n_mix, self.n_features
         c = self._as_param_tensor(value, (K, C, D) if self.covariance_type == "diag" else (K, C, D, D), "covars_")
+        if self.covariance_type == "full":
+            c = self._matrices_to_factor(value, c)
         canon = cov.from_view(c.reshape(K * C, *c.shape[2:]), self.covariance_type, K * C, D).reshape(c.shape)
         self._check_floor(c, self.covariance_type == "full")
         with torch.no_grad():
             if self.covariance_type == "diag":
                 self.cov_raw.copy_(torch.log(canon))
             else:
-                L = torch.linalg.cholesky(canon)
+                L = cov.cholesky(canon)[0]  # factorable: from_view checked it
                 self.cov_raw.copy_(torch.tril(L, -1) + torch.diag_embed(torch.log(torch.diagonal(L, dim1=-2, dim2=-1))))
         self._set.add("c")
 
@@ -438,7 +440,9 @@ class GMMHMM(BaseHMM):
         d = self._record()
         d["weights"] = torch.as_tensor(self.weights_)
         d["means"] = self.means.detach().cpu().clone()
-        d["covars"] = torch.as_tensor(self.covars_)
+        tril = self._canonical()[1]
+        d["covars"] = torch.as_tensor(self.covars_) if tril is None or self.dtype == torch.float64 else \
+            cov.float64_products(tril).cpu().clone()
         return d
 
     @classmethod
