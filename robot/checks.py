@@ -1,7 +1,8 @@
 """Input checks shared by robot's modules: numeric arrays and real-valued parameters, with clear errors.
 
 Every public function of ``robot`` turns its array arguments into tensors through :func:`as_float_tensor`
-and checks its scalar options with :func:`check_real`, so a string, a complex number, NaN or a negative
+(:func:`as_finite_tensor` where NaN/Inf or another last dimension must be refused) and checks its scalar
+options with :func:`check_real` / :func:`check_count`, so a string, a complex number, NaN or a negative
 tolerance is rejected up front with a message naming the argument instead of failing deep inside torch.
 """
 
@@ -14,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["as_float_tensor", "check_real", "check_count"]
+__all__ = ["as_float_tensor", "as_finite_tensor", "check_real", "check_count"]
 
 
 def as_float_tensor(x, what: str = "input", dtype: torch.dtype | None = None) -> Tensor:
@@ -45,6 +46,22 @@ def as_float_tensor(x, what: str = "input", dtype: torch.dtype | None = None) ->
     if not t.is_floating_point():
         t = t.to(torch.float64 if dtype is None else dtype)
     return t if dtype is None else t.to(dtype)
+
+
+def as_finite_tensor(x, what: str = "input", dtype: torch.dtype | None = None, *,
+                     last_dim: int | None = None) -> Tensor:
+    """:func:`as_float_tensor`, then the shape ``[..., last_dim]`` (when given) and finiteness checked.
+
+    Raises:
+        TypeError: as :func:`as_float_tensor`.
+        ValueError: another last dimension, or NaN/Inf.
+    """
+    t = as_float_tensor(x, what, dtype)
+    if last_dim is not None and t.shape[-1:] != (last_dim,):
+        raise ValueError(f"{what} must have shape [..., {last_dim}], got {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{what} must be finite, got NaN or Inf")
+    return t
 
 
 def check_real(name: str, value, *, low: float | None = None, high: float | None = None,

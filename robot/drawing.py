@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .checks import as_float_tensor, check_real
+from .checks import as_finite_tensor, as_float_tensor, check_count, check_real
 from .ik import IKResult, UnreachableTargetError, solve_path
 from .nao import DEFAULT_CENTER, DEFAULT_SCALE, IMAGE_SIZE, MOTOR_JOINTS, REGION_HALF_PX, NaoRightArm, default_arm
 
@@ -37,7 +37,8 @@ class DrawingPlane:
         center_px: the image point mapped to ``center`` (default: the image centre).
 
     Raises:
-        ValueError: non-3-vectors, NaN/Inf, zero or non-orthogonal axes, or a non-positive scale.
+        ValueError: non-3-vectors, NaN/Inf, zero or non-orthogonal axes, a non-positive scale, or an image size
+            that is not two integers >= 1.
     """
 
     def __init__(
@@ -64,7 +65,10 @@ class DrawingPlane:
         self.scale = check_real("scale (metres per pixel)", scale, low=0.0, low_open=True)
         self.u_axis, self.v_axis = u, v
         self.normal = torch.linalg.cross(u, v)
-        self.image_size = (int(image_size[0]), int(image_size[1]))
+        if not isinstance(image_size, (tuple, list)) or len(image_size) != 2:
+            raise ValueError(f"image_size must be (width, height) in pixels, got {image_size!r:.40}")
+        self.image_size = (check_count("image_size width", image_size[0]), check_count("image_size height",
+                                                                                        image_size[1]))
         cp = (self.image_size[0] / 2.0, self.image_size[1] / 2.0) if center_px is None else center_px
         self.center_px = as_float_tensor(cp, "center_px", torch.float64).clone()
         if self.center_px.shape != (2,) or not torch.isfinite(self.center_px).all():
@@ -81,32 +85,39 @@ class DrawingPlane:
             TypeError: non-numeric input.
             ValueError: wrong last dimension, or NaN/Inf.
         """
-        xy = as_float_tensor(xy, "image points")
-        if xy.shape[-1:] != (2,):
-            raise ValueError(f"image points must have shape [..., 2], got {tuple(xy.shape)}")
-        if not torch.isfinite(xy).all():
-            raise ValueError("image points contain NaN or Inf")
+        xy = as_finite_tensor(xy, "image points", last_dim=2)
         c, axes, c_px = self._basis(xy.dtype)
         return c + ((xy - c_px) * self.scale) @ axes
 
     def to_image(self, points: Tensor) -> Tensor:
-        """Torso points [..., 3] (m) -> image points [..., 2] (px): orthogonal projection onto the plane."""
-        points = as_float_tensor(points, "torso points")
-        if points.shape[-1:] != (3,):
-            raise ValueError(f"torso points must have shape [..., 3], got {tuple(points.shape)}")
+        """Torso points [..., 3] (m) -> image points [..., 2] (px): orthogonal projection onto the plane.
+
+        Raises:
+            TypeError: non-numeric input.
+            ValueError: wrong last dimension, or NaN/Inf.
+        """
+        points = as_finite_tensor(points, "torso points", last_dim=3)
         c, axes, c_px = self._basis(points.dtype)
         return c_px + ((points - c) @ axes.T) / self.scale
 
     def distance(self, points: Tensor) -> Tensor:
-        """Signed distance [...] (m) of torso points [..., 3] from the plane along its normal."""
-        points = as_float_tensor(points, "torso points")
+        """Signed distance [...] (m) of torso points [..., 3] from the plane along its normal (``points``
+        checked as in :meth:`to_image`)."""
+        points = as_finite_tensor(points, "torso points", last_dim=3)
         return (points - self.center.to(points.dtype)) @ self.normal.to(points.dtype)
 
     def in_region(self, xy: Tensor, half_px: tuple[float, float] = REGION_HALF_PX) -> Tensor:
-        """Boolean [...]: image points [..., 2] inside the drawing region (``half_px`` around ``center_px``)."""
-        xy = as_float_tensor(xy, "image points")
+        """Boolean [...]: image points [..., 2] inside the drawing region (``half_px`` around ``center_px``).
+
+        Raises:
+            ValueError: ``xy`` as in :meth:`to_torso`, or ``half_px`` not two finite numbers >= 0.
+        """
+        xy = as_finite_tensor(xy, "image points", last_dim=2)
+        if not isinstance(half_px, (tuple, list)) or len(half_px) != 2:
+            raise ValueError(f"half_px must be (half-width, half-height) in pixels, got {half_px!r:.40}")
+        hw, hh = (check_real(f"half_px[{i}]", v, low=0.0) for i, v in enumerate(half_px))
         d = (xy - self.center_px.to(xy.dtype)).abs()
-        return (d[..., 0] <= half_px[0]) & (d[..., 1] <= half_px[1])
+        return (d[..., 0] <= hw) & (d[..., 1] <= hh)
 
     def __repr__(self) -> str:
         return (f"DrawingPlane(center={self.center.tolist()}, u_axis={self.u_axis.tolist()}, "
@@ -138,11 +149,12 @@ def motor_to_joints(m: Tensor, wrist_yaw: float = 0.0, arm: NaoRightArm | None =
 
     Returns:
         Joint angles [..., 5].
+
+    Raises:
+        ValueError: ``m`` not [..., 4], NaN/Inf, or a bad ``wrist_yaw``.
     """
     arm = default_arm() if arm is None else arm
-    m = as_float_tensor(m, "motor signal")
-    if m.shape[-1:] != (len(MOTOR_JOINTS),):
-        raise ValueError(f"motor signal must have shape [..., {len(MOTOR_JOINTS)}], got {tuple(m.shape)}")
+    m = as_finite_tensor(m, "motor signal", last_dim=len(MOTOR_JOINTS))
     q = torch.full((*m.shape[:-1], arm.n_joints), check_real("wrist_yaw", wrist_yaw), dtype=m.dtype)
     q[..., list(arm.motor_indices)] = m
     return q
@@ -170,11 +182,9 @@ def perform(q: Tensor, plane: DrawingPlane | None = None, arm: NaoRightArm | Non
 
 def motor_signal(q: Tensor, arm: NaoRightArm | None = None) -> Tensor:
     """The paper's motor modality (Sec. V-A): joint trajectory [..., 5] -> (RShoulderPitch, RShoulderRoll,
-    RElbowYaw, RElbowRoll) [..., 4]."""
+    RElbowYaw, RElbowRoll) [..., 4]; ``q`` not [..., 5] or NaN/Inf raises ``ValueError``."""
     arm = default_arm() if arm is None else arm
-    q = as_float_tensor(q, "joint angles")
-    if q.shape[-1:] != (arm.n_joints,):
-        raise ValueError(f"joint angles must have shape [..., {arm.n_joints}], got {tuple(q.shape)}")
+    q = as_finite_tensor(q, "joint angles", last_dim=arm.n_joints)
     return q[..., list(arm.motor_indices)]
 
 

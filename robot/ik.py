@@ -16,6 +16,7 @@ determines the hand path completely.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -166,7 +167,8 @@ def solve_path(
         active_joints: the joints the solver moves (default the four motor joints; RWristYaw held).
         tol: position tolerance (m) for convergence, > 0.
         max_iter: Gauss-Newton iterations per frame, >= 1.
-        damping: DLS damping (m), >= 0; ``lam^2 = damping^2 + 0.1 |e|^2``.
+        damping: DLS damping (m), in [0, 1] (more than the arm's length would only stall the solver);
+            ``lam^2 = damping^2 + 0.1 |e|^2``.
         rest_gain: fraction in [0, 1] of the way to ``rest`` taken in the null space on each frame's first step.
         max_step: largest joint change per iteration (rad), > 0.
         raise_on_failure: raise for frames that are out of reach or did not converge; ``False`` returns the
@@ -176,13 +178,14 @@ def solve_path(
         The :class:`IKResult` (leading dims as ``points``).
 
     Raises:
-        UnreachableTargetError: (a ``ValueError``) naming the frames that are NaN/Inf (always), or out of reach
-            / not converged (only when ``raise_on_failure``).
+        UnreachableTargetError: (a ``ValueError``) naming the frames that are NaN/Inf or too far to compute
+            with (always), or out of reach / not converged (only when ``raise_on_failure``).
         ValueError: a parameter is out of range or a shape is wrong.
+        TypeError: ``active_joints`` is not a sequence of names (e.g. a single name).
     """
     tol = check_real("tol", tol, low=0.0, low_open=True)
     max_iter = check_count("max_iter", max_iter)
-    damping = check_real("damping", damping, low=0.0)
+    damping = check_real("damping", damping, low=0.0, high=1.0)
     rest_gain = check_real("rest_gain", rest_gain, low=0.0, high=1.0)
     max_step = check_real("max_step", max_step, low=0.0, low_open=True)
     if not isinstance(raise_on_failure, bool):
@@ -195,12 +198,19 @@ def solve_path(
     n_paths, n_frames = p.shape[0], p.shape[1]
     if n_frames == 0 or n_paths == 0:
         raise ValueError(f"points must contain at least one frame, got shape {tuple(pts.shape)}")
-    bad = ~torch.isfinite(p).all(dim=-1)
-    if bad.any():
-        raise UnreachableTargetError.at("IK targets contain NaN/Inf", bad, batched)
+    sq = (p * p).sum(-1)  # not finite: NaN/Inf, or so far that the solver's squared error overflows (NaN q)
+    if not torch.isfinite(sq).all():
+        bad = ~torch.isfinite(p).all(dim=-1)
+        if bad.any():
+            raise UnreachableTargetError.at("IK targets contain NaN/Inf", bad, batched)
+        raise UnreachableTargetError.at(f"IK targets too far away to compute with in {arm.dtype}",
+                                        ~torch.isfinite(sq), batched)
 
     n = arm.n_joints
     names = arm.joint_names
+    if isinstance(active_joints, str) or not (active_joints is None or isinstance(active_joints, Iterable)):
+        raise TypeError(f"active_joints must be a sequence of joint names, got {type(active_joints).__name__} "
+                        f"{active_joints!r:.40}")
     active = tuple(arm.joint_names[i] for i in arm.motor_indices) if active_joints is None else tuple(active_joints)
     unknown = [a for a in active if a not in names]
     if unknown:

@@ -10,6 +10,7 @@ and computes forward kinematics / the position Jacobian with a fused batched ker
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -19,7 +20,7 @@ import torch
 from pytorch_kinematics.urdf_parser_py.urdf import URDF
 from torch import Tensor
 
-from .checks import as_float_tensor, check_real
+from .checks import as_finite_tensor, as_float_tensor, check_real
 from .ik import IKResult, solve_path, solve_rest_pose
 from .kinematics import ChainParameters, fk_and_jacobian, rpy_matrix
 
@@ -76,9 +77,11 @@ def _chain_parameters(robot: URDF, root: str, end: str) -> tuple[ChainParameters
     path.reverse()
 
     def transform(joint) -> tuple[Tensor, Tensor]:
-        xyz = torch.tensor(joint.origin.xyz if joint.origin is not None else (0.0, 0.0, 0.0), dtype=torch.float64)
+        xyz = joint.origin.xyz if joint.origin is not None else (0.0, 0.0, 0.0)
         rpy = joint.origin.rpy if joint.origin is not None else (0.0, 0.0, 0.0)
-        return xyz, rpy_matrix(tuple(rpy))
+        if not all(math.isfinite(v) for v in (*xyz, *rpy)):
+            raise ValueError(f"joint {joint.name!r} has a non-finite <origin xyz={list(xyz)} rpy={list(rpy)}>")
+        return torch.tensor(xyz, dtype=torch.float64), rpy_matrix(tuple(rpy))
 
     xyz_acc, rot_acc = torch.zeros(3, dtype=torch.float64), torch.eye(3, dtype=torch.float64)
     origin_xyz, origin_rot, axes, movable = [], [], [], []
@@ -89,9 +92,17 @@ def _chain_parameters(robot: URDF, root: str, end: str) -> tuple[ChainParameters
             continue
         if joint.type not in ("revolute", "continuous"):
             raise ValueError(f"joint {joint.name!r} has unsupported type {joint.type!r}")
-        if joint.limit is None or joint.limit.lower is None or joint.limit.upper is None:
+        limit = joint.limit
+        if limit is None or limit.lower is None or limit.upper is None:
             raise ValueError(f"joint {joint.name!r} has no <limit lower=... upper=...>")
+        if not (math.isfinite(limit.lower) and math.isfinite(limit.upper) and limit.lower <= limit.upper):
+            raise ValueError(f"joint {joint.name!r}: <limit lower={limit.lower} upper={limit.upper}> must be finite "
+                             "with lower <= upper")
+        if limit.velocity is None or not (math.isfinite(limit.velocity) and limit.velocity > 0):
+            raise ValueError(f"joint {joint.name!r}: <limit velocity={limit.velocity}> must be a finite number > 0")
         axis = torch.tensor(joint.axis if joint.axis is not None else (1.0, 0.0, 0.0), dtype=torch.float64)
+        if not (torch.isfinite(axis).all() and axis.norm() > 1e-9):
+            raise ValueError(f"joint {joint.name!r}: <axis xyz={axis.tolist()}> must be a finite non-zero vector")
         origin_xyz.append(xyz_acc)
         origin_rot.append(rot_acc)
         axes.append(axis / axis.norm())
@@ -118,7 +129,8 @@ class NaoRightArm:
         chain: the pytorch-kinematics chain (reference FK/Jacobian, PseudoInverseIK peer).
 
     Raises:
-        ValueError: a bad dtype, or a URDF that is unreadable or lacks the links, joints or limits above.
+        ValueError: a bad dtype, or a URDF that is unreadable, lacks the links, joints or limits above, or has
+            non-finite origins, zero axes, or limits that are not finite with lower <= upper and velocity > 0.
         OSError: the URDF file cannot be read.
     """
 
@@ -127,7 +139,10 @@ class NaoRightArm:
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         self.dtype = dtype
         self.urdf_path = Path(urdf_path) if urdf_path is not None else URDF_PATH
-        text = self.urdf_path.read_text()
+        try:
+            text = self.urdf_path.read_text()
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{self.urdf_path}: not a readable URDF (not UTF-8 text: {exc.reason})") from None
         # checked first: pytorch-kinematics fails obscurely (UnboundLocalError) on a URDF without joints
         params, joints = _chain_parameters(_parse_urdf(text, self.urdf_path), ROOT_LINK, HAND_LINK)
         self.chain: pk.SerialChain = pk.build_serial_chain_from_urdf(text, HAND_LINK, ROOT_LINK).to(dtype=dtype)
@@ -157,12 +172,7 @@ class NaoRightArm:
         return self._params.origin_xyz[0].clone()
 
     def _check_q(self, q) -> Tensor:
-        q = as_float_tensor(q, "joint angles", self.dtype)
-        if q.shape[-1:] != (self.n_joints,):
-            raise ValueError(f"joint angles must have shape [..., {self.n_joints}], got {tuple(q.shape)}")
-        if not torch.isfinite(q).all():
-            raise ValueError("joint angles contain NaN or Inf")
-        return q
+        return as_finite_tensor(q, "joint angles", self.dtype, last_dim=self.n_joints)
 
     def forward_kinematics(self, q: Tensor) -> Tensor:
         """Hand-point position for joint angles.
@@ -235,13 +245,18 @@ class NaoRightArm:
         return self._rest_poses[key]
 
     def within_limits(self, q: Tensor, atol: float = 1e-9) -> Tensor:
-        """Boolean [...]: every joint of ``q`` [..., 5] inside [lower, upper] (``atol`` rad of slack)."""
+        """Boolean [...]: every joint of ``q`` [..., 5] inside [lower, upper] (``atol`` rad of slack).
+
+        Raises:
+            ValueError: ``q`` has another last dimension or NaN/Inf (as :meth:`forward_kinematics`).
+        """
         atol = check_real("atol", atol, low=0.0)
-        q = as_float_tensor(q, "joint angles", self.dtype)
+        q = self._check_q(q)
         return ((q >= self.lower - atol) & (q <= self.upper + atol)).all(dim=-1)
 
     def clamp(self, q: Tensor) -> Tensor:
-        """``q`` [..., 5] with every joint clamped into its limits."""
+        """``q`` [..., 5] with every joint clamped into its limits (``q`` checked as in :meth:`forward_kinematics`)."""
+        q = self._check_q(q)
         return torch.maximum(torch.minimum(q, self.upper), self.lower)
 
     def reach(self, wrist_yaw: float = 0.0) -> tuple[float, float]:

@@ -12,7 +12,7 @@ import torch
 from matplotlib.figure import Figure
 from torch import Tensor
 
-from .checks import as_float_tensor
+from .checks import as_float_tensor, check_count
 from .drawing import DrawingPlane, motor_to_joints
 from .nao import REGION_HALF_PX, NaoRightArm, default_arm
 
@@ -84,7 +84,7 @@ def plot_arm_pose_3d(q: Tensor, ax=None, *, arm: NaoRightArm | None = None, plan
         ax: an existing 3-D axes to draw into (default: a new figure).
         arm: the arm (default :func:`robot.default_arm`).
         plane: the drawing plane whose region is outlined.
-        n_poses: how many evenly spaced frames to draw the arm at.
+        n_poses: how many evenly spaced frames to draw the arm at (an integer >= 1).
         title: the axes title.
 
     Returns:
@@ -92,6 +92,7 @@ def plot_arm_pose_3d(q: Tensor, ax=None, *, arm: NaoRightArm | None = None, plan
     """
     arm = default_arm() if arm is None else arm
     plane = DrawingPlane() if plane is None else plane
+    n_poses = check_count("n_poses", n_poses)
     q = as_float_tensor(q, "q", arm.dtype)
     if q.dim() != 2 or q.shape[0] < 1:
         raise ValueError(f"q must have shape [T, 5] or [T, 4], got {tuple(q.shape)}")

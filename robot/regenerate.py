@@ -10,18 +10,22 @@ resulting :class:`JointTrajectory`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from .checks import as_float_tensor, check_real
+from .checks import as_finite_tensor, as_float_tensor, check_real
 from .drawing import DrawingPlane, Performance, motor_to_joints, perform
 from .ik import IKResult, solve_path
 from .nao import MOTOR_JOINTS, NaoRightArm, default_arm
 
-__all__ = ["JointTrajectory", "integrate_displacements", "time_joint_trajectory", "regenerate_visual",
-           "regenerate_motor"]
+__all__ = ["JointTrajectory", "MAX_RESAMPLED_FRAMES", "integrate_displacements", "time_joint_trajectory",
+           "regenerate_visual", "regenerate_motor"]
+
+#: :func:`time_joint_trajectory` resamples to at most this many frames (2.8 hours at the Nao's 100 Hz).
+MAX_RESAMPLED_FRAMES = 1_000_000
 
 
 @dataclass
@@ -73,7 +77,7 @@ def integrate_displacements(dxdy: Tensor, start_xy: Tensor | tuple[float, float]
         The image path [T + 1, 2] (px).
 
     Raises:
-        ValueError: wrong shape, empty, NaN/Inf, or a bad ``start_xy``.
+        ValueError: wrong shape, empty, NaN/Inf, a bad ``start_xy``, or a path beyond the dtype's range.
     """
     d = as_float_tensor(dxdy, "displacements")
     if d.dim() != 2 or d.shape[-1] != 2:
@@ -86,11 +90,15 @@ def integrate_displacements(dxdy: Tensor, start_xy: Tensor | tuple[float, float]
     if start_xy is None:
         plane = DrawingPlane() if plane is None else plane
         mid = 0.5 * (path.amin(0) + path.amax(0))
-        return path - mid + plane.center_px.to(d.dtype)
-    start = as_float_tensor(start_xy, "start_xy", d.dtype)
-    if start.shape != (2,) or not torch.isfinite(start).all():
-        raise ValueError(f"start_xy must be a finite 2-vector, got {start_xy!r}")
-    return path + start
+        path = path - mid + plane.center_px.to(d.dtype)
+    else:
+        start = as_float_tensor(start_xy, "start_xy", d.dtype)
+        if start.shape != (2,) or not torch.isfinite(start).all():
+            raise ValueError(f"start_xy must be a finite 2-vector, got {start_xy!r}")
+        path = path + start
+    if not torch.isfinite(path).all():
+        raise ValueError(f"displacements are too large: the integrated path overflows {d.dtype}")
+    return path
 
 
 def _resample(q: Tensor, times: Tensor, rate_hz: float) -> tuple[Tensor, Tensor]:
@@ -109,20 +117,26 @@ def time_joint_trajectory(q: Tensor, duration_s: float, arm: NaoRightArm | None 
     exceeded.
 
     Args:
-        q: joint path [T, 5], T >= 2.
+        q: joint path [T, 5], T >= 2, finite.
         duration_s: requested duration (s), > 0.
         arm: the arm whose ``max_velocity`` applies (default :func:`robot.default_arm`).
         max_velocity_fraction: the fraction in (0, 1] of each joint's velocity limit allowed.
-        rate_hz: resample linearly at this control rate (> 0); the velocity bound is kept, since linear
-            interpolation does not raise finite-difference speeds.
+        rate_hz: resample linearly at this control rate (> 0; at most :data:`MAX_RESAMPLED_FRAMES` frames); the
+            velocity bound is kept, since linear interpolation does not raise finite-difference speeds.
 
     Returns:
         ``(q', times, duration, time_scale, peak_velocity_ratio)``.
+
+    Raises:
+        ValueError: ``q`` not [T >= 2, 5] or NaN/Inf, an option out of range, a duration too short for the
+            velocity limits, or a resampling of more than :data:`MAX_RESAMPLED_FRAMES` frames.
     """
     arm = default_arm() if arm is None else arm
     duration_s = check_real("duration_s", duration_s, low=0.0, low_open=True)
     check_real("max_velocity_fraction", max_velocity_fraction, low=0.0, high=1.0, low_open=True)
-    q = as_float_tensor(q, "joint trajectory")
+    if rate_hz is not None:
+        rate_hz = check_real("rate_hz", rate_hz, low=0.0, low_open=True)
+    q = as_finite_tensor(q, "joint trajectory", last_dim=arm.n_joints)
     if q.dim() != 2 or q.shape[0] < 2:
         raise ValueError(f"a joint trajectory needs at least two frames, got shape {tuple(q.shape)}")
     n_frames = q.shape[0]
@@ -131,9 +145,15 @@ def time_joint_trajectory(q: Tensor, duration_s: float, arm: NaoRightArm | None 
     ratio = float((torch.diff(q, dim=0).abs() / (dt * vmax)).max())
     time_scale = max(1.0, ratio)
     duration = duration_s * time_scale
+    if not math.isfinite(duration):
+        raise ValueError(f"duration_s={duration_s!r} with max_velocity_fraction={max_velocity_fraction!r} is too "
+                         "short to time this trajectory within the velocity limits")
     times = torch.linspace(0.0, duration, n_frames, dtype=q.dtype)
     if rate_hz is not None:
-        q, times = _resample(q, times, check_real("rate_hz", rate_hz, low=0.0, low_open=True))
+        if duration * rate_hz > MAX_RESAMPLED_FRAMES:
+            raise ValueError(f"rate_hz={rate_hz:g} over {duration:.4g} s would give {duration * rate_hz:.3g} frames; "
+                             f"at most {MAX_RESAMPLED_FRAMES} are produced")
+        q, times = _resample(q, times, rate_hz)
     peak = float((torch.diff(q, dim=0).abs() / (torch.diff(times)[:, None] * arm.max_velocity.to(q.dtype))).max())
     return q, times, duration, time_scale, peak
 

@@ -73,11 +73,13 @@ def decode_wav(data: bytes) -> tuple[np.ndarray, int]:
     """WAV bytes -> (mono waveform in [-1, 1] float64, sample rate); read from memory, never from a path.
 
     Raises:
-        PerceptionError: not a WAV file, too large, a sample rate outside [8, 48] kHz, more than
+        PerceptionError: not bytes, not a WAV file, too large, a sample rate outside [8, 48] kHz, more than
             :data:`MAX_AUDIO_S` seconds, more than 2 channels, non-finite samples or float samples outside
             [-1, 1] (:func:`modalities.auditory.read_wav`).
     """
-    if not isinstance(data, (bytes, bytearray)) or len(data) == 0:
+    if not isinstance(data, (bytes, bytearray)):
+        raise PerceptionError(f"audio must be the WAV file's bytes, got {type(data).__name__}")
+    if len(data) == 0:
         raise PerceptionError("audio is empty")
     if len(data) > MAX_WAV_BYTES:
         raise PerceptionError(f"audio file is {len(data)} bytes; at most {MAX_WAV_BYTES} "

@@ -48,7 +48,8 @@ MAX_BODY_BYTES = _MAX_B64 + MAX_POINTS * 3 * 24 + 4096
 _STATIC_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
                  ".css": "text/css; charset=utf-8", ".svg": "image/svg+xml"}
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+#: A stroke coordinate: a JSON number (strict: no numeric strings, no true/false), finite.
+FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):

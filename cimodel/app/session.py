@@ -22,6 +22,7 @@ trace.
 from __future__ import annotations
 
 import copy
+import os
 import tempfile
 import threading
 import unicodedata
@@ -99,9 +100,15 @@ class ReplayTeacher:
 
 def memory_files(path: str | Path | None, mode: str) -> dict[str, Path]:
     """Where each modality's learner is saved: ``path`` itself for one modality; for both,
-    ``memory.visual.pt`` and ``memory.auditory.pt`` beside ``memory.pt``."""
+    ``memory.visual.pt`` and ``memory.auditory.pt`` beside ``memory.pt``.
+
+    Raises:
+        SessionError: ``path`` is not a str / path-like, or is empty (which would name the current folder).
+    """
     if path is None:
         return {}
+    if not isinstance(path, (str, os.PathLike)) or not str(path).strip():
+        raise SessionError(f"the memory file must be a non-empty path, got {path!r:.60}", 422, "memory_file")
     p = Path(path)
     mods = MODES[mode]
     if len(mods) == 1:
@@ -148,13 +155,13 @@ class TeachingSession:
             :func:`default_learner`).
 
     Raises:
-        SessionError: an unknown mode, memory files in a folder that is missing or not writable, or memory
-            files that are unreadable, of the wrong modality, or disagree with each other.
+        SessionError: an unknown mode, an empty memory path, memory files in a folder that is missing or not
+            writable, or memory files that are unreadable, of the wrong modality, or disagree with each other.
     """
 
     def __init__(self, mode: str = "visual", memory: str | Path | None = None,
                  learner_factory: Callable[[str], RBCIL] | None = None) -> None:
-        if mode not in MODES:
+        if not isinstance(mode, str) or mode not in MODES:
             raise SessionError(f"unknown modality mode {mode!r}; expected one of {list(MODES)}", 422)
         self.mode = mode
         self.modalities = MODES[mode]
@@ -203,12 +210,25 @@ class TeachingSession:
                                    f"{sorted(learner.memory.concepts)}, {len(learner.history)} steps)", 409,
                                    "memory_files")
 
-    def _write_files(self) -> None:
+    def _write_files(self, before: Mapping[str, RBCIL] | None = None) -> None:
+        """Save every learner to its file. When one save fails (the folder went away, a full disk ...), the files
+        this call already wrote are written again from ``before`` (the learners as they were before the step),
+        so that with both modalities the files still agree with each other."""
+        written: list[str] = []
         for m, path in self.files.items():
             try:
                 self.learners[m].save(str(path))
             except OSError as exc:
-                raise SessionError(f"cannot save the memory to {path}: {exc}", 500, "save_failed") from None
+                stale = []
+                for w in written if before is not None else ():
+                    try:
+                        before[w].save(str(self.files[w]))
+                    except OSError:
+                        stale.append(str(self.files[w]))
+                raise SessionError(f"cannot save the memory to {path}: {exc.strerror or exc}; the memory is as it "
+                                   "was before this request" + (f" ({stale} could not be put back)" if stale else ""),
+                                   409, "save_failed") from None
+            written.append(m)
 
     def save(self) -> dict:
         """Write every learner to its memory file now (atomically, by the learner's own save)."""
@@ -237,7 +257,7 @@ class TeachingSession:
         try:
             out = change()
             if self.files:
-                self._write_files()
+                self._write_files(backup)
             return out
         except BaseException:
             self.learners = backup
@@ -245,6 +265,9 @@ class TeachingSession:
 
     # ------------------------------------------------------------------ Algorithm 1 across requests
     def _perception(self, perception: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        if not isinstance(perception, Mapping):
+            raise SessionError(f"a demonstration must map modality names to perception sequences, got "
+                               f"{type(perception).__name__}", 422, "wrong_modalities")
         missing = [m for m in self.modalities if m not in perception]
         extra = [m for m in perception if m not in self.modalities]
         if missing or extra:
