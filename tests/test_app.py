@@ -417,7 +417,7 @@ def test_failed_autosave_undoes_the_step(tmp_path, hearts):
     c = client(session)
     before = fingerprint(session)
     r = c.post("/api/demonstrate", json={"stroke": hearts[0]})
-    assert r.status_code == 409 and r.json()["error"]["code"] == "save_failed"
+    assert r.status_code == 503 and r.json()["error"]["code"] == "save_failed"
     assert fingerprint(session) == before and len(session.learners["visual"].history) == 0
 
 

@@ -65,7 +65,7 @@ def test_failed_autosave_of_one_modality_puts_the_other_file_back(tmp_path, app)
     files["auditory"].mkdir()  # the second file's save fails, after the first one was written
     r = c.post("/api/demonstrate", json={"stroke": tick, "audio_wav_base64": app.b64(app.word((700, 250), seed=1))})
     r = c.post("/api/answer", json={"demo": r.json()["demo"], "reward": -1})
-    assert (r.status_code, r.json()["error"]["code"]) == (409, "save_failed")
+    assert (r.status_code, r.json()["error"]["code"]) == (503, "save_failed")
     assert "memory is as it was before this request" in r.json()["error"]["message"]
     assert memory_bytes(session) == before
     assert files["visual"].read_bytes() == saved["visual"]  # not one step ahead of the auditory file

@@ -227,7 +227,7 @@ class TeachingSession:
                         stale.append(str(self.files[w]))
                 raise SessionError(f"cannot save the memory to {path}: {exc.strerror or exc}; the memory is as it "
                                    "was before this request" + (f" ({stale} could not be put back)" if stale else ""),
-                                   409, "save_failed") from None
+                                   503, "save_failed") from None
             written.append(m)
 
     def save(self) -> dict:
