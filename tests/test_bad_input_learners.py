@@ -148,6 +148,11 @@ def test_file_whose_config_is_strict_but_its_hmms_are_not_is_refused(taught):
         RBCIL.load(tampered(taught, lambda p: p["config"].__setitem__("strict", True)))
 
 
+def test_file_whose_history_is_cut_short_is_refused(taught):
+    with pytest.raises(MemoryFileError, match="history holds 3 steps"):
+        RBCIL.load(tampered(taught, lambda p: p.__setitem__("history", p["history"][:3])))
+
+
 def test_untampered_file_still_loads(taught):
     assert RBCIL.load(tampered(taught, lambda p: None)).memory.snapshot() == taught.memory.snapshot()
 

@@ -842,7 +842,12 @@ def _stores_all(p: Prototype) -> bool:
 
 
 def _check_history(history: list[StepRecord], memory: ConceptMemory) -> None:
-    """Raise ``ValueError`` unless the records are steps 0, 1, 2, ... naming concepts of ``memory``."""
+    """Raise ``ValueError`` unless the records are steps 0, 1, 2, ... naming concepts of ``memory``, and every
+    exemplar and prototype was made at one of those steps (a history cut short is refused)."""
+    late = [el for el in (*memory.wm, *memory.ltm) if el.step >= len(history)]
+    if late:
+        raise ValueError(f"model {late[0].id} was made at step {late[0].step}, but the history holds {len(history)} "
+                         "steps (cut short?)")
     for k, rec in enumerate(history):
         if rec.step != k:
             raise ValueError(f"history record {k} has step {rec.step}")
