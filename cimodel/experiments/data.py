@@ -148,7 +148,10 @@ class Dataset(Sequence[Demonstration]):
         return dict(Counter(d.key for d in self.demos))
 
     def subset(self, indices: Iterable[int]) -> "Dataset":
-        idx = np.asarray(list(indices) if not isinstance(indices, np.ndarray) else indices, dtype=np.int64)
+        raw = np.asarray(list(indices) if not isinstance(indices, np.ndarray) else indices)
+        if raw.size and raw.dtype.kind not in "iu":
+            raise TypeError(f"dataset indices must be integers, got dtype {raw.dtype}")
+        idx = raw.astype(np.int64)
         if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
             raise IndexError(f"indices out of range for a dataset of {len(self)}")
         return Dataset([self.demos[i] for i in idx], self.name)
@@ -166,8 +169,8 @@ class Dataset(Sequence[Demonstration]):
         folds and the fold sizes differ by at most one. Every demonstration is in exactly one test set.
         Indices are sorted; the protocol chooses the presentation order.
         """
-        if k < 2:
-            raise ValueError(f"k must be >= 2, got {k}")
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 2:
+            raise ValueError(f"k must be an int >= 2, got {k!r}")
         if len(self) < k:
             raise DataError(f"cannot split {len(self)} demonstrations into {k} folds")
         rng = np.random.default_rng(seed)
@@ -175,8 +178,17 @@ class Dataset(Sequence[Demonstration]):
         pos = 0
         strata: dict[tuple[str, str], list[int]] = {}
         for i, d in enumerate(self.demos):
-            strata.setdefault(d.key, []).append(i)
-        for key in sorted(strata):
+            try:
+                strata.setdefault(d.key, []).append(i)
+            except TypeError:
+                raise TypeError(f"demonstration {i}: concept and variant must be hashable (e.g. str), got "
+                                f"{d.key!r}") from None
+        try:
+            keys = sorted(strata)
+        except TypeError:
+            raise TypeError("the demonstrations' concepts and variants must be of one sortable type (e.g. str), got "
+                            f"{sorted({type(v).__name__ for key in strata for v in key})}") from None
+        for key in keys:
             members = np.array(strata[key])[rng.permutation(len(strata[key]))]
             fold_of[members] = (pos + np.arange(len(members))) % k
             pos += len(members)

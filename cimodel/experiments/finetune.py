@@ -53,10 +53,15 @@ class DiscriminativeFineTuner(L.LightningModule):
     def __init__(self, learner: ConceptLearner, train_sequences: Sequence[torch.Tensor], *, lr: float = 5e-2,
                  reduce: str = "max", using: str | None = None, batch_size: int | None = None, seed: int = 0) -> None:
         super().__init__()
+        if not isinstance(learner, ConceptLearner):
+            raise TypeError(f"learner must be an RBCIL or EBCIL, got {type(learner).__name__}")
+        if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
+                                       or batch_size < 1):
+            raise ValueError(f"batch_size must be a positive int or None, got {batch_size!r}")
         if reduce not in ("max", "logsumexp"):
             raise ValueError(f"reduce must be 'max' or 'logsumexp', got {reduce!r}")
         using = learner.recall_mode(using)
-        if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+        if isinstance(lr, bool) or not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
             raise ValueError(f"lr must be a positive number, got {lr!r}")
         models = candidates(learner.memory, using)  # (ref, concept, model), LTM then WM
         if not models:
@@ -181,6 +186,8 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
     ``n_exemplars`` (the fine-tuned LTM prototypes and WM exemplars), ``n_train``, ``n_train_dropped``, and the
     settings (``using``: the mode actually used); ``tuner`` with ``return_tuner=True``.
     """
+    if not isinstance(test, (tuple, list)) or len(test) != 2:
+        raise ValueError("test must be a (sequences, labels) pair")
     test_x, test_y = list(test[0]), list(test[1])
     if len(test_x) != len(test_y) or not test_x:
         raise ValueError(f"test needs as many labels as sequences (got {len(test_x)}, {len(test_y)})")

@@ -6,7 +6,7 @@ scores each combination's accuracy and eq. 26 confidence.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import combinations
 from typing import Any
@@ -52,10 +52,23 @@ def run_fusion(experiments: dict[str, ExperimentResult], combos: Sequence[Sequen
     ``using`` and ``missing`` are :class:`~cimodel.fusion.MultimodalRecognizer`'s (``using`` None: each modality's
     learners recall with their own ``config.recall``).
     """
+    if not isinstance(experiments, Mapping) or not experiments:
+        raise ValueError("experiments must be a non-empty mapping of modality name -> ExperimentResult")
+    for m, e in experiments.items():
+        if not isinstance(e, ExperimentResult):
+            raise TypeError(f"experiments[{m!r}] must be an ExperimentResult, got {type(e).__name__}")
     names = list(experiments)
     if combos is None:
         combos = [c for r in range(1, len(names) + 1) for c in combinations(names, r)]
+    for c in combos:
+        if isinstance(c, str) or not c or any(m not in experiments for m in c):
+            raise ValueError(f"combination {c!r} must be a non-empty sequence of experiment names {names}")
     combos = [tuple(c) for c in combos]
+    for m, e in experiments.items():
+        n_test = 1 + max((int(i) for fr in e.folds if fr.test_index is not None for i in fr.test_index), default=-1)
+        if e.features is None or len(e.features) < n_test:
+            raise ValueError(f"experiments[{m!r}] has no features for its test demonstrations "
+                             f"({0 if e.features is None else len(e.features)} features, {n_test} needed)")
     n_folds = {len(e.folds) for e in experiments.values()}
     if len(n_folds) != 1:
         raise ValueError(f"experiments have different numbers of folds: {n_folds}")

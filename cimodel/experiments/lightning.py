@@ -225,6 +225,10 @@ class ConceptLearningModule(L.LightningModule):
         super().__init__()
         if not isinstance(learner, ConceptLearner):
             raise ValueError(f"learner must be an RBCIL or EBCIL, got {type(learner).__name__}")
+        if teacher is not None and not isinstance(teacher, SimulatedTeacher):
+            raise TypeError(f"teacher must be a SimulatedTeacher or None, got {type(teacher).__name__}")
+        if concept_label_of is not None and not callable(concept_label_of):
+            raise TypeError(f"concept_label_of must be callable or None, got {type(concept_label_of).__name__}")
         if isinstance(learner, RBCIL) and teacher is None:
             teacher = SimulatedTeacher()
         self.learner, self.teacher, self.using = learner, teacher, learner.recall_mode(using)

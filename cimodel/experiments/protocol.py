@@ -26,7 +26,7 @@ import torch
 
 import modalities
 from cimodel.baselines import BatchBoth, BatchConceptual, BatchPerceptual
-from cimodel.config import LearnerConfig
+from cimodel.config import LearnerConfig, check_recall_mode
 from cimodel.learners import EBCIL, RBCIL, ConceptLearner, SimulatedTeacher, StepRecord
 from cimodel.recall import RECALL_MODES, RecallMode, candidates
 
@@ -130,6 +130,20 @@ def concept_labels(learner: ConceptLearner, teacher: SimulatedTeacher | None = N
     return out
 
 
+def _check_learner(learner: Any) -> None:
+    if not isinstance(learner, ConceptLearner):
+        raise TypeError(f"learner must be an RBCIL or EBCIL, got {type(learner).__name__}")
+
+
+def _check_labels(labels: Sequence[Any], name: str, n: int, n_name: str) -> None:
+    """``n`` labels, each hashable and not None (a ValueError naming ``name[i]``)."""
+    if len(labels) != n:
+        raise ValueError(f"{n} {n_name} but {len(labels)} {name}")
+    for i, y in enumerate(labels):
+        if y is None or not isinstance(y, Hashable):
+            raise ValueError(f"{name}[{i}] must be a hashable label (e.g. str), got {y!r}")
+
+
 def teach(learner: ConceptLearner, x: torch.Tensor, label: Label, *, teacher: SimulatedTeacher | None = None,
           effect: Any = None, action: torch.Tensor | None = None) -> StepRecord | None:
     """One learning step on demonstration ``x`` of concept ``label``.
@@ -157,7 +171,13 @@ def learn_stream(learner: ConceptLearner, sequences: Sequence[torch.Tensor], lab
     """:func:`teach` every demonstration in order, then, with ``LearnerConfig.consolidation="end"``, let the learner
     consolidate (:meth:`~cimodel.learners.base.ConceptLearner.consolidate`); returns the records of the steps that
     were learnt."""
+    _check_learner(learner)
+    sequences = list(sequences)
     n = len(sequences)
+    _check_labels(labels, "labels", n, "sequences")
+    for name, extra in (("effects", effects), ("actions", actions)):
+        if extra is not None and len(extra) != n:
+            raise ValueError(f"{n} sequences but {len(extra)} {name}")
     records = []
     for step, (x, y) in enumerate(zip(sequences, labels)):
         rec = teach(learner, x, y, teacher=teacher, effect=None if effects is None else effects[step],
@@ -184,8 +204,11 @@ def predict_labels(learner: ConceptLearner, labels: Mapping[int, Label], sequenc
     ``using``: the recall mode (None: the learner's ``config.recall``)."""
     if not sequences:
         return []
-    return [None if r.concept is None else labels[r.concept]
-            for r in learner.recognize_batch(list(sequences), using=using)]
+    results = learner.recognize_batch(list(sequences), using=using)
+    unnamed = sorted({r.concept for r in results if r.concept is not None and r.concept not in labels})
+    if unnamed:
+        raise ValueError(f"concept(s) {unnamed} of the learner have no label in the concept label map")
+    return [None if r.concept is None else labels[r.concept] for r in results]
 
 
 def confusion_matrix(true: Sequence[Label], predicted: Sequence[Label | None],
@@ -244,7 +267,14 @@ def evaluate(learner: ConceptLearner, labels_of: Mapping[int, Label], test_x: Se
         modes: recognition modes, the first one for the confusion matrix (and the headline); None: every mode of
             :data:`RECALL_MODES`, the learner's ``config.recall`` first (:func:`recall_modes`).
     """
-    modes = recall_modes(learner) if modes is None else modes
+    _check_learner(learner)
+    test_x = list(test_x)
+    if not test_x:
+        raise ValueError("evaluate needs at least one test demonstration (test_x is empty)")
+    _check_labels(test_y, "test_y", len(test_x), "test sequences")
+    if modes is not None and (isinstance(modes, str) or not modes):
+        raise ValueError(f"modes must be a non-empty sequence of recall modes, got {modes!r}")
+    modes = recall_modes(learner) if modes is None else tuple(check_recall_mode(m) for m in modes)
     accuracy, n_models, predicted = {}, {}, {}
     for mode in modes:
         pred = predict_labels(learner, labels_of, test_x, using=mode)
@@ -370,6 +400,9 @@ def run_fold(
     Returns:
         The :class:`FoldResult` (``baselines`` empty: see :func:`baseline_accuracies`).
     """
+    _check_learner(learner)
+    if not test_x:
+        raise ValueError("run_fold needs at least one test demonstration (test_x is empty)")
     rbcil = isinstance(learner, RBCIL)
     if rbcil and teacher is None:
         teacher = SimulatedTeacher()
@@ -618,11 +651,21 @@ def plan_experiment(
     """
     settings = settings or modalities.get(modality).config()
     feats = list(features) if features is not None else features_for(dataset, modality)
-    if feats and int(feats[0].shape[1]) != settings.n_features:
-        raise ValueError(f"{name}: the features have dimension {int(feats[0].shape[1])} but the settings say "
-                         f"n_features={settings.n_features}")
+    for what, seqs in (("features", feats), ("motor_programs", motor_programs)):
+        if seqs is not None and len(seqs) != len(dataset):
+            raise ValueError(f"{name}: {len(seqs)} {what} for {len(dataset)} demonstrations")
+    for i, x in enumerate(feats):
+        shape = tuple(getattr(x, "shape", ()))
+        if len(shape) != 2 or int(shape[1]) != settings.n_features:
+            raise ValueError(f"{name}: the features of demonstration {i} have shape {shape} but the settings say "
+                             f"n_features={settings.n_features}")
     splits = list(splits) if splits is not None else dataset.split_kfold(k, seed)
     chosen = list(range(len(splits)) if folds is None else folds)
+    for f in chosen:
+        if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or not 0 <= f < len(splits):
+            raise ValueError(f"{name}: folds must hold fold indices in [0, {len(splits)}), got {f!r}")
+    if len(set(chosen)) != len(chosen):
+        raise ValueError(f"{name}: folds repeats a fold: {chosen}")
     parts = ["learn"] + (["no_cp"] if compare_without_cp and effect_recognizer is None else []) \
         + (["baselines"] if baselines else [])
     tasks = []

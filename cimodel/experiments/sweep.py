@@ -78,9 +78,19 @@ class FoldSweepDataModule(L.LightningDataModule):
                  *, settings: Mapping[str, Mapping[str, Any]] | None = None, folds: Sequence[int] | None = None,
                  effects: Sequence[Any] | None = None, k: int = 5, seed: int = 0) -> None:
         super().__init__()
+        if settings is not None:
+            for n, kw in settings.items():
+                if not isinstance(kw, Mapping):
+                    raise TypeError(f"settings[{n!r}] must be a mapping of learner arguments, got {type(kw).__name__}")
         settings = {"default": {}} if settings is None else {str(n): dict(kw) for n, kw in settings.items()}
         if not settings:
             raise ValueError("settings must name at least one setting")
+        if folds is not None:
+            if isinstance(folds, str) or not folds:
+                raise ValueError(f"folds must be a non-empty sequence of fold indices, got {folds!r}")
+            for f in folds:
+                if isinstance(f, bool) or not isinstance(f, (int, np.integer)):
+                    raise ValueError(f"folds must hold int fold indices, got {f!r}")
         folds = list(range(k)) if folds is None else [int(f) for f in folds]
         self.folds = {f: ConceptStreamDataModule(features, labels, variants, effects=effects, k=k, fold=f, seed=seed)
                       for f in dict.fromkeys(folds)}
