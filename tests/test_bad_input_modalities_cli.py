@@ -11,7 +11,6 @@ import pytest
 import torch
 from scipy.io import wavfile
 
-import cimodel.cli as cli
 import cimodel.experiments.reproduce as reproduce_module
 import modalities
 from cimodel import EBCIL
@@ -19,25 +18,13 @@ from cimodel.experiments.data import DataError
 from cimodel.experiments.folder import load_folder, read_recording, scan_folder
 from cimodel.experiments.reproduction import ReproduceConfig, ReproduceConfigError
 from modalities import ModalityError, auditory, tactile
+from helpers import one_error_line, run_cli
 
 SR = 8000
 TONE = 0.5 * np.sin(2 * np.pi * 440 * np.arange(SR // 2) / SR) * np.hanning(SR // 2)
 XY = np.stack([100 + 50 * np.cos(np.linspace(0, 2 * np.pi, 40)), 100 + 50 * np.sin(np.linspace(0, 2 * np.pi, 40))], 1)
 XYT = np.concatenate([XY, 10.0 * np.arange(40)[:, None]], 1)
 V, A = modalities.get("visual"), modalities.get("auditory")
-
-
-def run_cli(argv: list[str]) -> int:
-    try:
-        return cli.main(argv)
-    except SystemExit as exc:
-        return int(exc.code)
-
-
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("cimodel: error: "), err
-    return err[0]
 
 
 @pytest.fixture

@@ -22,19 +22,7 @@ from cimodel.experiments.scenario2 import generate_scenario2
 from cimodel.experiments.signs import generate_signs
 from modalities.auditory import read_wav
 from modalities.visual import MAX_RESAMPLED_FRAMES, resample
-
-
-def run_cli(argv: list[str]) -> int:
-    try:
-        return cli.main(argv)
-    except SystemExit as exc:
-        return int(exc.code)
-
-
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("cimodel: error: "), err
-    return err[0]
+from helpers import one_error_line, run_cli
 
 
 @pytest.fixture

@@ -15,15 +15,7 @@ from cimodel.hmm import GaussianHMM
 from cimodel.hmm.records import MAX_STATES
 from cimodel.hmm.serialization import CheckpointError
 from cimodel.learners import EBCIL, RBCIL, MemoryFileError, SimulatedTeacher
-
-
-def stream(n: int = 4, T: int = 24, seed: int = 0):
-    g = torch.Generator().manual_seed(seed)
-    t = torch.linspace(0, 1, T, dtype=torch.float64)[:, None]
-    shapes = {"up": torch.tensor([[1.0, 1.0]], dtype=torch.float64),
-              "down": torch.tensor([[1.0, -1.0]], dtype=torch.float64)}
-    return [(torch.cat([t, t], 1) * shapes[c] * 3 + 0.1 * torch.randn(T, 2, generator=g, dtype=torch.float64), c)
-            for _ in range(n) for c in shapes]
+from helpers import stream
 
 
 @pytest.fixture(scope="module")
