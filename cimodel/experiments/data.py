@@ -14,6 +14,8 @@ from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from cimodel.hmm.checks import check_int
+
 __all__ = ["Demonstration", "Dataset", "Fold", "DataError", "ar1_noise"]
 
 
@@ -169,8 +171,7 @@ class Dataset(Sequence[Demonstration]):
         folds and the fold sizes differ by at most one. Every demonstration is in exactly one test set.
         Indices are sorted; the protocol chooses the presentation order.
         """
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 2:
-            raise ValueError(f"k must be an int >= 2, got {k!r}")
+        k = check_int("k", k, 2)
         if len(self) < k:
             raise DataError(f"cannot split {len(self)} demonstrations into {k} folds")
         rng = np.random.default_rng(seed)

@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader
 
 from cimodel.experiments.lightning import quiet_lightning
 from cimodel.experiments.protocol import concept_labels as protocol_concept_labels
-from cimodel.experiments.protocol import predict_labels
+from cimodel.experiments.protocol import check_learner, predict_labels
 from cimodel.hmm import HMMBank
 from cimodel.learners import ConceptLearner
 from cimodel.memory import ModelRef
@@ -53,8 +53,7 @@ class DiscriminativeFineTuner(L.LightningModule):
     def __init__(self, learner: ConceptLearner, train_sequences: Sequence[torch.Tensor], *, lr: float = 5e-2,
                  reduce: str = "max", using: str | None = None, batch_size: int | None = None, seed: int = 0) -> None:
         super().__init__()
-        if not isinstance(learner, ConceptLearner):
-            raise TypeError(f"learner must be an RBCIL or EBCIL, got {type(learner).__name__}")
+        check_learner(learner)
         if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
                                        or batch_size < 1):
             raise ValueError(f"batch_size must be a positive int or None, got {batch_size!r}")

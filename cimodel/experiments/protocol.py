@@ -34,8 +34,8 @@ from .data import DataError, Dataset, Demonstration, Fold
 from .runner import TaskDone, run_tasks
 
 __all__ = [
-    "raw_signal", "features_for", "concept_labels", "teach", "learn_stream", "predict_labels", "recall_modes",
-    "confusion_matrix",
+    "raw_signal", "features_for", "check_learner", "concept_labels", "teach", "learn_stream", "predict_labels",
+    "recall_modes", "confusion_matrix",
     "Evaluation", "evaluate", "baseline_accuracies", "FoldResult", "ExperimentResult", "run_fold",
     "run_experiment", "plan_experiment", "ExperimentPlan", "FoldInputs", "FoldTask", "FOLD_PARTS", "PAPER_RESULTS",
     "SETTINGS_SUMMARY",
@@ -130,7 +130,8 @@ def concept_labels(learner: ConceptLearner, teacher: SimulatedTeacher | None = N
     return out
 
 
-def _check_learner(learner: Any) -> None:
+def check_learner(learner: Any) -> None:
+    """Raise ``TypeError`` unless ``learner`` is a concept learner (RBCIL, EBCIL)."""
     if not isinstance(learner, ConceptLearner):
         raise TypeError(f"learner must be an RBCIL or EBCIL, got {type(learner).__name__}")
 
@@ -171,7 +172,7 @@ def learn_stream(learner: ConceptLearner, sequences: Sequence[torch.Tensor], lab
     """:func:`teach` every demonstration in order, then, with ``LearnerConfig.consolidation="end"``, let the learner
     consolidate (:meth:`~cimodel.learners.base.ConceptLearner.consolidate`); returns the records of the steps that
     were learnt."""
-    _check_learner(learner)
+    check_learner(learner)
     sequences = list(sequences)
     n = len(sequences)
     _check_labels(labels, "labels", n, "sequences")
@@ -267,7 +268,7 @@ def evaluate(learner: ConceptLearner, labels_of: Mapping[int, Label], test_x: Se
         modes: recognition modes, the first one for the confusion matrix (and the headline); None: every mode of
             :data:`RECALL_MODES`, the learner's ``config.recall`` first (:func:`recall_modes`).
     """
-    _check_learner(learner)
+    check_learner(learner)
     test_x = list(test_x)
     if not test_x:
         raise ValueError("evaluate needs at least one test demonstration (test_x is empty)")
@@ -400,7 +401,7 @@ def run_fold(
     Returns:
         The :class:`FoldResult` (``baselines`` empty: see :func:`baseline_accuracies`).
     """
-    _check_learner(learner)
+    check_learner(learner)
     if not test_x:
         raise ValueError("run_fold needs at least one test demonstration (test_x is empty)")
     rbcil = isinstance(learner, RBCIL)
