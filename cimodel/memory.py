@@ -397,6 +397,8 @@ def _sequence_problem(s: Any, config: LearnerConfig | None) -> str | None:
         return "is not a [T, D] floating-point tensor"
     if config is not None and s.shape[1] != config.n_features:
         return f"has {s.shape[1]} features, the learner {config.n_features}"
+    if config is not None and s.dtype != config.torch_dtype:  # a learner stores what it saw in its own dtype
+        return f"is {s.dtype}, the learner {config.torch_dtype}"
     if s.shape[0] < 2:
         return f"has {s.shape[0]} frame(s)"
     if config is not None:  # NaN/Inf and values too large to be learnt (ConceptLearner.validate's limit), one pass

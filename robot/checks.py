@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import math
 import numbers
+from typing import Any, Callable
 
 import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["as_float_tensor", "as_finite_tensor", "check_real", "check_count"]
+__all__ = ["as_float_tensor", "as_finite_tensor", "check_real", "check_count", "instance_or_default"]
 
 
 def as_float_tensor(x, what: str = "input", dtype: torch.dtype | None = None) -> Tensor:
@@ -100,3 +101,14 @@ def check_count(name: str, value, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
+
+
+def instance_or_default(name: str, value: Any, kind: type, default: Callable[[], Any]) -> Any:
+    """``value``, or ``default()`` when it is None; anything that is not a ``kind`` raises ``TypeError`` naming
+    ``name`` (e.g. a string given as the drawing plane)."""
+    if value is None:
+        return default()
+    if not isinstance(value, kind):
+        raise TypeError(f"{name} must be a robot.{kind.__name__} (or None for the default {name}), got "
+                        f"{type(value).__name__} {value!r:.60}")
+    return value

@@ -15,11 +15,12 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .checks import as_finite_tensor, as_float_tensor, check_count, check_real
+from .checks import as_finite_tensor, as_float_tensor, check_count, check_real, instance_or_default
 from .ik import IKResult, UnreachableTargetError, solve_path
-from .nao import DEFAULT_CENTER, DEFAULT_SCALE, IMAGE_SIZE, MOTOR_JOINTS, REGION_HALF_PX, NaoRightArm, default_arm
+from .nao import DEFAULT_CENTER, DEFAULT_SCALE, IMAGE_SIZE, MOTOR_JOINTS, REGION_HALF_PX, NaoRightArm, arm_or_default
 
-__all__ = ["DrawingPlane", "Performance", "motor_signal", "motor_to_joints", "perform", "trajectory_to_motor"]
+__all__ = ["DrawingPlane", "Performance", "plane_or_default", "motor_signal", "motor_to_joints", "perform",
+           "trajectory_to_motor"]
 
 
 class DrawingPlane:
@@ -124,6 +125,11 @@ class DrawingPlane:
                 f"v_axis={self.v_axis.tolist()}, scale={self.scale:g} m/px)")
 
 
+def plane_or_default(plane: DrawingPlane | None) -> DrawingPlane:
+    """``plane``, or a default :class:`DrawingPlane` when it is None; anything else raises ``TypeError`` naming it."""
+    return instance_or_default("plane", plane, DrawingPlane, DrawingPlane)
+
+
 @dataclass
 class Performance:
     """Result of :func:`perform`: the hand path and what the robot's camera sees of it.
@@ -153,7 +159,7 @@ def motor_to_joints(m: Tensor, wrist_yaw: float = 0.0, arm: NaoRightArm | None =
     Raises:
         ValueError: ``m`` not [..., 4], NaN/Inf, or a bad ``wrist_yaw``.
     """
-    arm = default_arm() if arm is None else arm
+    arm = arm_or_default(arm)
     m = as_finite_tensor(m, "motor signal", last_dim=len(MOTOR_JOINTS))
     q = torch.full((*m.shape[:-1], arm.n_joints), check_real("wrist_yaw", wrist_yaw), dtype=m.dtype)
     q[..., list(arm.motor_indices)] = m
@@ -171,8 +177,8 @@ def perform(q: Tensor, plane: DrawingPlane | None = None, arm: NaoRightArm | Non
     Returns:
         The hand path by forward kinematics and its image-plane projection (:class:`Performance`).
     """
-    arm = default_arm() if arm is None else arm
-    plane = DrawingPlane() if plane is None else plane
+    arm = arm_or_default(arm)
+    plane = plane_or_default(plane)
     q = as_float_tensor(q, "joint trajectory", arm.dtype)
     if q.shape[-1:] == (len(MOTOR_JOINTS),):
         q = motor_to_joints(q, arm=arm)
@@ -183,7 +189,7 @@ def perform(q: Tensor, plane: DrawingPlane | None = None, arm: NaoRightArm | Non
 def motor_signal(q: Tensor, arm: NaoRightArm | None = None) -> Tensor:
     """The paper's motor modality (Sec. V-A): joint trajectory [..., 5] -> (RShoulderPitch, RShoulderRoll,
     RElbowYaw, RElbowRoll) [..., 4]; ``q`` not [..., 5] or NaN/Inf raises ``ValueError``."""
-    arm = default_arm() if arm is None else arm
+    arm = arm_or_default(arm)
     q = as_finite_tensor(q, "joint angles", last_dim=arm.n_joints)
     return q[..., list(arm.motor_indices)]
 
@@ -208,8 +214,8 @@ def trajectory_to_motor(xy: Tensor, plane: DrawingPlane | None = None, arm: NaoR
     Raises:
         UnreachableTargetError: (a ``ValueError``) naming frames that are NaN or cannot be reached.
     """
-    arm = default_arm() if arm is None else arm
-    plane = DrawingPlane() if plane is None else plane
+    arm = arm_or_default(arm)
+    plane = plane_or_default(plane)
     xy = as_float_tensor(xy, "image trajectory", arm.dtype)
     if xy.dim() not in (2, 3) or xy.shape[-1] != 2:
         raise ValueError(f"image trajectory must have shape [T, 2] or [B, T, 2], got {tuple(xy.shape)}")

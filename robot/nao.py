@@ -20,7 +20,7 @@ import torch
 from pytorch_kinematics.urdf_parser_py.urdf import URDF
 from torch import Tensor
 
-from .checks import as_finite_tensor, as_float_tensor, check_real
+from .checks import as_finite_tensor, as_float_tensor, check_real, instance_or_default
 from .ik import IKResult, solve_path, solve_rest_pose
 from .kinematics import ChainParameters, fk_and_jacobian, rpy_matrix
 
@@ -284,6 +284,11 @@ class NaoRightArm:
 
     def __repr__(self) -> str:
         return f"NaoRightArm(dtype={self.dtype}, urdf={self.urdf_path.name!r})"
+
+
+def arm_or_default(arm: "NaoRightArm | None") -> "NaoRightArm":
+    """``arm``, or :func:`default_arm` when it is None; anything else raises ``TypeError`` naming it."""
+    return instance_or_default("arm", arm, NaoRightArm, default_arm)
 
 
 @lru_cache(maxsize=4)

@@ -13,8 +13,8 @@ from matplotlib.figure import Figure
 from torch import Tensor
 
 from .checks import as_float_tensor, check_count
-from .drawing import DrawingPlane, motor_to_joints
-from .nao import REGION_HALF_PX, NaoRightArm, default_arm
+from .drawing import DrawingPlane, motor_to_joints, plane_or_default
+from .nao import REGION_HALF_PX, NaoRightArm, arm_or_default
 
 __all__ = ["plot_regenerated", "plot_arm_pose_3d"]
 
@@ -90,8 +90,8 @@ def plot_arm_pose_3d(q: Tensor, ax=None, *, arm: NaoRightArm | None = None, plan
     Returns:
         The figure.
     """
-    arm = default_arm() if arm is None else arm
-    plane = DrawingPlane() if plane is None else plane
+    arm = arm_or_default(arm)
+    plane = plane_or_default(plane)
     n_poses = check_count("n_poses", n_poses)
     q = as_float_tensor(q, "q", arm.dtype)
     if q.dim() != 2 or q.shape[0] < 1:

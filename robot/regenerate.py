@@ -17,9 +17,9 @@ import torch
 from torch import Tensor
 
 from .checks import as_finite_tensor, as_float_tensor, check_real
-from .drawing import DrawingPlane, Performance, motor_to_joints, perform
+from .drawing import DrawingPlane, Performance, motor_to_joints, perform, plane_or_default
 from .ik import IKResult, solve_path
-from .nao import MOTOR_JOINTS, NaoRightArm, default_arm
+from .nao import MOTOR_JOINTS, NaoRightArm, arm_or_default
 
 __all__ = ["JointTrajectory", "MAX_RESAMPLED_FRAMES", "integrate_displacements", "time_joint_trajectory",
            "regenerate_visual", "regenerate_motor"]
@@ -86,9 +86,9 @@ def integrate_displacements(dxdy: Tensor, start_xy: Tensor | tuple[float, float]
         raise ValueError("displacements are empty")
     if not torch.isfinite(d).all():
         raise ValueError("displacements contain NaN or Inf")
+    plane = plane_or_default(plane)
     path = torch.cat([torch.zeros(1, 2, dtype=d.dtype), torch.cumsum(d, dim=0)])
     if start_xy is None:
-        plane = DrawingPlane() if plane is None else plane
         mid = 0.5 * (path.amin(0) + path.amax(0))
         path = path - mid + plane.center_px.to(d.dtype)
     else:
@@ -131,7 +131,7 @@ def time_joint_trajectory(q: Tensor, duration_s: float, arm: NaoRightArm | None 
         ValueError: ``q`` not [T >= 2, 5] or NaN/Inf, an option out of range, a duration too short for the
             velocity limits, or a resampling of more than :data:`MAX_RESAMPLED_FRAMES` frames.
     """
-    arm = default_arm() if arm is None else arm
+    arm = arm_or_default(arm)
     duration_s = check_real("duration_s", duration_s, low=0.0, low_open=True)
     check_real("max_velocity_fraction", max_velocity_fraction, low=0.0, high=1.0, low_open=True)
     if rate_hz is not None:
@@ -181,8 +181,8 @@ def regenerate_visual(dxdy: Tensor, duration_s: float, start_xy=None, plane: Dra
     Raises:
         UnreachableTargetError: frames the arm cannot reach (unless ``raise_on_failure=False``).
     """
-    arm = default_arm() if arm is None else arm
-    plane = DrawingPlane() if plane is None else plane
+    arm = arm_or_default(arm)
+    plane = plane_or_default(plane)
     xy = integrate_displacements(as_float_tensor(dxdy, "displacements", arm.dtype), start_xy, plane)
     ik_kwargs.setdefault("rest", arm.rest_pose(plane.center))
     res = solve_path(arm, plane.to_torso(xy), **ik_kwargs)
@@ -215,7 +215,8 @@ def regenerate_motor(joint4: Tensor, duration_s: float, arm: NaoRightArm | None 
         ValueError: wrong shape, NaN/Inf, or joints beyond their limits by more than ``limit_tolerance``
             (naming the frames and joints).
     """
-    arm = default_arm() if arm is None else arm
+    arm = arm_or_default(arm)
+    plane = plane_or_default(plane)
     limit_tolerance = check_real("limit_tolerance", limit_tolerance, low=0.0)
     m = as_float_tensor(joint4, "motor trajectory", arm.dtype)
     if m.dim() != 2 or m.shape[-1] != len(MOTOR_JOINTS):

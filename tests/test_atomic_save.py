@@ -65,3 +65,59 @@ def test_one_error_type_for_hmm_and_learner_files(tmp_path):
     with pytest.raises(CheckpointError, match="unsupported x version 2"):
         load_checked(bad, format="x", version=1)
     assert load_checked(bad, format="x", version=2)["version"] == 2
+
+
+# ------------------------------------------------------------------ checksums: a file changed after it was written
+def _flip_inside(path, data: bytes) -> None:
+    """Flip one bit inside the stored bytes of a tensor whose contents are ``data``."""
+    raw = bytearray(path.read_bytes())
+    at = raw.find(data)
+    assert at >= 0, "the tensor's bytes are not in the file"
+    raw[at + len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(raw))
+
+
+@pytest.mark.parametrize("kind", ["hmm", "learner"])
+def test_file_with_a_flipped_bit_in_a_tensor_is_refused(tmp_path, kind):
+    """A bit flipped inside an HMM's means or a learner's stored sequence still unpickles: the checksum refuses it."""
+    if kind == "hmm":
+        saved = GaussianHMM(3, 2, seed=0).fit([torch.randn(30, 2, dtype=torch.float64)])
+        load, error, data = GaussianHMM.load, CheckpointError, torch.as_tensor(saved.means_)
+    else:
+        saved = _learner()
+        load, error, data = RBCIL.load, MemoryFileError, saved.memory.wm[0].sequence
+    path = tmp_path / f"{kind}.pt"
+    saved.save(path)
+    load(path)
+    _flip_inside(path, data.contiguous().numpy().tobytes())
+    with pytest.raises(error, match="is corrupt: its contents do not match the checksum"):
+        load(path)
+
+
+def test_files_without_a_checksum_still_load_and_saving_leaves_the_payload_alone(tmp_path):
+    learner = _learner()
+    path = tmp_path / "memory.pt"
+    learner.save(path)
+    payload = torch.load(path, weights_only=True)
+    assert payload["digest"] == ser.payload_digest(payload)
+    del payload["digest"]  # a file written before checksums existed
+    torch.save(payload, path)
+    assert RBCIL.load(path).memory.snapshot() == learner.memory.snapshot()
+    mine = {"format": "x", "version": 1, "t": torch.arange(3)}
+    atomic_save(mine, tmp_path / "x.pt")
+    assert set(mine) == {"format", "version", "t"}
+    assert load_checked(tmp_path / "x.pt", format="x", version=1).keys() == mine.keys()
+    bad = dict(torch.load(tmp_path / "x.pt", weights_only=True), t=torch.arange(1, 4))  # another value, old digest
+    torch.save(bad, tmp_path / "y.pt")
+    with pytest.raises(CheckpointError, match="is corrupt"):
+        load_checked(tmp_path / "y.pt", format="x", version=1)
+
+
+def test_payload_digest_tells_apart_what_pickles_apart():
+    base = {"format": "x", "t": torch.zeros(2, dtype=torch.float64), "n": 1, "s": "a", "l": [1, 2]}
+    variants = [dict(base, t=torch.zeros(2, dtype=torch.float32)), dict(base, t=torch.zeros(1, 2, dtype=torch.float64)),
+                dict(base, n=1.0), dict(base, n=True), dict(base, s="b"), dict(base, l=(1, 2)), dict(base, l=[12]),
+                dict(base, t=torch.tensor([0.0, -0.0], dtype=torch.float64))]
+    digests = {ser.payload_digest(v) for v in variants} | {ser.payload_digest(base)}
+    assert len(digests) == len(variants) + 1
+    assert ser.payload_digest(dict(base, digest="ignored")) == ser.payload_digest(base)

@@ -233,3 +233,25 @@ def test_plot_arm_pose_3d_checks_n_poses():
     for bad in (0, -3, 2.5, "3"):
         with pytest.raises(ValueError, match="n_poses must be an integer >= 1"):
             robot.plot_arm_pose_3d(q, n_poses=bad)
+
+
+def test_arm_and_plane_arguments_of_the_wrong_type_are_named():
+    q = torch.zeros(4, 5, dtype=torch.float64)
+    m = torch.zeros(4, 4, dtype=torch.float64)
+    calls = {
+        "plane": [lambda v: robot.perform(q, plane=v), lambda v: robot.trajectory_to_motor(torch.zeros(3, 2), plane=v),
+                  lambda v: robot.regenerate_visual(torch.ones(3, 2), 1.0, plane=v),
+                  lambda v: robot.regenerate_motor(m, 1.0, plane=v),
+                  lambda v: robot.integrate_displacements(torch.ones(3, 2), plane=v),
+                  lambda v: robot.plot_arm_pose_3d(q, plane=v)],
+        "arm": [lambda v: robot.perform(q, arm=v), lambda v: robot.motor_signal(q, arm=v),
+                lambda v: robot.motor_to_joints(m, arm=v), lambda v: robot.time_joint_trajectory(q, 1.0, arm=v),
+                lambda v: robot.regenerate_motor(m, 1.0, arm=v), lambda v: robot.plot_arm_pose_3d(q, arm=v)],
+    }
+    kinds = {"plane": "robot.DrawingPlane", "arm": "robot.NaoRightArm"}
+    for name, fns in calls.items():
+        for fn in fns:
+            for bad in ("xy", 3):
+                with pytest.raises(TypeError, match=rf"{name} must be a {re.escape(kinds[name])} .*got {type(bad).__name__}"):
+                    fn(bad)
+    assert robot.perform(q, plane=robot.DrawingPlane(), arm=robot.default_arm()).hand.shape == (4, 3)

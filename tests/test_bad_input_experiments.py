@@ -129,6 +129,8 @@ def test_finetune_arguments(trained):
         finetune_and_compare(learner, X[:6], X[5:], concept_labels=names, epochs=1)
     with pytest.raises(ValueError, match="no label in the concept label map"):
         finetune_and_compare(learner, X[:6], (X[6:], Y[6:]), concept_labels={}, epochs=1)
+    with pytest.raises(ValueError, match="pass the number of epochs as epochs="):
+        finetune_and_compare(learner, X[:6], (X[6:], Y[6:]), concept_labels=names, epochs=1, max_epochs=3)
 
 
 def test_run_fusion_bad_experiments(experiments):

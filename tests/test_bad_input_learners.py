@@ -17,6 +17,7 @@ from cimodel.learners import EBCIL, RBCIL, MemoryFileError, SimulatedTeacher
 from cimodel.learners.teachers import InteractiveTeacher
 from cimodel.memory import ModelRef
 from cimodel.recall import Recognition, recognize_scores
+from cimodel.hmm.serialization import atomic_save
 from helpers import stream
 
 
@@ -36,7 +37,7 @@ def tampered(learner, change) -> io.BytesIO:
     payload = torch.load(buf, weights_only=True)
     change(payload)
     out = io.BytesIO()
-    torch.save(payload, out)
+    atomic_save(payload, out)  # a crafted file with a valid checksum
     out.seek(0)
     return out
 

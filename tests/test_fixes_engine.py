@@ -132,5 +132,5 @@ def test_atomic_save_keeps_a_replaced_files_mode(tmp_path):
     atomic_save({"a": 1}, path)
     os.chmod(path, 0o604)
     atomic_save({"a": 2}, path)
-    assert path.stat().st_mode & 0o777 == 0o604 and torch.load(path, weights_only=True) == {"a": 2}
+    assert path.stat().st_mode & 0o777 == 0o604 and torch.load(path, weights_only=True)["a"] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kept.pt"]

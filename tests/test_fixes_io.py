@@ -20,6 +20,7 @@ from cimodel.experiments.fsdd import load_fsdd
 from cimodel.experiments.reproduction import ReproduceConfig, ReproduceConfigError
 from cimodel.experiments.scenario2 import generate_scenario2
 from cimodel.experiments.signs import generate_signs
+from cimodel.hmm.serialization import atomic_save
 from modalities.auditory import read_wav
 from modalities.visual import MAX_RESAMPLED_FRAMES, resample
 from helpers import one_error_line, run_cli
@@ -185,7 +186,7 @@ def test_app_refuses_tampered_and_garbage_memory_files_in_one_line(tmp_path):
     RBCIL(2).save(str(path))
     payload = torch.load(path, weights_only=True)
     payload["config"]["n_states"] = 50_000
-    torch.save(payload, path)
+    atomic_save(payload, path)
     with pytest.raises(SessionError, match="above the maximum"):
         TeachingSession("visual", memory=path)
     good = tmp_path / "good.pt"

@@ -13,7 +13,7 @@ from cimodel.config import MAX_DISTANCE_LENGTH, MAX_DISTANCE_SAMPLES, LearnerCon
 from cimodel.fusion import MultimodalRecognizer
 from cimodel.hmm import GaussianHMM
 from cimodel.hmm.records import MAX_STATES
-from cimodel.hmm.serialization import CheckpointError
+from cimodel.hmm.serialization import CheckpointError, atomic_save
 from cimodel.learners import EBCIL, RBCIL, MemoryFileError, SimulatedTeacher
 from helpers import stream
 
@@ -32,7 +32,7 @@ def tampered(learner, tmp_path, change) -> str:
     learner.save(str(path))
     payload = torch.load(path, weights_only=True)
     change(payload)
-    torch.save(payload, path)
+    atomic_save(payload, path)  # a crafted file with a valid checksum
     return str(path)
 
 
@@ -64,6 +64,19 @@ def test_float32_model_in_a_float64_learner_is_refused(tmp_path, taught):
         RBCIL.load(tampered(taught, tmp_path, to_float32))
 
 
+@pytest.mark.parametrize("where", ["exemplar", "prototype"])
+def test_float32_sequence_in_a_float64_learner_is_refused(tmp_path, taught, where):
+    def to_float32(p):
+        if where == "exemplar":
+            e = p["memory"]["exemplars"][0]
+            e["sequence"] = e["sequence"].float()
+        else:
+            q = p["memory"]["prototypes"][0]
+            q["sequences"][0] = q["sequences"][0].float()
+    with pytest.raises(MemoryFileError, match="is torch.float32, the learner torch.float64"):
+        RBCIL.load(tampered(taught, tmp_path, to_float32))
+
+
 def test_prototype_with_another_covariance_floor_is_refused(tmp_path, taught):
     def floor(p):
         next(q for q in p["memory"]["prototypes"] if q["kind"] == "perceptual")["model"]["config"]["min_covar"] = 1e3
@@ -83,7 +96,7 @@ def test_hmm_file_with_covariances_under_the_floor_is_refused(tmp_path, cov):
                    else torch.eye(2, dtype=torch.float64).repeat(4, 1, 1) * 1e-4)
     d.pop("stats")
     d["n_sequences"] = 0.0
-    torch.save(d, path)
+    atomic_save(d, path)
     with pytest.raises(CheckpointError, match="covariance floor"):
         GaussianHMM.load(path)
 

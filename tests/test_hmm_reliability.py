@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from cimodel.hmm import CheckpointError, GaussianHMM, HMMBank, fit_models
+from cimodel.hmm.serialization import atomic_save
 
 
 def _fitted(cov: str = "diag", seed: int = 0) -> GaussianHMM:
@@ -20,7 +21,7 @@ def _fitted(cov: str = "diag", seed: int = 0) -> GaussianHMM:
 
 def _load_tampered(d: dict) -> GaussianHMM:
     buf = io.BytesIO()
-    torch.save(d, buf)
+    atomic_save(d, buf)  # a crafted file with a valid checksum
     buf.seek(0)
     return GaussianHMM.load(buf)
 

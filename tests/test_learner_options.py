@@ -18,6 +18,7 @@ from cimodel.hmm.covariance import floor as floor_covariances
 from cimodel.learners.estimation import NoiseStatistics, shrink_covariances_
 from cimodel.learners.splitting import bic_split, k_means, merge_delta_bic, two_means
 from cimodel.memory import Prototype
+from cimodel.hmm.serialization import atomic_save
 
 N_STATES = 6
 
@@ -179,7 +180,8 @@ def test_learner_file_without_recall_loads_with_the_default(tmp_path):
     path = tmp_path / "old.pt"
     learner.save(str(path))
     payload = torch.load(path, weights_only=True)
-    del payload["config"]["recall"]  # a file written before the setting existed
+    del payload["config"]["recall"]  # a file written before the setting existed (and before checksums)
+    del payload["digest"]
     torch.save(payload, path)
     old = RBCIL.load(str(path))
     assert old.config.recall == "prototypes+exemplars" and old.recognize(x).concept == b

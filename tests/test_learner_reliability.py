@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from cimodel.learners import EBCIL, RBCIL, MemoryFileError, ScriptedTeacher, SimulatedTeacher
+from cimodel.hmm.serialization import atomic_save
 
 N_STATES = 4
 
@@ -121,7 +122,7 @@ def test_tampered_memory_file_is_rejected_whole(taught, tmp_path, name):
     payload = torch.load(good, weights_only=True)
     TAMPERING[name](payload)
     bad = tmp_path / f"{name}.pt"
-    torch.save(payload, bad)
+    atomic_save(payload, bad)  # a crafted file with a valid checksum
     with pytest.raises(MemoryFileError):
         RBCIL.load(bad)
 

@@ -16,6 +16,7 @@ import cimodel.learners.base as base
 from cimodel.learners import (EBCIL, RBCIL, InteractiveTeacher, MemoryFileError, ScriptedTeacher, SimulatedTeacher,
                               TeacherError, plot_gesture)
 from cimodel.memory import Exemplar, Prototype
+from cimodel.hmm.serialization import atomic_save
 
 N_STATES = 6  # tests use 6 states and short sequences to stay fast; the benchmark uses the paper's 10
 
@@ -447,12 +448,12 @@ def test_corrupt_memory_files_fail_cleanly(trained, tmp_path):
     torch.save({"format": "something else"}, tmp_path / "foreign.pt")
     payload = torch.load(good, weights_only=True)
     payload["version"] = 99
-    torch.save(payload, tmp_path / "future.pt")
+    atomic_save(payload, tmp_path / "future.pt")
     payload["version"] = 1
     payload["memory"]["exemplars"][0]["concept"] = 12345
-    torch.save(payload, tmp_path / "dangling.pt")
+    atomic_save(payload, tmp_path / "dangling.pt")
     del payload["memory"]["prototypes"]
-    torch.save(payload, tmp_path / "missing.pt")
+    atomic_save(payload, tmp_path / "missing.pt")
     for name in ("trunc", "junk", "foreign", "future", "dangling", "missing"):
         with pytest.raises(MemoryFileError):
             RBCIL.load(tmp_path / f"{name}.pt")

@@ -178,6 +178,7 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
         concept_labels: learner concept id -> label (default: the concepts' own labels,
             :func:`.protocol.concept_labels` without a teacher; pass ``ConceptLearningModule.concept_labels`` or
             ``FoldResult.concept_labels`` for RBCIL).
+        **trainer_kwargs: further ``L.Trainer`` options (the number of epochs is ``epochs``, not ``max_epochs``).
 
     Returns ``plain_accuracy`` (eqs. 2-3 with the learner's models), ``initial_accuracy`` (the fine-tuner before
     training: equals plain with ``reduce="max"`` up to ties), ``finetuned_accuracy``, ``initial_ce``,
@@ -192,6 +193,8 @@ def finetune_and_compare(learner: ConceptLearner, train: Sequence[torch.Tensor],
         raise ValueError(f"test needs as many labels as sequences (got {len(test_x)}, {len(test_y)})")
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise ValueError(f"epochs must be a positive int, got {epochs!r}")
+    if "max_epochs" in trainer_kwargs:  # the result reports ``epochs``: one way to set it
+        raise ValueError("pass the number of epochs as epochs=..., not as the trainer's max_epochs")
     keys = dict(concept_labels) if concept_labels is not None else protocol_concept_labels(learner)
     using = learner.recall_mode(using)
     plain = predict_labels(learner, keys, test_x, using=using)

@@ -5,6 +5,10 @@
 * :func:`load_checked` reads with ``torch.load(weights_only=True)`` (no arbitrary Python object is ever
   unpickled) and checks the payload's ``format`` and ``version``. A file that is corrupt, truncated, of
   another format or of an unsupported version raises :class:`CheckpointError` (a ``ValueError``) saying so.
+* Every file holds a SHA-256 ``digest`` of its payload (:func:`payload_digest`: each tensor's dtype, shape and
+  bytes, each primitive's type and value), written by :func:`atomic_save` and checked by :func:`load_checked`, so a
+  file changed after it was written (a flipped bit inside a tensor, which still unpickles) is refused instead of
+  loaded. Files written before digests existed have none and load as before.
 
 HMM files (``GaussianHMM.save``) and learner memory files (``ConceptLearner.save``) both go through these two
 functions, so they share one error type (``MemoryFileError`` is a subclass of :class:`CheckpointError`). This
@@ -14,6 +18,7 @@ module knows no model: each file's owner builds and checks its own payload.
 from __future__ import annotations
 
 import errno
+import hashlib
 import os
 import secrets
 import stat
@@ -22,11 +27,60 @@ from typing import Any, BinaryIO
 
 import torch
 
-__all__ = ["CheckpointError", "atomic_save", "load_checked"]
+__all__ = ["CheckpointError", "atomic_save", "load_checked", "payload_digest", "DIGEST_KEY"]
+
+DIGEST_KEY = "digest"
+"""The payload key that holds :func:`payload_digest` of the rest of the payload."""
 
 
 class CheckpointError(ValueError):
     """A checkpoint file is unreadable, corrupt, of another format, or of an unsupported version."""
+
+
+def _feed(h: Any, obj: Any) -> None:
+    """Add ``obj`` to hash ``h`` unambiguously: a type tag, a length or a value, then the contents."""
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().to("cpu").contiguous().reshape(-1)
+        h.update(f"T{str(obj.dtype)}{tuple(obj.shape)}".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    elif isinstance(obj, dict):
+        h.update(f"D{len(obj)}".encode())
+        for k, v in obj.items():
+            _feed(h, k)
+            _feed(h, v)
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"{'L' if isinstance(obj, list) else 'U'}{len(obj)}".encode())
+        for v in obj:
+            _feed(h, v)
+    elif isinstance(obj, str):
+        b = obj.encode("utf-8", "surrogatepass")
+        h.update(f"S{len(b)}:".encode())
+        h.update(b)
+    elif isinstance(obj, bytes):
+        h.update(f"B{len(obj)}:".encode())
+        h.update(obj)
+    elif isinstance(obj, float):
+        h.update(f"F{obj.hex()};".encode())
+    elif obj is None or isinstance(obj, (bool, int, complex)):
+        h.update(f"{type(obj).__name__}{obj!r};".encode())
+    else:  # other values torch.load(weights_only=True) can give back (a torch.dtype, a torch.device...)
+        text = repr(obj)
+        h.update(f"O{type(obj).__qualname__}{len(text)}:{text}".encode())
+
+
+def payload_digest(payload: dict[str, Any]) -> str:
+    """SHA-256 (hex) of a file's payload without its own ``digest`` key: the same before saving and after
+    ``torch.load``, whatever device the tensors were mapped to."""
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in payload.items() if k != DIGEST_KEY})
+    return h.hexdigest()
+
+
+def _with_digest(payload: Any) -> Any:
+    """A copy of a dict payload with its :func:`payload_digest` added (other payloads unchanged)."""
+    if not isinstance(payload, dict):
+        return payload
+    return {**{k: v for k, v in payload.items() if k != DIGEST_KEY}, DIGEST_KEY: payload_digest(payload)}
 
 
 def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
@@ -35,8 +89,10 @@ def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
     If serialising or writing fails (an unsupported value, a full disk, an interrupt), the temporary file is
     removed and an existing file at ``path`` is left as it was. A missing folder or a directory at ``path`` raise
     ``FileNotFoundError`` / ``IsADirectoryError`` naming ``path``. A writable binary file object (e.g.
-    ``io.BytesIO``) is written directly: its atomicity is the caller's.
+    ``io.BytesIO``) is written directly: its atomicity is the caller's. A dict payload is saved with its
+    :func:`payload_digest` under ``"digest"`` (the caller's dict is not changed).
     """
+    payload = _with_digest(payload)
     if hasattr(path, "write"):
         torch.save(payload, path)
         return
@@ -145,7 +201,8 @@ def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: in
     Raises:
         FileNotFoundError: no such file.
         ValueError: ``map_location`` names no device, or one this machine does not have.
-        CheckpointError: (or ``error``) unreadable, truncated, not a dict, another format, another version.
+        CheckpointError: (or ``error``) unreadable, truncated, not a dict, another format, another version, or
+            contents that do not match the file's digest (changed after it was written).
     """
     what = what or format
     _check_device(map_location)
@@ -164,4 +221,9 @@ def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: in
         reads = accepted[0] if len(accepted) == 1 else ", ".join(map(str, accepted))
         raise error(f"{_name(path)}: unsupported {what} version {payload.get('version')!r} "
                     f"(this cimodel reads {reads})")
+    if DIGEST_KEY in payload:  # files written before digests existed have none
+        stored = payload.pop(DIGEST_KEY)
+        if not isinstance(stored, str) or stored != payload_digest(payload):
+            raise error(f"{_name(path)} is corrupt: its contents do not match the checksum it was saved with "
+                        f"(the file was changed after it was written)")
     return payload
