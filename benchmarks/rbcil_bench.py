@@ -257,17 +257,19 @@ def compare(n_seeds: int) -> None:
               f"(of which holding two variants {mixed})")
 
 
-def _real_streams(names=("fsdd-2spk-A", "dollar1-3wr-A"), every_fold: bool = False):
+def _real_streams(names=("fsdd-2spk-A", "dollar1-3wr-A"), every_fold: bool = False,
+                  folders: dict[str, str] | None = None):
     """Training streams of real splits of benchmarks/real_data.py (by default fold 1 of fsdd-2spk-A and
     dollar1-3wr-A; ``every_fold``: each fold), when ../shared/data is present, read both ways: (name, {"paper
     reading": (config, sequences), "defaults": (config, sequences)}, labels). The paper's reading perceives speech as
-    MFCC c0..c3 (``modalities.paper_modality``), the defaults as c0..c9 with deltas."""
+    MFCC c0..c3 (``modalities.paper_modality``), the defaults as c0..c9 with deltas. ``folders``: the data folders
+    (``fsdd``, ``dollar1``) instead of ../shared/data's, as ``real_data.py --fsdd / --dollar1``."""
     from real_data import build_split
 
     out, cache = [], {}
     for name in names:
         try:
-            readings = {label: build_split(name, cache, paper=paper)
+            readings = {label: build_split(name, cache, paper=paper, **(folders or {}))
                         for label, paper in (("paper reading", True), ("defaults", False))}
         except SystemExit:
             continue
@@ -280,19 +282,20 @@ def _real_streams(names=("fsdd-2spk-A", "dollar1-3wr-A"), every_fold: bool = Fal
 
 
 def before_after(seed: int, repeats: int, splits: list[str] | None = None,
-                 options: dict[str, Any] | None = None) -> None:
+                 options: dict[str, Any] | None = None, folders: dict[str, str] | None = None) -> None:
     """Time per demonstration of the paper's literal reading (``LearnerConfig.paper``, the defaults before
     issue 10, and for speech its four MFCCs), of today's defaults, and of the defaults with
     ``consolidation="end"`` (its one consolidation counted in), on the same streams, best of ``repeats`` (the arms
     interleaved), one thread; ratio after/before. ``splits``: instead, every fold of these real_data.py splits,
     the paper's reading and the defaults only, with each split's ratio of the summed times. ``options``
     (``--option NAME=VALUE``, :func:`cimodel.config.parse_settings`): one more arm, the defaults with these
-    settings over them, timed in the same interleaved passes."""
+    settings over them, timed in the same interleaved passes. ``folders``: data folders for ``splits`` (e.g.
+    real_data.py's ``fsdd-all`` / ``dollar1-all`` on recordings of your own)."""
     from cimodel.experiments.protocol import learn_stream
     from cimodel.learners import RBCIL, SimulatedTeacher
 
     if splits:
-        streams = _real_streams(splits, every_fold=True)
+        streams = _real_streams(splits, every_fold=True, folders=folders)
         if not streams:
             raise SystemExit(f"none of {splits} could be read (is ../shared/data there?)")
     else:
@@ -360,6 +363,8 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
                     help="--before-after: also time the defaults with this learner setting over them (repeatable; "
                          "as real_data.py --option)")
+    ap.add_argument("--fsdd", default=None, metavar="DIR", help="--splits: FSDD folder (as real_data.py --fsdd)")
+    ap.add_argument("--dollar1", default=None, metavar="DIR", help="--splits: $1 folder (as real_data.py --dollar1)")
     ap.add_argument("--long", type=int, default=0, metavar="N",
                     help="a stream of N demonstrations over 20 concepts: time per demonstration and resident "
                          "memory at 10^2, 10^3, 10^4 (issue 11 item 11); --long-paper also runs the paper reading")
@@ -373,7 +378,9 @@ def main() -> None:
             LearnerConfig(2).replace(**options)  # a bad value fails here, before any data is read
         except (TypeError, ValueError) as exc:
             ap.error(str(exc))
-        before_after(args.seed, args.repeats, [n for n in args.splits.split(",") if n] or None, options or None)
+        folders = {k: v for k, v in (("fsdd", args.fsdd), ("dollar1", args.dollar1)) if v is not None}
+        before_after(args.seed, args.repeats, [n for n in args.splits.split(",") if n] or None, options or None,
+                     folders or None)
         return
     if args.option:
         ap.error("--option needs --before-after")

@@ -2,9 +2,11 @@
 recordings, the same folds, features and HMM settings for both.
 
     .venv/bin/python benchmarks/real_data.py [--quick] [--paper] [--splits NAME,...] [--option KEY=VALUE ...]
+                                             [--fsdd DIR] [--dollar1 DIR]
                                              [--json FILE] [--plots DIR [--distances-only]]
 
-Data (read from ``../shared/data``; nothing is copied or downloaded):
+Data (read from ``../shared/data``, or from the folders ``--fsdd`` / ``--dollar1`` name; nothing is copied or
+downloaded):
 
 * FSDD spoken digits (4 speakers), the auditory modality (MFCC c0..c9 and deltas; ``--paper``: c0..c3), the
   paper's digit -> sign concepts: ``fsdd-mixed`` (the paper's 210 recordings, speakers round-robin, 5-fold stratified; what
@@ -19,6 +21,11 @@ Data (read from ``../shared/data``; nothing is copied or downloaded):
   ``dollar1-3wr-A`` / ``dollar1-3wr-B`` (three writers x 16 gestures x 4 medium repetitions, 5-fold: the size
   of issue 10's held-out writers; A = s02 s03 s05, B = s06 s08 s09; ``dollar1-3wr-C`` to ``E``, with s11, only
   when named: see :data:`WRITER_TRIPLES`).
+* Recordings of your own, in the same formats: ``fsdd-all`` (every speaker of the FSDD folder, 10 recordings per
+  digit and speaker, 5-fold) and ``dollar1-all`` (every writer of the $1 folder, 16 gestures x 4 medium
+  repetitions, 5-fold), run only when named. With ``--fsdd DIR`` / ``--dollar1 DIR`` holding two new speakers or
+  three new writers they are issue 10's held-out protocol, e.g. ``real_data.py --fsdd new/fsdd --dollar1 new/dollar1
+  --splits fsdd-all,dollar1-all``.
 
 Per fold it reports test accuracy of RBCIL (``rbcil``: the headline, recognising with the learner's ``recall``
 setting, by default prototypes + WM exemplars; and each mode under its name: ``rbcil_prototypes`` all LTM
@@ -66,8 +73,8 @@ from cimodel.experiments.protocol import features_for, run_experiment  # noqa: E
 from cimodel.experiments.reproduce import dollar1_dataset  # noqa: E402
 from cimodel.experiments.signs import generate_signs  # noqa: E402
 
-__all__ = ["Split", "build_split", "SPLITS", "KNOWN_SPLITS", "HELD_OUT_SPLITS", "SPEAKER_PAIRS", "WRITER_TRIPLES",
-           "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
+__all__ = ["Split", "build_split", "SPLITS", "KNOWN_SPLITS", "HELD_OUT_SPLITS", "FOLDER_SPLITS", "SPEAKER_PAIRS",
+           "WRITER_TRIPLES", "fold_metrics", "run_split", "pick_exemplars", "separation_auc", "main"]
 
 
 # ------------------------------------------------------------------------------------------------ the data
@@ -90,9 +97,11 @@ class Split:
         return (self.perception or modalities.get(self.modality)).config(**options)
 
 
-def _fsdd_two_speakers(folder: Path, speakers: tuple[str, str], per_digit: int = 10, seed: int = 0) -> Dataset:
-    """``per_digit`` seeded recordings of every digit by each of two speakers (issue 10's held-out size)."""
+def _fsdd_speakers(folder: Path, speakers: tuple[str, ...] | None, per_digit: int = 10, seed: int = 0) -> Dataset:
+    """``per_digit`` seeded recordings of every digit by each speaker (issue 10's held-out size for two speakers;
+    ``speakers`` None: every speaker of the folder)."""
     demos = load_fsdd(folder, speakers=speakers)
+    speakers = tuple(sorted({d.subject for d in demos})) if speakers is None else speakers
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x25B]))
     groups: dict[tuple, list] = defaultdict(list)
     for d in demos:
@@ -104,9 +113,11 @@ def _fsdd_two_speakers(folder: Path, speakers: tuple[str, str], per_digit: int =
     return Dataset(picked, f"fsdd {'+'.join(speakers)}")
 
 
-def _dollar1_writers(folder: Path, writers: tuple[str, ...], reps: int = 4) -> Dataset:
-    """``reps`` medium-speed repetitions of all 16 gestures by each writer (issue 10's held-out size)."""
+def _dollar1_writers(folder: Path, writers: tuple[str, ...] | None, reps: int = 4) -> Dataset:
+    """``reps`` medium-speed repetitions of all 16 gestures by each writer (issue 10's held-out size for three
+    writers; ``writers`` None: every writer of the folder)."""
     demos = load_dollar1(folder, subjects=writers, speeds=("medium",))
+    writers = tuple(sorted({d.subject for d in demos})) if writers is None else writers
     kept = [d for d in demos if d.meta["rep"] <= reps]
     return Dataset(kept, f"dollar1 {'+'.join(writers)}")
 
@@ -125,19 +136,36 @@ ones every setting was measured on while it was chosen; C-F (FSDD) and C-E ($1, 
 other subset has) were added afterwards as a check that the settings generalise, and are not in the default run."""
 HELD_OUT_SPLITS = tuple([f"fsdd-2spk-{k}" for k in SPEAKER_PAIRS if k not in "AB"]
                         + [f"dollar1-3wr-{k}" for k in WRITER_TRIPLES if k not in "AB"])
-KNOWN_SPLITS = SPLITS + HELD_OUT_SPLITS
+FOLDER_SPLITS = ("fsdd-all", "dollar1-all")
+"""Every speaker / writer of the data folder, at the held-out subsets' size per speaker / writer: for recordings
+of your own (``--fsdd`` / ``--dollar1``)."""
+KNOWN_SPLITS = SPLITS + HELD_OUT_SPLITS + FOLDER_SPLITS
 
 
-def build_split(name: str, cache: dict[str, Any], seed: int = 0, paper: bool = False) -> Split:
-    """Build one of :data:`SPLITS` (feature extraction shared through ``cache``); ``paper``: perceived and learned
-    as the paper reads it (:func:`modalities.paper_modality`: speech as MFCC c0..c3, Algorithm 1 literally)."""
-    split = _build_split(name, cache, seed, paper)
+def build_split(name: str, cache: dict[str, Any], seed: int = 0, paper: bool = False, *,
+                fsdd: str | Path | None = None, dollar1: str | Path | None = None) -> Split:
+    """Build one of :data:`KNOWN_SPLITS` (feature extraction shared through ``cache``); ``paper``: perceived and
+    learned as the paper reads it (:func:`modalities.paper_modality`: speech as MFCC c0..c3, Algorithm 1
+    literally). ``fsdd`` / ``dollar1``: the data folders (default ``../shared/data/fsdd`` and
+    ``../shared/data/dollar1_unistroke``)."""
+    split = _build_split(name, cache, seed, paper, fsdd, dollar1)
     if paper:
         split.perception = modalities.paper_modality(split.modality)
     return split
 
 
-def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool) -> Split:
+def _data_folder(given: str | Path | None, default: Callable[[], Path | None], what: str, option: str) -> Path:
+    """The folder named by ``--fsdd`` / ``--dollar1``, else the one in ../shared/data; a clear exit if neither."""
+    folder = default() if given is None else Path(given)
+    if folder is None:
+        raise SystemExit(f"real_data.py: ../shared/data/{what} not found (name a folder with {option})")
+    if not folder.is_dir():
+        raise SystemExit(f"real_data.py: {str(folder)!r} is not a folder")
+    return folder
+
+
+def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool, fsdd: str | Path | None,
+                 dollar1: str | Path | None) -> Split:
     speech = modalities.paper_modality("auditory") if paper else "auditory"
     if name.startswith("signs"):
         modality = name.split("-")[1]
@@ -145,43 +173,37 @@ def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool) -> Sp
         return Split(name, modality, ds, features_for(ds, modality), ds.split_kfold(5, seed),
                      "the default reproduction's 210 generated signs, 5-fold")
     if name.startswith("fsdd"):
-        folder = default_fsdd_folder()
-        if folder is None:
-            raise SystemExit("real_data.py: ../shared/data/fsdd not found")
+        folder = _data_folder(fsdd, default_fsdd_folder, "fsdd", "--fsdd")
         if name in ("fsdd-mixed", "fsdd-speaker-out"):
-            if ("fsdd210", paper) not in cache:
+            if ("fsdd210", paper, folder) not in cache:
                 ds = Dataset(select_paper_counts(load_fsdd(folder), seed=seed), "fsdd 210")
-                cache["fsdd210", paper] = (ds, features_for(ds, speech))
-            ds, feats = cache["fsdd210", paper]
+                cache["fsdd210", paper, folder] = (ds, features_for(ds, speech))
+            ds, feats = cache["fsdd210", paper, folder]
             folds = ds.split_kfold(5, seed) if name == "fsdd-mixed" else ds.split_by_subject()
             note = ("5-fold stratified, speakers mixed" if name == "fsdd-mixed"
                     else f"leave one speaker out ({', '.join(sorted(ds.by_subject()))})")
         else:
-            spk = SPEAKER_PAIRS[name.rsplit("-", 1)[1]]
-            ds = _fsdd_two_speakers(folder, spk, seed=seed)
+            ds = _fsdd_speakers(folder, None if name == "fsdd-all" else SPEAKER_PAIRS[name.rsplit("-", 1)[1]], seed=seed)
             feats = features_for(ds, speech)
             folds = ds.split_kfold(5, seed)
-            note = f"{' + '.join(spk)}, 10 recordings per digit and speaker, 5-fold"
+            note = f"{' + '.join(sorted(ds.by_subject()))}, 10 recordings per digit and speaker, 5-fold"
         return Split(name, "auditory", ds, feats, folds, note)
-    folder = default_dollar1_folder()
-    if folder is None:
-        raise SystemExit("real_data.py: ../shared/data/dollar1_unistroke not found")
+    folder = _data_folder(dollar1, default_dollar1_folder, "dollar1_unistroke", "--dollar1")
     if name in ("dollar1-mixed", "dollar1-writers-out"):
-        if "dollar224" not in cache:
+        if ("dollar224", folder) not in cache:
             ds = dollar1_dataset(folder, 2, ("medium",), seed)
-            cache["dollar224"] = (ds, features_for(ds, "visual"))
-        ds, feats = cache["dollar224"]
+            cache["dollar224", folder] = (ds, features_for(ds, "visual"))
+        ds, feats = cache["dollar224", folder]
         if name == "dollar1-mixed":
             folds, note = ds.split_kfold(5, seed), "2 medium repetitions per gesture and writer, 5-fold"
         else:
             folds = ds.split_by_subject(n_groups=5, seed=seed)
             note = "7 writers dealt into 5 groups, each group left out"
     else:
-        wr = WRITER_TRIPLES[name.rsplit("-", 1)[1]]
-        ds = _dollar1_writers(folder, wr)
+        ds = _dollar1_writers(folder, None if name == "dollar1-all" else WRITER_TRIPLES[name.rsplit("-", 1)[1]])
         feats = features_for(ds, "visual")
         folds = ds.split_kfold(5, seed)
-        note = f"writers {' '.join(wr)}, 16 gestures x 4 medium repetitions, 5-fold"
+        note = f"writers {' '.join(sorted(ds.by_subject()))}, 16 gestures x 4 medium repetitions, 5-fold"
     return Split(name, "visual", ds, feats, folds, note)
 
 
@@ -416,7 +438,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--splits", default=",".join(SPLITS),
                     help=f"comma-separated, from {KNOWN_SPLITS} "
-                         f"(default: all but the held-out check {HELD_OUT_SPLITS})")
+                         f"(default: all but the held-out check {HELD_OUT_SPLITS} and {FOLDER_SPLITS})")
+    ap.add_argument("--fsdd", default=None, metavar="DIR",
+                    help="FSDD-format spoken digits ({digit}_{speaker}_{index}.wav; default ../shared/data/fsdd)")
+    ap.add_argument("--dollar1", default=None, metavar="DIR",
+                    help="$1 unistroke logs, a folder holding xml_logs/ (default ../shared/data/dollar1_unistroke)")
     ap.add_argument("--quick", action="store_true", help="two folds per split (folds 1-2)")
     ap.add_argument("--folds", default=None, help="comma-separated fold numbers (1-based) to run")
     ap.add_argument("--option", action="append", default=[],
@@ -448,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     rows_by_split, summaries, dists = {}, [], {}
     t0 = time.perf_counter()
     for name in names:
-        split = build_split(name, cache, args.seed, paper=args.paper)
+        split = build_split(name, cache, args.seed, paper=args.paper, fsdd=args.fsdd, dollar1=args.dollar1)
         print(f"{name}: {len(split.dataset)} demonstrations, {len(split.dataset.concept_names)} concepts, "
               f"{len(split.dataset.variant_keys)} variants; {split.note}", flush=True)
         if not args.distances_only:
@@ -457,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
             rows_by_split[name] = rows
             summaries.append(summarize(name, rows))
         if args.plots and name in ("fsdd-mixed", "fsdd-2spk-A", "dollar1-mixed", "dollar1-3wr-A"):
-            for reading, sp in (("paper's reading", build_split(name, cache, args.seed, paper=True)),
+            for reading, sp in (("paper's reading", build_split(name, cache, args.seed, paper=True, fsdd=args.fsdd,
+                                                                dollar1=args.dollar1)),
                                 ("these settings", split)):
                 dists.setdefault(reading, {})[name] = exemplar_distances(sp, dist_fold, options, seed=args.seed)
     print(f"\nall splits in {time.perf_counter() - t0:.0f} s\n")
