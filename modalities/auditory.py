@@ -12,7 +12,8 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
   sample rate: window and hop in samples follow from the rate; ``n_fft`` equals the window, so the FFT bins
   are ``1000 / frame_ms`` Hz apart at every rate; no centring or padding, so ``T = 1 + (N - win) // hop``;
   a periodic Hann window scaled to unit sum (so a sinusoid's power, hence the coefficients, do not depend on
-  the sample rate); ``n_mels`` HTK mel filters up to ``f_max`` (Nyquist by default); dB log-mel energies
+  the sample rate); ``n_mels`` HTK mel filters up to ``f_max`` (:data:`F_MAX`, 4 kHz, by default, so that
+  recordings at every rate from 8 kHz up give the same features); dB log-mel energies
   (``top_db=80``); an orthonormal DCT-II; coefficients c0..c(keep-1) are kept;
 * :func:`extract`, the modality's extractor, keeps c0..c9 (:data:`KEEP`; the paper's four are
   :data:`PAPER_FEATURES`), subtracts their mean over the utterance and appends their deltas.
@@ -37,11 +38,18 @@ from cimodel.hmm.checks import check_bool, check_int, check_real
 from ._checks import as_float_array
 
 __all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "n_features", "KEEP", "DELTA_WIDTH",
-           "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS"]
+           "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS", "F_MAX"]
 
 MIN_SAMPLE_RATE = 4000
 """Hz. Below it the spectrum ends under 2 kHz, short of the first two formants that tell speech sounds apart, and
 the mel filters of a 25 ms frame hold (almost) no FFT bins: the MFCCs would be zeros. FSDD is recorded at 8 kHz."""
+F_MAX = 4000.0
+"""Hz: the mel filters' upper edge by default. It is FSDD's Nyquist frequency (8 kHz recordings) and the top of the
+telephone band, so a recording at 8, 16, 44.1 or 48 kHz gives the same features and a learner trained on one rate
+recognises the others. With the filters up to each recording's own Nyquist frequency (``f_max=None``, this module's
+default before), a learner trained on FSDD recognised the same test recordings resampled to 16 / 44.1 / 48 kHz at
+0.46 / 0.35 / 0.38 instead of 0.97 (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md, "Recordings at other
+sample rates"). FSDD's own features do not change: at 8 kHz the two are the same filters."""
 KEEP = 10
 """MFCCs kept per frame by default (c0..c9, with their deltas: 20 features). The paper keeps the first four and
 says nothing of deltas (Sec. V-B; :data:`PAPER_FEATURES`). Four coefficients hold too little of the spectrum to
@@ -162,11 +170,13 @@ def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame
 
 def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, frame_ms: float = 25.0,
          hop_ms: float = 10.0, trim_silence: bool = True, *, n_mels: int = 26, f_min: float = 0.0,
-         f_max: float | None = None, top_db: float = 35.0) -> torch.Tensor:
+         f_max: float | None = F_MAX, top_db: float = 35.0) -> torch.Tensor:
     """MFCC perception sequence ``[T, keep]`` (float64) of a mono waveform at any sample rate (Sec. V-B).
 
     ``trim_silence`` applies :func:`trim_silence` (``top_db`` below the loudest frame) first.  Fewer than two
-    frames after trimming raise ValueError.
+    frames after trimming raise ValueError. ``f_min`` / ``f_max``: the band of the mel filters (Hz); an ``f_max``
+    above the recording's Nyquist frequency ends there (a recording under 8 kHz holds less than :data:`F_MAX`);
+    None: the Nyquist frequency of each recording (wideband, so the features then depend on the sample rate).
     """
     import torchaudio  # lazy: only the auditory path needs it
 
@@ -187,7 +197,7 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
         raise ValueError(f"waveform has no speech energy: {level:.0f} dBFS once its mean (DC) is removed, below "
                          f"{MIN_SPEECH_DBFS:.0f} dBFS (a constant signal?)")
     check_real("f_min", f_min, low=0)
-    f_max = sr / 2.0 if f_max is None else check_real("f_max", f_max, low=0)
+    f_max = sr / 2.0 if f_max is None else min(check_real("f_max", f_max, low=0), sr / 2.0)
     if not (0 <= f_min < f_max <= sr / 2.0):
         raise ValueError(f"need 0 <= f_min < f_max <= sample_rate/2, got f_min={f_min}, f_max={f_max}, sr={sr}")
     n_fft = win

@@ -1,5 +1,8 @@
 """Saves are atomic (issue: a save that fails half-way must not destroy the previous good file), and HMM and
 learner files share one error type on load."""
+import io
+import sys
+
 import pytest
 import torch
 
@@ -121,3 +124,21 @@ def test_payload_digest_tells_apart_what_pickles_apart():
     digests = {ser.payload_digest(v) for v in variants} | {ser.payload_digest(base)}
     assert len(digests) == len(variants) + 1
     assert ser.payload_digest(dict(base, digest="ignored")) == ser.payload_digest(base)
+
+
+def test_a_payload_nested_too_deeply_to_check_is_refused():
+    deep: list = []
+    cur = deep
+    for _ in range(3000):
+        cur.append([])
+        cur = cur[0]
+    buf = io.BytesIO()
+    old = sys.getrecursionlimit()
+    sys.setrecursionlimit(50_000)  # torch.save recurses; the loader does not, and its check must not crash either
+    try:
+        torch.save({"format": "x", "version": 1, "deep": deep, "digest": "0" * 64}, buf)
+    finally:
+        sys.setrecursionlimit(old)
+    buf.seek(0)
+    with pytest.raises(CheckpointError, match="nested too deeply"):
+        load_checked(buf, format="x", version=1)

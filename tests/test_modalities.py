@@ -432,8 +432,15 @@ def test_8k_and_resampled_16k_are_consistent(fsdd):
     f16 = auditory.mfcc(x16, 16000, trim_silence=False, f_max=4000)
     assert f8.shape == f16.shape
     assert (f8 - f16).abs().mean() < 1.0  # dB-scale coefficients agree closely
-    full16 = auditory.extract((x16, 16000))  # default f_max: Nyquist; trimming on
-    assert full16.shape[1] == 20 and abs(full16.shape[0] - auditory.extract((x, 8000)).shape[0]) <= 1
+    full16 = auditory.extract((x16, 16000))  # default f_max: 4 kHz, the same band at both rates; trimming on
+    e8 = auditory.extract((x, 8000))
+    assert full16.shape[1] == 20 and abs(full16.shape[0] - e8.shape[0]) <= 1
+    n = min(len(e8), len(full16))
+    assert (full16[:n, :10] - e8[:n, :10]).abs().mean() < 0.5
+    torch.testing.assert_close(auditory.mfcc(x, 8000, f_max=None), auditory.mfcc(x, 8000))  # 8 kHz: the same filters
+    wide = auditory.extract((x16, 16000), f_max=None)  # filters up to 8 kHz: rate-dependent features
+    assert (wide[:n, :10] - e8[:n, :10]).abs().mean() > 2.0
+    assert torch.equal(auditory.mfcc(x16, 16000, f_max=1e6), auditory.mfcc(x16, 16000, f_max=None))  # ends at Nyquist
 
 
 def test_silence_trimming_shortens_padded_signal(fsdd):

@@ -61,7 +61,9 @@ def _feed(h: Any, obj: Any) -> None:
         h.update(obj)
     elif isinstance(obj, float):
         h.update(f"F{obj.hex()};".encode())
-    elif obj is None or isinstance(obj, (bool, int, complex)):
+    elif isinstance(obj, int) and not isinstance(obj, bool):
+        h.update(f"I{obj:x};".encode())  # hex: no limit on the number of digits
+    elif obj is None or isinstance(obj, (bool, complex)):
         h.update(f"{type(obj).__name__}{obj!r};".encode())
     else:  # other values torch.load(weights_only=True) can give back (a torch.dtype, a torch.device...)
         text = repr(obj)
@@ -223,7 +225,11 @@ def load_checked(path: str | os.PathLike | BinaryIO, *, format: str, version: in
                     f"(this cimodel reads {reads})")
     if DIGEST_KEY in payload:  # files written before digests existed have none
         stored = payload.pop(DIGEST_KEY)
-        if not isinstance(stored, str) or stored != payload_digest(payload):
+        try:
+            actual = payload_digest(payload)
+        except RecursionError:
+            raise error(f"{_name(path)} is not a {what} file (its contents are nested too deeply)") from None
+        if not isinstance(stored, str) or stored != actual:
             raise error(f"{_name(path)} is corrupt: its contents do not match the checksum it was saved with "
                         f"(the file was changed after it was written)")
     return payload
