@@ -183,7 +183,8 @@ def _build_split(name: str, cache: dict[str, Any], seed: int, paper: bool, fsdd:
             note = ("5-fold stratified, speakers mixed" if name == "fsdd-mixed"
                     else f"leave one speaker out ({', '.join(sorted(ds.by_subject()))})")
         else:
-            ds = _fsdd_speakers(folder, None if name == "fsdd-all" else SPEAKER_PAIRS[name.rsplit("-", 1)[1]], seed=seed)
+            pair = None if name == "fsdd-all" else SPEAKER_PAIRS[name.rsplit("-", 1)[1]]
+            ds = _fsdd_speakers(folder, pair, seed=seed)
             feats = features_for(ds, speech)
             folds = ds.split_kfold(5, seed)
             note = f"{' + '.join(sorted(ds.by_subject()))}, 10 recordings per digit and speaker, 5-fold"

@@ -430,21 +430,35 @@ def _model_problem(m: Any, config: LearnerConfig | None) -> str | None:
                 return f"has {name}={getattr(m, name)!r}, the learner's config {getattr(config, name)!r}"
         if m.dtype != config.torch_dtype:
             return f"has dtype {m.dtype}, the learner's config {config.dtype}"
-    if not all(torch.isfinite(t).all() for t in m.parameters()):
+    if not _all_finite(m.parameters()):
         return "has NaN/Inf parameters"
     if not (math.isfinite(m.n_sequences_) and m.n_sequences_ >= 0):
         return f"has n_sequences {m.n_sequences_!r}"
     stats = m.statistics_
-    if stats is not None and not all(torch.isfinite(v).all() for v in stats.to_dict().values()):
+    if stats is not None and not _all_finite(stats.to_dict().values()):
         return "has NaN/Inf sufficient statistics"
     return None
 
 
-def element_problem(el: Exemplar | Prototype, config: LearnerConfig | None = None) -> str | None:
-    """The first problem of an exemplar or prototype's own contents (sequences, HMM, ll_min), or None."""
+def _all_finite(tensors: Any) -> bool:
+    """Whether every element of these tensors is finite: one pass over them all (a learning step checks each model
+    it makes, so this runs often)."""
+    flat = [t.detach().reshape(-1) for t in tensors]
+    if not flat:
+        return True
+    if len({t.dtype for t in flat}) > 1:
+        return all(bool(torch.isfinite(t).all()) for t in flat)
+    return bool(torch.isfinite(torch.cat(flat)).all())
+
+
+def element_problem(el: Exemplar | Prototype, config: LearnerConfig | None = None, *,
+                    sequences: bool = True) -> str | None:
+    """The first problem of an exemplar or prototype's own contents (sequences, HMM, ll_min), or None.
+    ``sequences=False`` skips the stored sequences: a learning step checks only what it computed, since every
+    sequence it stores was validated when it was observed."""
     if not el.sequences:
         return "encodes no sequence"
-    for k, s in enumerate(el.sequences):
+    for k, s in enumerate(el.sequences if sequences else ()):
         problem = _sequence_problem(s, config)
         if problem:
             return f"sequence {k} {problem}"

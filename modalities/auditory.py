@@ -8,7 +8,8 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
 * :func:`trim_silence` removes leading and trailing silence by frame energy: frames (``frame_ms`` long, every
   ``hop_ms``) whose RMS level is more than ``top_db`` dB below the loudest frame's are silent; the waveform is
   cut to the span from the first to the last non-silent frame (pauses inside the utterance are kept);
-* :func:`mfcc` computes ``torchaudio.transforms.MFCC`` with frames of ``frame_ms`` every ``hop_ms`` at any
+* :func:`mfcc` scales the trimmed utterance to a fixed level (:data:`LEVEL_DBFS`) and computes
+  ``torchaudio.transforms.MFCC`` with frames of ``frame_ms`` every ``hop_ms`` at any
   sample rate: window and hop in samples follow from the rate; ``n_fft`` equals the window, so the FFT bins
   are ``1000 / frame_ms`` Hz apart at every rate; no centring or padding, so ``T = 1 + (N - win) // hop``;
   a periodic Hann window scaled to unit sum (so a sinusoid's power, hence the coefficients, do not depend on
@@ -38,7 +39,7 @@ from cimodel.hmm.checks import check_bool, check_int, check_real
 from ._checks import as_float_array
 
 __all__ = ["read_wav", "frame_signal_db", "trim_silence", "mfcc", "extract", "n_features", "KEEP", "DELTA_WIDTH",
-           "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS", "F_MAX"]
+           "PAPER_FEATURES", "MIN_SAMPLE_RATE", "MIN_SPEECH_DBFS", "F_MAX", "LEVEL_DBFS"]
 
 MIN_SAMPLE_RATE = 4000
 """Hz. Below it the spectrum ends under 2 kHz, short of the first two formants that tell speech sounds apart, and
@@ -48,8 +49,16 @@ F_MAX = 4000.0
 telephone band, so a recording at 8, 16, 44.1 or 48 kHz gives the same features and a learner trained on one rate
 recognises the others. With the filters up to each recording's own Nyquist frequency (``f_max=None``, this module's
 default before), a learner trained on FSDD recognised the same test recordings resampled to 16 / 44.1 / 48 kHz at
-0.46 / 0.35 / 0.38 instead of 0.97 (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md, "Recordings at other
-sample rates"). FSDD's own features do not change: at 8 kHz the two are the same filters."""
+0.46 / 0.36 / 0.39 instead of 0.96 (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md, "Recordings at other
+sample rates and levels"). FSDD's own features do not change: at 8 kHz the two are the same filters."""
+LEVEL_DBFS = -30.0
+"""dB full scale: the level (standard deviation of the silence-trimmed waveform) every utterance is scaled to before
+its MFCCs, about FSDD's median (-30.5 dBFS; its recordings lie between -52 and -19). The dB log-mel energies have an
+absolute floor (``AmplitudeToDB``'s ``amin``), so without it a quiet recording's coefficients differ from a loud
+one's: a learner trained on FSDD recognised its test recordings 30 dB quieter at 0.869 instead of 0.969, and at
+0.963 at every gain from -30 to 0 dB with it (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md,
+"Recordings at other sample rates and levels"). On FSDD itself it moves the learner by -0.002 on average (10 better,
+11 worse of 30 split-seed pairs). ``level_dbfs=None``: as recorded (the paper's reading, :data:`PAPER_FEATURES`)."""
 KEEP = 10
 """MFCCs kept per frame by default (c0..c9, with their deltas: 20 features). The paper keeps the first four and
 says nothing of deltas (Sec. V-B; :data:`PAPER_FEATURES`). Four coefficients hold too little of the spectrum to
@@ -58,8 +67,8 @@ auditory features") batch perceptual HMMs reach 0.795 with c0..c3, 0.890 with c0
 too, and the incremental learner follows them (0.810, 0.900, 0.938)."""
 DELTA_WIDTH = 3
 """Frames over which :func:`extract` measures each coefficient's slope (``compute_deltas``' ``win_length``)."""
-PAPER_FEATURES: dict[str, Any] = {"keep": 4, "deltas": False}
-""":func:`extract`'s options as Sec. V-B reads: the first four of 13 MFCCs, nothing more."""
+PAPER_FEATURES: dict[str, Any] = {"keep": 4, "deltas": False, "level_dbfs": None}
+""":func:`extract`'s options as Sec. V-B reads: the first four of 13 MFCCs of the recording as it is, nothing more."""
 MIN_SPEECH_DBFS = -80.0
 """dB full scale. A waveform whose level, once its mean (DC) is removed, is below this holds no speech energy
 (a constant or near-constant signal); its MFCCs would be numerical noise."""
@@ -170,13 +179,15 @@ def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame
 
 def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, frame_ms: float = 25.0,
          hop_ms: float = 10.0, trim_silence: bool = True, *, n_mels: int = 26, f_min: float = 0.0,
-         f_max: float | None = F_MAX, top_db: float = 35.0) -> torch.Tensor:
+         f_max: float | None = F_MAX, top_db: float = 35.0, level_dbfs: float | None = LEVEL_DBFS) -> torch.Tensor:
     """MFCC perception sequence ``[T, keep]`` (float64) of a mono waveform at any sample rate (Sec. V-B).
 
     ``trim_silence`` applies :func:`trim_silence` (``top_db`` below the loudest frame) first.  Fewer than two
     frames after trimming raise ValueError. ``f_min`` / ``f_max``: the band of the mel filters (Hz); an ``f_max``
     above the recording's Nyquist frequency ends there (a recording under 8 kHz holds less than :data:`F_MAX`);
     None: the Nyquist frequency of each recording (wideband, so the features then depend on the sample rate).
+    ``level_dbfs``: scale the trimmed waveform to this level first (:data:`LEVEL_DBFS`), so the features do not
+    depend on the recording's gain; None: as recorded.
     """
     import torchaudio  # lazy: only the auditory path needs it
 
@@ -196,6 +207,11 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     if level < MIN_SPEECH_DBFS:
         raise ValueError(f"waveform has no speech energy: {level:.0f} dBFS once its mean (DC) is removed, below "
                          f"{MIN_SPEECH_DBFS:.0f} dBFS (a constant signal?)")
+    if level_dbfs is not None:
+        target = check_real("level_dbfs", level_dbfs)
+        if not -120.0 <= target <= 0.0:
+            raise ValueError(f"level_dbfs must be between -120 and 0 dB full scale, got {level_dbfs!r}")
+        x = x * (10.0 ** (target / 20.0) / float(np.std(x)))
     check_real("f_min", f_min, low=0)
     f_max = sr / 2.0 if f_max is None else min(check_real("f_max", f_max, low=0), sr / 2.0)
     if not (0 <= f_min < f_max <= sr / 2.0):
@@ -253,6 +269,7 @@ def extract(raw: Any, *, keep: int = KEEP, cmn: bool = True, deltas: bool = True
     return torch.cat([feats, slopes], dim=1).contiguous()
 
 
-def n_features(keep: int = KEEP, deltas: bool = True) -> int:
-    """The dimension of :func:`extract`'s sequences for these options."""
+def n_features(keep: int = KEEP, deltas: bool = True, **options: Any) -> int:
+    """The dimension of :func:`extract`'s sequences for these options (the others, e.g. ``level_dbfs``, do not change
+    it)."""
     return keep * (2 if deltas else 1)

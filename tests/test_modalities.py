@@ -75,7 +75,12 @@ def test_paper_modality_is_the_papers_reading():
     tone = np.sin(2 * np.pi * 300 * np.arange(4000) / 8000) * np.hanning(4000)
     four = paper.extract((tone, 8000))
     assert four.shape[1] == 4
-    np.testing.assert_array_equal(four.numpy(), modalities.get("auditory").extract((tone, 8000))[:, :4].numpy())
+    default = modalities.get("auditory").extract
+    # the recording as it is (no level scaling): the default's first four coefficients with level_dbfs=None
+    np.testing.assert_array_equal(four.numpy(), default((tone, 8000), level_dbfs=None)[:, :4].numpy())
+    np.testing.assert_array_equal(paper.extract((0.01 * tone, 8000)).numpy(),
+                                  default((0.01 * tone, 8000), level_dbfs=None)[:, :4].numpy())
+    assert not np.allclose(four.numpy(), default((tone, 8000))[:, :4].numpy())
     visual = modalities.paper_modality("visual")  # features already the paper's: only the settings differ
     assert visual.n_features == 2 and visual.extractor is modalities.get("visual").extractor
     assert visual.config().num_th == 3 and modalities.get("visual").config().num_th == 2
@@ -370,14 +375,17 @@ def test_read_wav_matches_stdlib_wave(fsdd):
 
 def test_mfcc_matches_reference_definition(fsdd):
     x, sr = auditory.read_wav(fsdd / "4_nicolas_12.wav")
-    ours = auditory.mfcc(x, sr, trim_silence=False)
+    ours = auditory.mfcc(x, sr, trim_silence=False, level_dbfs=None)  # the recording as it is ...
     ref = _reference_mfcc(x, sr, keep=auditory.KEEP)
+    k = 10 ** (auditory.LEVEL_DBFS / 20) / np.std(x)  # ... and by default first scaled to LEVEL_DBFS
+    np.testing.assert_allclose(auditory.mfcc(x, sr, trim_silence=False).numpy(),
+                               _reference_mfcc(x * k, sr, keep=auditory.KEEP), rtol=1e-5, atol=1e-4)
     assert ours.shape == ref.shape == (1 + (x.size - 200) // 80, 10) and ours.dtype == torch.float64
     # torchaudio builds its mel filterbank and DCT matrix in float32: agreement to ~1e-5 of values ~1-250
     np.testing.assert_allclose(ours.numpy(), ref, rtol=1e-5, atol=1e-4)
-    all13 = auditory.mfcc(x, sr, keep=13, trim_silence=False)
+    all13 = auditory.mfcc(x, sr, keep=13, trim_silence=False, level_dbfs=None)
     np.testing.assert_allclose(all13.numpy(), _reference_mfcc(x, sr, keep=13), rtol=1e-5, atol=1e-4)
-    hop5 = auditory.mfcc(x, sr, keep=4, frame_ms=20, hop_ms=5, trim_silence=False)
+    hop5 = auditory.mfcc(x, sr, keep=4, frame_ms=20, hop_ms=5, trim_silence=False, level_dbfs=None)
     np.testing.assert_allclose(hop5.numpy(), _reference_mfcc(x, sr, frame_ms=20, hop_ms=5), rtol=1e-5, atol=1e-4)
 
 
@@ -596,3 +604,17 @@ def test_facial_or_touch_effect():
         effect(dict(smell=1.0))
     with pytest.raises(ValueError, match="must be a dict"):
         effect(faces["happy"])
+
+
+def test_speech_features_do_not_depend_on_the_recording_level(fsdd):
+    """Each utterance is scaled to LEVEL_DBFS first: -30 dB or +10 dB of gain gives the same features; as recorded
+    (``level_dbfs=None``) a quiet recording's coefficients move (the dB floor is absolute)."""
+    x, sr = auditory.read_wav(fsdd / "3_theo_7.wav")
+    ref = auditory.extract((x, sr))
+    for gain in (0.03, 0.3, 10.0):
+        torch.testing.assert_close(auditory.extract((x * gain, sr)), ref, rtol=0, atol=1e-9)
+    raw = auditory.extract((x, sr), level_dbfs=None)
+    assert (auditory.extract((x * 0.03, sr), level_dbfs=None) - raw).abs().mean() > 1.0
+    for bad in (1.0, -200.0, float("nan"), "loud"):
+        with pytest.raises(ValueError, match="level_dbfs"):
+            auditory.extract((x, sr), level_dbfs=bad)

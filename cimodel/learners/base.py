@@ -235,7 +235,7 @@ class ConceptLearner:
         try:
             yield
             for what, el in mem.new_since(saved[0]):
-                problem = element_problem(el, self.config)
+                problem = element_problem(el, self.config, sequences=False)  # they were validated on the way in
                 if problem:
                     raise ValueError(f"learning this demonstration made {what} invalid ({problem}); the values may "
                                      "be too large or degenerate for the HMMs; nothing was learnt")
