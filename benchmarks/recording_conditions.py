@@ -1,14 +1,16 @@
 """Speech recorded otherwise than FSDD: does a learner trained on FSDD (8 kHz, its own levels) recognise the same
-test recordings resampled to 16, 44.1 and 48 kHz, or played back quieter or louder?
+test recordings resampled to 16, 44.1 and 48 kHz, played back quieter or louder, or with a DC offset?
 
     .venv/bin/python benchmarks/recording_conditions.py [--splits fsdd-2spk-A,fsdd-2spk-B] [--folds 1,2] [--seed 0]
 
-Two tables, each the auditory defaults against the reading before them:
+Three tables, each the auditory defaults against the reading before them:
 
 * sample rates: the mel filters up to :data:`modalities.auditory.F_MAX` (4 kHz, the default) or up to each
   recording's own Nyquist frequency (``f_max=None``);
 * levels (gains of 0.03 to 3, i.e. -30 to +10 dB, clipped to [-1, 1]): each utterance scaled to
-  :data:`modalities.auditory.LEVEL_DBFS` before its MFCCs (the default) or taken as recorded (``level_dbfs=None``).
+  :data:`modalities.auditory.LEVEL_DBFS` before its MFCCs (the default) or taken as recorded (``level_dbfs=None``);
+* DC offsets of 0 to 1 times the recording's standard deviation: the waveform's mean removed first (the default) or
+  kept (``remove_dc=False``).
 
 For each fold, RBCIL learns the training recordings as they are, with the auditory defaults and that arm's feature
 options (``real_data.py``'s folds). Each test recording is then changed (``scipy.signal.resample_poly`` for the
@@ -41,11 +43,14 @@ RATES: list[Change] = [(f"{8000 * u // d} Hz", lambda x, sr, u=u, d=d: (resample
 GAINS: list[Change] = [(f"x{g:g}", lambda x, sr, g=g: (np.clip(x * g, -1.0, 1.0), sr))
                        for g in (1.0, 0.3, 0.1, 0.03, 3.0)]
 """The recordings at 0, -10, -20, -30 and +10 dB (clipped)."""
+OFFSETS: list[Change] = [(f"DC {c:g} std", lambda x, sr, c=c: (x + c * np.std(x), sr)) for c in (0.0, 0.1, 0.3, 1.0)]
+"""The recordings with a DC offset of 0, 0.1, 0.3 and 1 times their standard deviation."""
 TABLES: list[tuple[str, list[Change], list[tuple[str, dict[str, Any]]]]] = [
     ("sample rate", RATES, [(f"mel filters up to {F_MAX:g} Hz (default)", {}),
                             ("up to each recording's Nyquist (f_max=None)", {"f_max": None})]),
     ("gain", GAINS, [(f"scaled to {LEVEL_DBFS:g} dBFS (default)", {}),
                      ("as recorded (level_dbfs=None)", {"level_dbfs": None})]),
+    ("DC offset", OFFSETS, [("mean removed (default)", {}), ("mean kept (remove_dc=False)", {"remove_dc": False})]),
 ]
 
 

@@ -8,8 +8,8 @@ The paper extracts 13 Mel-frequency cepstral coefficients per speech frame and k
 * :func:`trim_silence` removes leading and trailing silence by frame energy: frames (``frame_ms`` long, every
   ``hop_ms``) whose RMS level is more than ``top_db`` dB below the loudest frame's are silent; the waveform is
   cut to the span from the first to the last non-silent frame (pauses inside the utterance are kept);
-* :func:`mfcc` scales the trimmed utterance to a fixed level (:data:`LEVEL_DBFS`) and computes
-  ``torchaudio.transforms.MFCC`` with frames of ``frame_ms`` every ``hop_ms`` at any
+* :func:`mfcc` removes the waveform's mean (a DC offset), scales the trimmed utterance to a fixed level
+  (:data:`LEVEL_DBFS`) and computes ``torchaudio.transforms.MFCC`` with frames of ``frame_ms`` every ``hop_ms`` at any
   sample rate: window and hop in samples follow from the rate; ``n_fft`` equals the window, so the FFT bins
   are ``1000 / frame_ms`` Hz apart at every rate; no centring or padding, so ``T = 1 + (N - win) // hop``;
   a periodic Hann window scaled to unit sum (so a sinusoid's power, hence the coefficients, do not depend on
@@ -49,15 +49,15 @@ F_MAX = 4000.0
 telephone band, so a recording at 8, 16, 44.1 or 48 kHz gives the same features and a learner trained on one rate
 recognises the others. With the filters up to each recording's own Nyquist frequency (``f_max=None``, this module's
 default before), a learner trained on FSDD recognised the same test recordings resampled to 16 / 44.1 / 48 kHz at
-0.46 / 0.36 / 0.39 instead of 0.96 (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md, "Recordings at other
+0.47 / 0.36 / 0.38 instead of 0.97 (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md, "Recordings at other
 sample rates and levels"). FSDD's own features do not change: at 8 kHz the two are the same filters."""
 LEVEL_DBFS = -30.0
 """dB full scale: the level (standard deviation of the silence-trimmed waveform) every utterance is scaled to before
 its MFCCs, about FSDD's median (-30.5 dBFS; its recordings lie between -52 and -19). The dB log-mel energies have an
 absolute floor (``AmplitudeToDB``'s ``amin``), so without it a quiet recording's coefficients differ from a loud
-one's: a learner trained on FSDD recognised its test recordings 30 dB quieter at 0.869 instead of 0.969, and at
-0.963 at every gain from -30 to 0 dB with it (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md,
-"Recordings at other sample rates and levels"). On FSDD itself it moves the learner by -0.002 on average (10 better,
+one's: a learner trained on FSDD recognised its test recordings 30 dB quieter at 0.869 instead of 0.956, and at
+0.969 at every gain from -30 to 0 dB with it (fsdd-2spk-A and B, folds 1-2, seed 0; benchmarks/README.md,
+"Recordings at other sample rates and levels"). On FSDD itself it moved the learner by -0.002 on average (10 better,
 11 worse of 30 split-seed pairs). ``level_dbfs=None``: as recorded (the paper's reading, :data:`PAPER_FEATURES`)."""
 KEEP = 10
 """MFCCs kept per frame by default (c0..c9, with their deltas: 20 features). The paper keeps the first four and
@@ -67,7 +67,7 @@ auditory features") batch perceptual HMMs reach 0.795 with c0..c3, 0.890 with c0
 too, and the incremental learner follows them (0.810, 0.900, 0.938)."""
 DELTA_WIDTH = 3
 """Frames over which :func:`extract` measures each coefficient's slope (``compute_deltas``' ``win_length``)."""
-PAPER_FEATURES: dict[str, Any] = {"keep": 4, "deltas": False, "level_dbfs": None}
+PAPER_FEATURES: dict[str, Any] = {"keep": 4, "deltas": False, "level_dbfs": None, "remove_dc": False}
 """:func:`extract`'s options as Sec. V-B reads: the first four of 13 MFCCs of the recording as it is, nothing more."""
 MIN_SPEECH_DBFS = -80.0
 """dB full scale. A waveform whose level, once its mean (DC) is removed, is below this holds no speech energy
@@ -179,7 +179,8 @@ def trim_silence(waveform: Any, sample_rate: int, *, top_db: float = 35.0, frame
 
 def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, frame_ms: float = 25.0,
          hop_ms: float = 10.0, trim_silence: bool = True, *, n_mels: int = 26, f_min: float = 0.0,
-         f_max: float | None = F_MAX, top_db: float = 35.0, level_dbfs: float | None = LEVEL_DBFS) -> torch.Tensor:
+         f_max: float | None = F_MAX, top_db: float = 35.0, level_dbfs: float | None = LEVEL_DBFS,
+         remove_dc: bool = True) -> torch.Tensor:
     """MFCC perception sequence ``[T, keep]`` (float64) of a mono waveform at any sample rate (Sec. V-B).
 
     ``trim_silence`` applies :func:`trim_silence` (``top_db`` below the loudest frame) first.  Fewer than two
@@ -187,7 +188,13 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     above the recording's Nyquist frequency ends there (a recording under 8 kHz holds less than :data:`F_MAX`);
     None: the Nyquist frequency of each recording (wideband, so the features then depend on the sample rate).
     ``level_dbfs``: scale the trimmed waveform to this level first (:data:`LEVEL_DBFS`), so the features do not
-    depend on the recording's gain; None: as recorded.
+    depend on the recording's gain; None: as recorded. ``remove_dc``: subtract the waveform's mean before anything
+    else. A DC offset (some microphones and sound cards have one) otherwise adds energy to the lowest mel filter
+    and keeps silent frames from being trimmed. A learner trained on FSDD recognised test recordings with an offset
+    of 0.3 / 1 times their standard deviation at 0.944 / 0.944 without it and 0.969 / 0.969 with it (fsdd-2spk-A and
+    B, folds 1-2, seed 0). On FSDD itself, some of whose recordings have an offset (up to 0.23 standard deviations),
+    it moved RBCIL by +0.005 (14 better, 4 worse of 24 split-seed pairs) and the batch HMMs by +0.003
+    (benchmarks/README.md, "Recordings at other sample rates and levels").
     """
     import torchaudio  # lazy: only the auditory path needs it
 
@@ -195,10 +202,18 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     for value, name in ((keep, "keep"), (n_mfcc, "n_mfcc"), (n_mels, "n_mels")):
         check_int(name, value, low=1)
     check_bool("trim_silence", trim_silence)
+    check_bool("remove_dc", remove_dc)
+    constant = False
+    if remove_dc:
+        centred = x - x.mean()
+        constant = bool(x.any()) and not centred.any()  # a DC offset only: nothing left to trim or hear
+        x = centred
     if not (1 <= keep <= n_mfcc <= n_mels):
         raise ValueError(f"need 1 <= keep <= n_mfcc <= n_mels, got keep={keep}, n_mfcc={n_mfcc}, n_mels={n_mels}")
     win, hop = _frame_params(sr, frame_ms, hop_ms)
     if trim_silence:
+        if constant:
+            raise ValueError("waveform has no speech energy: it is constant (a DC offset only)")
         x = globals()["trim_silence"](x, sr, top_db=top_db, frame_ms=frame_ms, hop_ms=hop_ms)
     if x.size < win + hop:
         raise ValueError(f"waveform gives fewer than 2 frames of {frame_ms} ms every {hop_ms} ms "

@@ -76,10 +76,11 @@ def test_paper_modality_is_the_papers_reading():
     four = paper.extract((tone, 8000))
     assert four.shape[1] == 4
     default = modalities.get("auditory").extract
-    # the recording as it is (no level scaling): the default's first four coefficients with level_dbfs=None
-    np.testing.assert_array_equal(four.numpy(), default((tone, 8000), level_dbfs=None)[:, :4].numpy())
-    np.testing.assert_array_equal(paper.extract((0.01 * tone, 8000)).numpy(),
-                                  default((0.01 * tone, 8000), level_dbfs=None)[:, :4].numpy())
+    # the recording as it is (no level scaling, no DC removal): the default's first four coefficients so read
+    as_is = dict(level_dbfs=None, remove_dc=False)
+    np.testing.assert_array_equal(four.numpy(), default((tone, 8000), **as_is)[:, :4].numpy())
+    np.testing.assert_array_equal(paper.extract((0.01 * tone + 0.001, 8000)).numpy(),
+                                  default((0.01 * tone + 0.001, 8000), **as_is)[:, :4].numpy())
     assert not np.allclose(four.numpy(), default((tone, 8000))[:, :4].numpy())
     visual = modalities.paper_modality("visual")  # features already the paper's: only the settings differ
     assert visual.n_features == 2 and visual.extractor is modalities.get("visual").extractor
@@ -375,17 +376,18 @@ def test_read_wav_matches_stdlib_wave(fsdd):
 
 def test_mfcc_matches_reference_definition(fsdd):
     x, sr = auditory.read_wav(fsdd / "4_nicolas_12.wav")
-    ours = auditory.mfcc(x, sr, trim_silence=False, level_dbfs=None)  # the recording as it is ...
+    ours = auditory.mfcc(x, sr, trim_silence=False, level_dbfs=None, remove_dc=False)  # the recording as it is ...
     ref = _reference_mfcc(x, sr, keep=auditory.KEEP)
-    k = 10 ** (auditory.LEVEL_DBFS / 20) / np.std(x)  # ... and by default first scaled to LEVEL_DBFS
+    x = x - x.mean()  # ... and by default without its DC offset, scaled to LEVEL_DBFS
+    k = 10 ** (auditory.LEVEL_DBFS / 20) / np.std(x)
     np.testing.assert_allclose(auditory.mfcc(x, sr, trim_silence=False).numpy(),
                                _reference_mfcc(x * k, sr, keep=auditory.KEEP), rtol=1e-5, atol=1e-4)
     assert ours.shape == ref.shape == (1 + (x.size - 200) // 80, 10) and ours.dtype == torch.float64
     # torchaudio builds its mel filterbank and DCT matrix in float32: agreement to ~1e-5 of values ~1-250
     np.testing.assert_allclose(ours.numpy(), ref, rtol=1e-5, atol=1e-4)
-    all13 = auditory.mfcc(x, sr, keep=13, trim_silence=False, level_dbfs=None)
+    all13 = auditory.mfcc(x, sr, keep=13, trim_silence=False, level_dbfs=None, remove_dc=False)
     np.testing.assert_allclose(all13.numpy(), _reference_mfcc(x, sr, keep=13), rtol=1e-5, atol=1e-4)
-    hop5 = auditory.mfcc(x, sr, keep=4, frame_ms=20, hop_ms=5, trim_silence=False, level_dbfs=None)
+    hop5 = auditory.mfcc(x, sr, keep=4, frame_ms=20, hop_ms=5, trim_silence=False, level_dbfs=None, remove_dc=False)
     np.testing.assert_allclose(hop5.numpy(), _reference_mfcc(x, sr, frame_ms=20, hop_ms=5), rtol=1e-5, atol=1e-4)
 
 
@@ -618,3 +620,17 @@ def test_speech_features_do_not_depend_on_the_recording_level(fsdd):
     for bad in (1.0, -200.0, float("nan"), "loud"):
         with pytest.raises(ValueError, match="level_dbfs"):
             auditory.extract((x, sr), level_dbfs=bad)
+
+
+def test_speech_features_do_not_depend_on_a_dc_offset(fsdd):
+    """The waveform's mean is removed first: an offset gives the same features; with ``remove_dc=False`` it moves
+    them (the lowest mel filter, and silent frames that are no longer trimmed)."""
+    x, sr = auditory.read_wav(fsdd / "3_theo_7.wav")
+    ref = auditory.extract((x, sr))
+    for dc in (0.01, -0.05, 0.3):
+        torch.testing.assert_close(auditory.extract((x + dc, sr)), ref, rtol=0, atol=1e-6)
+    kept = auditory.extract((x + 0.3 * x.std(), sr), remove_dc=False)
+    n = min(len(kept), len(ref))
+    assert len(kept) != len(ref) or (kept[:n] - ref[:n]).abs().mean() > 0.5
+    with pytest.raises(ValueError, match="remove_dc"):
+        auditory.extract((x, sr), remove_dc="yes")
