@@ -193,7 +193,7 @@ def mfcc(waveform: Any, sample_rate: int, n_mfcc: int = 13, keep: int = KEEP, fr
     and keeps silent frames from being trimmed. A learner trained on FSDD recognised test recordings with an offset
     of 0.3 / 1 times their standard deviation at 0.944 / 0.944 without it and 0.969 / 0.969 with it (fsdd-2spk-A and
     B, folds 1-2, seed 0). On FSDD itself, some of whose recordings have an offset (up to 0.23 standard deviations),
-    it moved RBCIL by +0.005 (14 better, 4 worse of 24 split-seed pairs) and the batch HMMs by +0.003
+    it moved RBCIL by +0.005 (17 better, 7 worse of 30 split-seed pairs) and the batch HMMs by +0.003
     (benchmarks/README.md, "Recordings at other sample rates and levels").
     """
     import torchaudio  # lazy: only the auditory path needs it
