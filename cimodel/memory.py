@@ -444,11 +444,7 @@ def _all_finite(tensors: Any) -> bool:
     """Whether every element of these tensors is finite: one pass over them all (a learning step checks each model
     it makes, so this runs often)."""
     flat = [t.detach().reshape(-1) for t in tensors]
-    if not flat:
-        return True
-    if len({t.dtype for t in flat}) > 1:
-        return all(bool(torch.isfinite(t).all()) for t in flat)
-    return bool(torch.isfinite(torch.cat(flat)).all())
+    return not flat or bool(torch.isfinite(torch.cat(flat)).all())  # cat promotes mixed dtypes
 
 
 def element_problem(el: Exemplar | Prototype, config: LearnerConfig | None = None, *,
