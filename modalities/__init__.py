@@ -93,7 +93,9 @@ def _register_defaults() -> None:
         Modality("motor", 4, motor.extract, _DEFAULTS["motor"],
                  description="RShoulderPitch, RShoulderRoll, RElbowYaw, RElbowRoll in rad (Sec. V-A2, VI)", signal="motor"),
         Modality("auditory", auditory.n_features(), auditory.extract, _DEFAULTS["auditory"],
-                 description=f"MFCC c0..c{auditory.KEEP - 1} and their deltas, of silence-trimmed speech (Sec. V-B)",
+                 description=f"MFCC c0..c{auditory.KEEP - 1} (mel filters up to {auditory.F_MAX / 1000:g} kHz) and "
+                             f"their deltas, of silence-trimmed speech without its DC offset, scaled to "
+                             f"{auditory.LEVEL_DBFS:g} dBFS (Sec. V-B)",
                  signal="audio"),
         Modality("emotion", 32 * 32, emotion.extract, _DEFAULTS["emotion"], kind="effect",
                  description="cropped, standardised face for the Eigenfaces effect recogniser (Sec. VI)"),
