@@ -271,7 +271,8 @@ def _real_streams(names=("fsdd-2spk-A", "dollar1-3wr-A"), every_fold: bool = Fal
         try:
             readings = {label: build_split(name, cache, paper=paper, **(folders or {}))
                         for label, paper in (("paper reading", True), ("defaults", False))}
-        except SystemExit:
+        except SystemExit as exc:  # its data are absent: say why and go on with the others
+            print(f"{name}: skipped ({exc})", flush=True)
             continue
         folds = readings["defaults"].folds
         for k, fold in enumerate(folds if every_fold else folds[:1]):

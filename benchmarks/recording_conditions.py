@@ -54,16 +54,22 @@ TABLES: list[tuple[str, list[Change], list[tuple[str, dict[str, Any]]]]] = [
 ]
 
 
-def measure(split: rd.Split, folds: list[int], seed: int, changes: list[Change], options: dict[str, Any]
-            ) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
-    """Accuracy and c0..c9 change per condition over ``folds``, features extracted with ``options``."""
+def learn(split: rd.Split, folds: list[int], seed: int, options: dict[str, Any]) -> tuple[list, list]:
+    """The features of ``split`` extracted with ``options``, and the learned folds (one ``FoldResult`` each)."""
     features = [extract(read_wav(d.audio_path), **options) for d in split.dataset]
+    return features, [run_experiment(split.name, split.dataset, split.modality, settings=split.config(), seed=seed,
+                                     folds=[f], features=features, splits=split.folds, compare_without_cp=False,
+                                     baselines=False).folds[0] for f in folds]
+
+
+def measure(split: rd.Split, learned: tuple[list, list], changes: list[Change], options: dict[str, Any]
+            ) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Accuracy and c0..c9 change per condition over the learned folds, test features extracted with ``options``
+    (those the training features were extracted with)."""
+    features, fold_results = learned
     acc: dict[str, list[float]] = {}
     change: dict[str, list[float]] = {}
-    for f in folds:
-        exp = run_experiment(split.name, split.dataset, split.modality, settings=split.config(), seed=seed, folds=[f],
-                             features=features, splits=split.folds, compare_without_cp=False, baselines=False)
-        fr = exp.folds[0]
+    for fr in fold_results:
         truth = [split.dataset[i].concept for i in fr.test_index]
         for label, how in changes:
             test = []
@@ -89,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--splits: FSDD splits only (speech)")
     folds = [int(f) - 1 for f in args.folds.split(",")]
     splits = [rd.build_split(name, {}, seed=args.seed) for name in names]
+    learned: dict[tuple, tuple[list, list]] = {}  # (split, options) -> learned once: the defaults serve every table
     for title, changes, arms in TABLES:
         print(f"\n| {title}: features | {' | '.join(label for label, _ in changes)} |")
         print(f"|---|{'---|' * len(changes)}")
@@ -96,7 +103,10 @@ def main(argv: list[str] | None = None) -> int:
             acc: dict[str, list[float]] = {}
             change: dict[str, list[float]] = {}
             for split in splits:
-                a, c = measure(split, folds, args.seed, changes, options)
+                key = (split.name, tuple(sorted(options.items())))
+                if key not in learned:
+                    learned[key] = learn(split, folds, args.seed, options)
+                a, c = measure(split, learned[key], changes, options)
                 for k in a:
                     acc.setdefault(k, []).extend(a[k])
                     change.setdefault(k, []).extend(c[k])

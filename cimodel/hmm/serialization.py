@@ -82,7 +82,8 @@ def _with_digest(payload: Any) -> Any:
     """A copy of a dict payload with its :func:`payload_digest` added (other payloads unchanged)."""
     if not isinstance(payload, dict):
         return payload
-    return {**{k: v for k, v in payload.items() if k != DIGEST_KEY}, DIGEST_KEY: payload_digest(payload)}
+    body = {k: v for k, v in payload.items() if k != DIGEST_KEY}
+    return {**body, DIGEST_KEY: payload_digest(body)}
 
 
 def atomic_save(payload: Any, path: str | os.PathLike | BinaryIO) -> None:
