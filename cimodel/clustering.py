@@ -22,7 +22,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 import torch
-from scipy.cluster.hierarchy import fcluster, linkage
+from scipy.cluster.hierarchy import linkage
 from scipy.spatial.distance import squareform
 
 ClusterAction = Literal["new", "update", "merge"]
@@ -37,11 +37,16 @@ def _as_matrix(d: torch.Tensor | np.ndarray) -> np.ndarray:
         raise ValueError(f"distance matrix must be square [M, M], got shape {a.shape}")
     if not np.isfinite(a).all():
         raise ValueError("distance matrix contains NaN/Inf")
-    if not np.allclose(a, a.T, rtol=1e-9, atol=1e-9):
+    if not (np.abs(a - a.T) <= 1e-9 + 1e-9 * np.abs(a.T)).all():  # np.allclose(a, a.T, 1e-9, 1e-9), finite a
         raise ValueError("distance matrix must be symmetric (use eq. 19)")
     a = 0.5 * (a + a.T)
     np.fill_diagonal(a, 0.0)
     return a
+
+
+def _pairs(a: np.ndarray) -> np.ndarray:
+    """The distances of the pairs ``i < j`` of a checked matrix, row by row (scipy's condensed form)."""
+    return squareform(a, checks=False)
 
 
 def d_cutoff(distances: torch.Tensor | np.ndarray, k_cutoff: float = 0.5) -> float:
@@ -49,30 +54,49 @@ def d_cutoff(distances: torch.Tensor | np.ndarray, k_cutoff: float = 0.5) -> flo
     a = _as_matrix(distances)
     if a.shape[0] < 2:
         raise ValueError("d_cutoff needs at least two elements")
-    pairs = a[np.triu_indices(a.shape[0], k=1)]
+    return _cutoff(_pairs(a), k_cutoff)
+
+
+def _cutoff(pairs: np.ndarray, k_cutoff: float) -> float:
     return float(pairs.mean() - float(k_cutoff) * pairs.std())
 
 
 def complete_link_clusters(distances: torch.Tensor | np.ndarray, cutoff: float) -> list[tuple[int, ...]]:
     """Complete-link clusters whose diameter is strictly below ``cutoff``; sorted by first member, singletons kept."""
     a = _as_matrix(distances)
-    m = a.shape[0]
+    return _clusters(_pairs(a), a.shape[0], cutoff)
+
+
+def _clusters(condensed: np.ndarray, m: int, cutoff: float) -> list[tuple[int, ...]]:
     if m == 0:
         return []
     if m == 1:
         return [(0,)]
-    condensed = squareform(a, checks=False)
     # Sampled pseudo-distances can be slightly negative; complete link commutes with a constant shift, so shift
     # them (and the cutoff) to be non-negative, as scipy requires.
     shift = min(0.0, float(condensed.min()))
     z = linkage(condensed - shift, method="complete")
-    # fcluster keeps clusters with cophenetic distance <= t; for complete link that is the diameter, so the
-    # next float below ``cutoff`` gives the strict inequality.
-    labels = fcluster(z, t=np.nextafter(float(cutoff) - shift, -np.inf), criterion="distance")
-    groups: dict[int, list[int]] = {}
-    for i, lab in enumerate(labels):
-        groups.setdefault(int(lab), []).append(i)
-    clusters = [tuple(g) for g in groups.values()]
+    # A merge is kept when the largest height below it is at most the next float below ``cutoff``: for complete
+    # link the height is the diameter, so this is the strict inequality. scipy's fcluster(criterion="distance")
+    # cuts the same way; this loop over the m - 1 merges is the same cut without its overhead.
+    t = np.nextafter(float(cutoff) - shift, -np.inf)
+    members: list[list[int]] = [[i] for i in range(m)]
+    highest = [0.0] * m
+    whole = [True] * m  # node not split by the cut
+    for left, right, height, _ in z.tolist():
+        left, right = int(left), int(right)
+        h = max(height, highest[left], highest[right])
+        highest.append(h)
+        members.append(members[left] + members[right])
+        whole.append(h <= t)
+    clusters, todo = [], [2 * m - 2]
+    while todo:  # the largest whole subtrees, from the root down
+        node = todo.pop()
+        if whole[node]:
+            clusters.append(tuple(sorted(members[node])))
+        else:
+            k = node - m
+            todo.extend((int(z[k, 0]), int(z[k, 1])))
     return sorted(clusters, key=lambda c: c[0])
 
 
@@ -119,9 +143,10 @@ def plan_clusters(
     if a.shape[0] < 2:
         return ClusterPlan(float("nan"), tuple(Cluster((i,), () if flags[i] else (i,), (i,) if flags[i] else (), 0.0)
                                                  for i in range(a.shape[0])), ())
-    cut = d_cutoff(a, k_cutoff)
+    pairs = _pairs(a)
+    cut = _cutoff(pairs, k_cutoff)
     clusters, qualifying = [], []
-    for members in complete_link_clusters(a, cut):
+    for members in _clusters(pairs, a.shape[0], cut):
         idx = np.array(members)
         diameter = float(a[np.ix_(idx, idx)].max()) if len(members) > 1 else 0.0
         protos = tuple(i for i in members if flags[i])

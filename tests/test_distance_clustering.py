@@ -109,6 +109,28 @@ def test_complete_link_diameter_strictly_below_cutoff():
     assert complete_link_clusters(neg, 0.0) == [(0, 1, 2), (3, 4)]
 
 
+def test_complete_link_cut_is_scipys_fcluster_cut():
+    """The dendrogram is cut by hand (fcluster's overhead was half of a clustering's plan); the clusters are
+    exactly those of ``fcluster(criterion="distance")`` at the next float below the cutoff, ties included."""
+    from scipy.cluster.hierarchy import fcluster, linkage
+    from scipy.spatial.distance import squareform
+
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        m = int(rng.integers(2, 25))
+        a = rng.integers(0, 4, (m, m)).astype(float) if trial % 2 else rng.normal(size=(m, m))
+        a = a + a.T
+        np.fill_diagonal(a, 0.0)
+        pairs = squareform(a, checks=False)
+        shift = min(0.0, float(pairs.min()))
+        z = linkage(pairs - shift, method="complete")
+        for cut in (float(rng.choice(pairs)), float(pairs.mean() - 0.5 * pairs.std()), float(pairs.max()) + 1.0):
+            labels = fcluster(z, t=np.nextafter(cut - shift, -np.inf), criterion="distance")
+            want = sorted((tuple(np.flatnonzero(labels == k).tolist()) for k in set(labels.tolist())),
+                          key=lambda c: c[0])
+            assert complete_link_clusters(a, cut) == want
+
+
 def test_plan_criteria_new_update_merge_and_rejections():
     d = _block([3, 2, 2, 2, 3])  # 12 elements
     flags = [False] * 3 + [True, False] + [False, False] + [True, True] + [True, False, False]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,7 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
     if T < 1 or n < 1:
         raise ValueError(f"need T >= 1 and n >= 1, got T={T}, n={n}")
     M, K = params.log_startprob.shape
+    _check_memory(M, n, T, K, params)
     start = params.startprob.detach().cpu().double()
     trans = params.transmat.detach().cpu().double()
     end = getattr(params, "log_endprob", None)
@@ -68,6 +70,25 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
               None if reach is None else reach.repeat_interleave(n, dim=1))
     states_d = states.to(params.log_startprob.device)
     return params.sample_emissions(states_d, generator), states_d
+
+
+def _physical_memory() -> int | None:
+    """This machine's memory in bytes (None where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _check_memory(M: int, n: int, T: int, K: int, params: Any) -> None:
+    """Refuse a draw whose frames and state paths alone would not fit in this machine's memory (torch would
+    fail inside its allocator, or the system would kill the process)."""
+    d = int(params.means.shape[-1])
+    per_frame = 8 + d * params.means.element_size() + (8 * K if getattr(params, "log_endprob", None) is not None else 0)
+    need, have = M * n * T * per_frame, _physical_memory()
+    if have is not None and need > have:
+        raise ValueError(f"sampling {n} sequence(s) of {T} frames from {M} model(s) needs about {need / 2**30:,.0f} GiB, "
+                         f"more than this machine's {have / 2**30:,.0f} GiB of memory; ask for fewer or shorter sequences")
 
 
 def _currstate(currstate: Any, M: int) -> Tensor:
