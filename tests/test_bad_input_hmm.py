@@ -108,7 +108,7 @@ def test_sample_refuses_bad_arguments(fitted, kwargs, match):
 def test_sample_refuses_a_draw_larger_than_the_memory(fitted, monkeypatch):
     """10**12 frames failed inside torch's allocator (a RuntimeError); now a ValueError says what it needs."""
     with pytest.raises(ValueError, match=r"sampling 1 sequence\(s\) of 1000000000000 frames from 1 model\(s\) needs "
-                                         r"about [\d,]+ GiB, more than this machine's"):
+                                         r"at least [\d,]+ GiB, more than this machine's"):
         fitted.sample(10**12)
     with pytest.raises(ValueError, match=r"sampling 3 sequence\(s\) of 4000 frames from 2 model\(s\)"):
         monkeypatch.setattr("cimodel.hmm.sampling._physical_memory", lambda: 10_000)

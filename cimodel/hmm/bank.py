@@ -134,7 +134,8 @@ class HMMBank(nn.Module):
         """``n`` sequences of ``T`` frames from every model -> ``[M, n, T, D]`` (reproducible with ``generator``).
 
         Raises:
-            ValueError: ``n`` or ``T`` not an int >= 1, or a strict model that cannot end in ``T`` frames.
+            ValueError: ``n`` or ``T`` not an int >= 1, a strict model that cannot end in ``T`` frames, or more
+                frames than this machine's memory holds.
             TypeError: ``generator`` not a CPU ``torch.Generator``.
         """
         check_int("n", n, 1)

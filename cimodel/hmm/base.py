@@ -429,8 +429,8 @@ class BaseHMM(nn.Module):
         (drawn given that end; :func:`~cimodel.hmm.sampling.sample_stacked`).
 
         Raises:
-            ValueError: ``n`` not an int >= 1, a ``currstate`` that is not one state, or a strict model that cannot
-                end in its last state in ``n`` frames.
+            ValueError: ``n`` not an int >= 1, a ``currstate`` that is not one state, a strict model that cannot
+                end in its last state in ``n`` frames, or more frames than this machine's memory holds.
             TypeError: ``generator`` not a CPU ``torch.Generator``.
         """
         check_int("n", n, 1)

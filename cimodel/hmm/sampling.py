@@ -39,8 +39,8 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
         ``X [M, n, T, D]`` and the state paths ``[M, n, T]``.
 
     Raises:
-        ValueError: ``T < 1``, ``n < 1``, a ``currstate`` outside the states, or a strict model that cannot reach
-            its last state in ``T`` frames (from ``currstate``).
+        ValueError: ``T < 1``, ``n < 1``, a ``currstate`` outside the states, a strict model that cannot reach
+            its last state in ``T`` frames (from ``currstate``), or a draw larger than this machine's memory.
     """
     if T < 1 or n < 1:
         raise ValueError(f"need T >= 1 and n >= 1, got T={T}, n={n}")
@@ -81,13 +81,13 @@ def _physical_memory() -> int | None:
 
 
 def _check_memory(M: int, n: int, T: int, K: int, params: Any) -> None:
-    """Refuse a draw whose frames and state paths alone would not fit in this machine's memory (torch would
-    fail inside its allocator, or the system would kill the process)."""
+    """Refuse a draw whose frames and state paths alone (a lower bound of what it allocates) would not fit in this
+    machine's memory: torch would fail inside its allocator, or the system would kill the process."""
     d = int(params.means.shape[-1])
     per_frame = 8 + d * params.means.element_size() + (8 * K if getattr(params, "log_endprob", None) is not None else 0)
     need, have = M * n * T * per_frame, _physical_memory()
     if have is not None and need > have:
-        raise ValueError(f"sampling {n} sequence(s) of {T} frames from {M} model(s) needs about {need / 2**30:,.0f} GiB, "
+        raise ValueError(f"sampling {n} sequence(s) of {T} frames from {M} model(s) needs at least {need / 2**30:,.0f} GiB, "
                          f"more than this machine's {have / 2**30:,.0f} GiB of memory; ask for fewer or shorter sequences")
 
 
