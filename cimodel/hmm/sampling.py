@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any
 
@@ -72,8 +73,9 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
     return params.sample_emissions(states_d, generator), states_d
 
 
+@functools.cache
 def _physical_memory() -> int | None:
-    """This machine's memory in bytes (None where the system does not say)."""
+    """This machine's memory in bytes (None where the system does not say); asked once."""
     try:
         return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
     except (AttributeError, ValueError, OSError):
