@@ -60,7 +60,10 @@ __all__ = [
 # 0-4: mean 0.903 -> 0.904) in 4-7 % less time ("Exemplar fits of at most 5 iterations"); since then at most 3,
 # the largest cap that keeps the four-speaker stream within issue 10's 1.5x budget (1.44-1.48x instead of
 # 1.51-1.52x): seeds 0-4 mean 0.904 -> 0.901, the held-out speaker pairs 0.959 -> 0.960 ("Exemplar fits of at most
-# 3 iterations"). With the option
+# 3 iterations"); since then at most 2, which puts the four-speaker stream at 1.38x instead of 1.46x in the same run,
+# with the same accuracy (4 FSDD splits at seeds 0-4 and the held-out pairs at 0-2, 32 pairs: -0.0014 +- 0.0021;
+# speakers mixed 0.921 -> 0.925, over the paper's 0.9147 at every seed: "Exemplar fits of at most 2 iterations").
+# With the option
 # consolidation="end", speech re-clusters at 1.5x the Schwarz penalty, not LearnerConfig's 2: on FSDD (all
 # folds, seeds 0-2) the prototype target is then met in 12 of 15 two-speaker-A folds instead of 6, at the same or
 # better accuracy; on the $1 gestures 1.5 splits by writer (concepts within +-1 of their variants 0.27-0.67
@@ -80,7 +83,7 @@ _DEFAULTS = {
     "visual": {**_GESTURE, "min_covar": 1e-2, **_SMALL_CLUSTERS, "strict": True, "exemplar_n_iter": 5},
     "motor": {**_GESTURE, "min_covar": 1e-5},
     "auditory": {"n_states": 5, "k_cutoff": 0.9, "min_covar": 1e-2, **_SMALL_CLUSTERS, "refit_growth": 3.0,
-                 "tol": 1e-2, "n_distance_samples": 2, "exemplar_n_iter": 3, "consolidation_penalty": 1.5},
+                 "tol": 1e-2, "n_distance_samples": 2, "exemplar_n_iter": 2, "consolidation_penalty": 1.5},
     "emotion": _GESTURE,
     "tactile": _GESTURE,
 }

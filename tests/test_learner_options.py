@@ -94,7 +94,7 @@ def test_paper_reading_is_one_call_away():
     same = [k for k, v in PAPER_READING.items() if getattr(default, k) == v]
     assert same == ["num_th", "min_cluster_exemplars", "tol", "n_distance_samples", "exemplar_n_iter", "strict"]
     auditory = modalities.get("auditory").config()  # points where the auditory defaults depart
-    assert (auditory.tol, auditory.n_distance_samples, auditory.exemplar_n_iter) == (1e-2, 2, 3)
+    assert (auditory.tol, auditory.n_distance_samples, auditory.exemplar_n_iter) == (1e-2, 2, 2)
     for name in ("auditory", "visual"):
         modality = modalities.get(name)
         assert (modality.config().num_th, modality.config().min_cluster_exemplars) == (2, 2)
