@@ -110,10 +110,10 @@ def test_sample_refuses_a_draw_larger_than_the_memory(fitted, monkeypatch):
     with pytest.raises(ValueError, match=r"sampling 1 sequence\(s\) of 1000000000000 frames from 1 model\(s\) needs "
                                          r"at least [\d,]+ GiB, more than this machine's"):
         fitted.sample(10**12)
+    monkeypatch.setattr("cimodel.hmm.sampling._physical_memory", lambda: 10_000)  # bytes
     with pytest.raises(ValueError, match=r"sampling 3 sequence\(s\) of 4000 frames from 2 model\(s\)"):
-        monkeypatch.setattr("cimodel.hmm.sampling._physical_memory", lambda: 10_000)
         HMMBank([fitted, fitted.clone()]).sample(3, 4000)
-    assert HMMBank([fitted, fitted.clone()]).sample(3, 40).shape == (2, 3, 40, 2)  # under the bound: drawn
+    assert HMMBank([fitted, fitted.clone()]).sample(3, 40).shape == (2, 3, 40, 2)  # 5,760 bytes: drawn
 
 
 def test_sample_refuses_a_generator_that_is_not_one(fitted):
