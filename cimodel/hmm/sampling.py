@@ -46,10 +46,10 @@ def sample_stacked(params: Any, n: int, T: int, generator: torch.Generator, *,
     if T < 1 or n < 1:
         raise ValueError(f"need T >= 1 and n >= 1, got T={T}, n={n}")
     M, K = params.log_startprob.shape
-    _check_memory(M, n, T, K, params)
+    end = getattr(params, "log_endprob", None)
+    _check_memory(M, n, T, K * (end is not None), params)
     start = params.startprob.detach().cpu().double()
     trans = params.transmat.detach().cpu().double()
-    end = getattr(params, "log_endprob", None)
     reach = None if end is None else _reach(trans, end.detach().cpu().double().exp(), T, getattr(params, "band", None))
     states = torch.empty(M, n, T, dtype=torch.long)
     if currstate is None:
@@ -82,11 +82,12 @@ def _physical_memory() -> int | None:
         return None
 
 
-def _check_memory(M: int, n: int, T: int, K: int, params: Any) -> None:
+def _check_memory(M: int, n: int, T: int, K_end: int, params: Any) -> None:
     """Refuse a draw whose frames and state paths alone (a lower bound of what it allocates) would not fit in this
-    machine's memory: torch would fail inside its allocator, or the system would kill the process."""
+    machine's memory: torch would fail inside its allocator, or the system would kill the process. ``K_end``: the
+    states of the end constraint's backward pass (0 for a stack without strict models)."""
     d = int(params.means.shape[-1])
-    per_frame = 8 + d * params.means.element_size() + (8 * K if getattr(params, "log_endprob", None) is not None else 0)
+    per_frame = 8 + d * params.means.element_size() + 8 * K_end
     need, have = M * n * T * per_frame, _physical_memory()
     if have is not None and need > have:
         raise ValueError(f"sampling {n} sequence(s) of {T} frames from {M} model(s) needs at least {need / 2**30:,.0f} GiB, "
